@@ -1,0 +1,1 @@
+"""What the world is: labelled meshes, the procedural generator, scan loaders, navigability."""
