@@ -91,7 +91,8 @@ class Scene:
     faces: (F, 3) int32 vertex indices, counter-clockwise seen from outside.
     face_class, face_material: (F,) uint8 ids of `SemanticClass` / `Material`.
     vertex_colors: (V, 3) uint8 albedo (multiplied with the texture where there is one).
-    uv: (V, 2) float32 texture coordinates or None; textures wrap (repeat).
+    uv: (V, 2) float32 texture coordinates or None, glTF's convention: (0, 0) is the
+        top-left of the image (row 0 of the texture), v runs down; textures wrap (repeat).
     textures: list of (H, W, 3) uint8 images; face_texture: (F,) int16 index or -1.
     """
 
