@@ -1,0 +1,578 @@
+"""Where an agent can stand, and how far it is to walk: a top-down grid built from the mesh.
+
+The grid is what episodes are sampled on, what the oracle follows and what rewards and SPL
+are measured with, so it is computed from the geometry alone (no renderer) and exactly
+where that is cheap:
+
+* floor: a cell has a walkable surface if its centre lies under an upward-facing triangle
+  (normal y > 0.85) within `max_step` of the level's floor height;
+* obstacles: every triangle (any orientation) is clipped to the agent's height band
+  (floor + max_step, floor + height) and projected top-down. Clipping first means a
+  vertical face becomes a segment, not nothing, so table legs and the thin pole of a high
+  stool count as much as walls. A cell is blocked when the exact distance from its centre
+  to any projected piece is below the agent radius (a disc dilation without raster error);
+* support: the agent's whole footprint must be over floor (no standing over a hole).
+
+Islands are 4-connected components, the same connectivity the Fast Marching Method
+propagates through, so "same island" and "finite geodesic" always agree. Geodesic fields
+come from scikit-fmm with the zero level set placed on a small circle around the exact goal
+position, marching over the goal's island grown by one cell (so paths may use the whole of
+the boundary cells' squares, as is_navigable does), which makes them sub-cell accurate;
+queries interpolate bilinearly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+import skfmm
+from scipy import ndimage
+
+from hybridnav.scenes.scene import Scene, SemanticClass
+
+UP_NORMAL_Y = 0.85  # faces with normal y above this are floor-like (about 32 deg of slope)
+FIELD_CACHE_SIZE = 64  # geodesic fields kept per grid (one per goal; float32, read-only)
+MAX_CELLS = 25_000_000  # a grid larger than this almost always means wrong units
+_BAND_EPS = 1e-4  # metres: geometry exactly at floor+max_step / floor+height does not block
+_GOAL_CIRCLE = 2.0  # cells: radius of the zero level set around the goal in FMM
+_CHUNK = 1_000_000  # candidate (polygon, cell) pairs evaluated per numpy batch
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """A vertical cylinder standing on the floor."""
+
+    radius: float = 0.18
+    height: float = 0.88
+    max_step: float = 0.10  # geometry lower than floor+max_step is walkable (carpets, thresholds)
+
+    def __post_init__(self) -> None:
+        if not (self.radius > 0 and math.isfinite(self.radius)):
+            raise ValueError(
+                f"AgentSpec.radius must be a positive number of metres, got {self.radius}"
+            )
+        if not (0 <= self.max_step < self.height and math.isfinite(self.height)):
+            raise ValueError(
+                f"AgentSpec needs 0 <= max_step < height, got max_step={self.max_step}, "
+                f"height={self.height}"
+            )
+
+
+# -- geometry helpers -----------------------------------------------------------------------
+
+
+def _clip_halfspace(
+    poly: np.ndarray, count: np.ndarray, sign: float, level: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sutherland-Hodgman clip of convex polygons (N, K, 3) with `count` valid vertices each
+    against sign * (y - level) >= 0, vectorised. Returns (N, K + 1, 3) polygons whose unused
+    slots repeat the first vertex (so they add only zero-length edges)."""
+    n, k, _ = poly.shape
+    idx = np.arange(k)
+    valid = idx[None, :] < count[:, None]
+    nxt = np.where(idx[None, :] + 1 < count[:, None], idx[None, :] + 1, 0)
+    f = sign * (poly[..., 1] - level)
+    f_next = np.take_along_axis(f, nxt, axis=1)
+    p_next = np.take_along_axis(poly, nxt[..., None], axis=1)
+    inside, inside_next = f >= 0, f_next >= 0
+    keep = valid & inside
+    cross = valid & (inside != inside_next)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(cross, f / (f - f_next), 0.0)
+    hit = poly + t[..., None] * (p_next - poly)
+    cand = np.stack([poly, hit], axis=2).reshape(n, 2 * k, 3)
+    ok = np.stack([keep, cross], axis=2).reshape(n, 2 * k)
+    order = np.argsort(~ok, axis=1, kind="stable")
+    out = np.take_along_axis(cand, order[..., None], axis=1)[:, : k + 1]
+    new_count = ok.sum(axis=1)
+    slot = np.arange(k + 1)[None, :] < new_count[:, None]
+    out = np.where(slot[..., None], out, out[:, :1])
+    return out, new_count
+
+
+def _slab_footprints(tri: np.ndarray, y0: float, y1: float) -> tuple[np.ndarray, np.ndarray]:
+    """Top-down (x, z) footprints of triangles (N, 3, 3) clipped to y0 <= y <= y1, as convex
+    polygons (M, 5, 2) (padded with their first vertex). Pieces that miss the slab are dropped."""
+    ymin, ymax = tri[..., 1].min(axis=1), tri[..., 1].max(axis=1)
+    tri = tri[(ymax >= y0) & (ymin <= y1)]
+    ymin, ymax = tri[..., 1].min(axis=1), tri[..., 1].max(axis=1)
+    inside = (ymin >= y0) & (ymax <= y1)  # most faces of a scan: no clipping needed
+    whole = tri[inside][:, [0, 1, 2, 0, 0]]
+    cut = tri[~inside]
+    count = np.full(len(cut), 3)
+    poly, count = _clip_halfspace(cut, count, 1.0, y0)
+    poly, count = _clip_halfspace(poly, count, -1.0, y1)
+    keep = count > 0
+    polys = np.concatenate([whole, poly[keep]])[..., [0, 2]]
+    counts = np.concatenate([np.full(len(whole), 3), count[keep]])
+    return polys, counts
+
+
+def _mark_near(
+    polys: np.ndarray,
+    origin: tuple[float, float],
+    cell: float,
+    shape: tuple[int, int],
+    thresholds: tuple[float, ...],
+) -> list[np.ndarray]:
+    """For each threshold t, a (nz, nx) bool grid: cell centre within distance t of some
+    polygon (inside counts as 0; `d < t`, or `d <= 1e-9` for t == 0). Exact point-to-polygon
+    distances over each polygon's bounding box grown by max(thresholds)."""
+    nz, nx = shape
+    outs = [np.zeros(nz * nx, bool) for _ in thresholds]
+    if len(polys) == 0:
+        return [o.reshape(shape) for o in outs]
+    reach = max(thresholds)
+    lo = polys.min(axis=1)
+    hi = polys.max(axis=1)
+    ox, oz = origin
+    c0 = np.clip(np.ceil((lo[:, 0] - reach - ox) / cell - 0.5), 0, nx).astype(np.int64)
+    c1 = np.clip(np.floor((hi[:, 0] + reach - ox) / cell - 0.5), -1, nx - 1).astype(np.int64)
+    r0 = np.clip(np.ceil((lo[:, 1] - reach - oz) / cell - 0.5), 0, nz).astype(np.int64)
+    r1 = np.clip(np.floor((hi[:, 1] + reach - oz) / cell - 0.5), -1, nz - 1).astype(np.int64)
+    w = np.maximum(c1 - c0 + 1, 0)
+    h = np.maximum(r1 - r0 + 1, 0)
+    n_cand = w * h
+    live = np.flatnonzero(n_cand > 0)
+    csum = np.cumsum(n_cand[live])
+    start = 0
+    while start < len(live):
+        base = csum[start - 1] if start else 0
+        stop = int(np.searchsorted(csum, base + _CHUNK, side="right"))
+        stop = max(stop, start + 1)
+        ids = live[start:stop]
+        start = stop
+        per = n_cand[ids]
+        rep = np.repeat(np.arange(len(ids)), per)
+        k = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per)
+        pid = ids[rep]
+        col = c0[pid] + k % w[pid]
+        row = r0[pid] + k // w[pid]
+        px = ox + (col + 0.5) * cell
+        pz = oz + (row + 0.5) * cell
+        d = _point_polygon_distance(px, pz, polys[pid])
+        flat = row * nx + col
+        for out, t in zip(outs, thresholds, strict=True):
+            out[flat[d < t] if t > 0 else flat[d <= 1e-9]] = True
+    return [o.reshape(shape) for o in outs]
+
+
+def _point_polygon_distance(px: np.ndarray, pz: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distance from points (P,) to their convex polygons (P, K, 2); 0 inside."""
+    k = poly.shape[1]
+    best = np.full(px.shape, np.inf)
+    pos = np.ones(px.shape, bool)
+    neg = np.ones(px.shape, bool)
+    for j in range(k):
+        ax, az = poly[:, j, 0], poly[:, j, 1]
+        bx, bz = poly[:, (j + 1) % k, 0], poly[:, (j + 1) % k, 1]
+        ex, ez = bx - ax, bz - az
+        qx, qz = px - ax, pz - az
+        ee = ex * ex + ez * ez
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.clip(np.where(ee > 0, (qx * ex + qz * ez) / ee, 0.0), 0.0, 1.0)
+        dx, dz = qx - t * ex, qz - t * ez
+        np.minimum(best, dx * dx + dz * dz, out=best)
+        cr = ex * qz - ez * qx
+        pos &= cr >= 0
+        neg &= cr <= 0
+    best = np.sqrt(best)
+    best[pos | neg] = 0.0
+    return best
+
+
+def _disc(radius_cells: float) -> np.ndarray:
+    n = int(math.floor(radius_cells))
+    yy, xx = np.mgrid[-n : n + 1, -n : n + 1]
+    return (xx * xx + yy * yy) <= radius_cells * radius_cells + 1e-9
+
+
+def _no_floor_error(name: str, detail: str) -> ValueError:
+    return ValueError(
+        f"scene {name!r} has no floor: {detail}. A floor is an upward-facing surface "
+        f"(normal y > {UP_NORMAL_Y}) large enough for the agent to stand on. Check the up axis "
+        "(a z-up scan must be loaded with --up z / up='z'), that the mesh is in metres, or "
+        "pass floor_y explicitly."
+    )
+
+
+def detect_floor_y(scene: Scene, max_step: float = 0.10, min_area: float = 0.1) -> float:
+    """The height of the level: the height band (+-max_step) holding the most upward-facing
+    area, using only FLOOR/CARPET faces when the scene labels some, all up-facing faces
+    otherwise (unlabelled scans). Any level with at least half the largest one's area counts
+    as a tie and the lowest wins, because a closed mesh's ceiling slab has an upward-facing
+    top as large as the floor (plus the walls' tops next to it). Returns the area-weighted
+    median height of the faces in the winning band (robust to carpets and scan noise)."""
+    name = scene.meta.name
+    areas = scene.face_areas()
+    if not np.any(areas > 1e-12):
+        raise ValueError(
+            f"scene {name!r} is degenerate: all {scene.n_faces} faces have zero area "
+            "(check the vertex array and face indices)"
+        )
+    normals = scene.face_normals()
+    up = (normals[:, 1] > UP_NORMAL_Y) & (areas > 1e-12)
+    labelled = up & np.isin(scene.face_class, [SemanticClass.FLOOR, SemanticClass.CARPET])
+    use = labelled if areas[labelled].sum() >= min_area else up
+    if areas[use].sum() < min_area:
+        raise _no_floor_error(
+            name, f"only {areas[up].sum():.3f} m² of upward-facing surface in the whole mesh"
+        )
+    heights = scene.vertices[scene.faces[use]][:, :, 1].astype(np.float64).mean(axis=1)
+    w = areas[use]
+    order = np.argsort(heights, kind="stable")
+    heights, w = heights[order], w[order]
+    cw = np.concatenate([[0.0], np.cumsum(w)])
+    lo = np.searchsorted(heights, heights - max_step, side="left")
+    hi = np.searchsorted(heights, heights + max_step, side="right")
+    band = cw[hi] - cw[lo]
+    best = int(np.flatnonzero(band >= 0.5 * band.max())[0])
+    if band[best] < min_area:
+        raise _no_floor_error(name, f"the largest level has only {band[best]:.3f} m²")
+    sel = slice(lo[best], hi[best])
+    hs, ws = heights[sel], w[sel]
+    cum = np.cumsum(ws)
+    return float(hs[np.searchsorted(cum, 0.5 * cum[-1])])
+
+
+# -- the grid ---------------------------------------------------------------------------------
+
+
+class NavGrid:
+    """Navigable cells of one level of a scene for one agent, with islands and geodesics.
+
+    Rows index z, columns index x; cell [r, c] covers x in origin[0] + [c, c+1) * cell and
+    z in origin[1] + [r, r+1) * cell. Query points are (x, y, z) or (x, z); y is ignored
+    (the grid is one level at `floor_y`).
+    """
+
+    def __init__(
+        self,
+        cell: float,
+        origin: tuple[float, float],
+        floor_y: float,
+        navigable: np.ndarray,
+        obstacle: np.ndarray,
+        floor: np.ndarray,
+        agent: AgentSpec = AgentSpec(),
+        scene_name: str = "scene",
+    ) -> None:
+        shapes = {np.shape(a) for a in (navigable, obstacle, floor)}
+        if len(shapes) != 1 or len(next(iter(shapes))) != 2:
+            raise ValueError(
+                f"navigable, obstacle and floor must share one 2-D shape, got {shapes}"
+            )
+        if not (cell > 0 and math.isfinite(cell)):
+            raise ValueError(f"cell must be a positive number of metres, got {cell}")
+        self.cell = float(cell)
+        self.origin = (float(origin[0]), float(origin[1]))
+        self.floor_y = float(floor_y)
+        self.navigable = np.ascontiguousarray(navigable, dtype=bool)
+        self.obstacle = np.ascontiguousarray(obstacle, dtype=bool)
+        self.floor = np.ascontiguousarray(floor, dtype=bool)
+        self.agent = agent
+        self.scene_name = scene_name
+        # 4-connectivity: FMM's stencil only propagates along rows and columns.
+        labels, self.n_islands = ndimage.label(
+            self.navigable, structure=ndimage.generate_binary_structure(2, 1)
+        )
+        self.islands = labels.astype(np.int32)
+        self._island_cells = np.bincount(self.islands.ravel(), minlength=self.n_islands + 1)
+        self._flat_by_island: dict[int | None, np.ndarray] = {}
+        self._fields: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        # A query point may be this far from the nearest navigable cell centre (about one
+        # cell off the navigable area) and is then snapped onto it.
+        self.snap_tolerance = 1.5 * self.cell
+
+    def __getstate__(self) -> dict:
+        # Sent to worker processes: leave the caches (up to 64 fields) behind.
+        state = self.__dict__.copy()
+        state["_fields"] = OrderedDict()
+        state["_flat_by_island"] = {}
+        return state
+
+    # -- coordinates --------------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.navigable.shape
+
+    def _xz(self, points: np.ndarray | list | tuple) -> np.ndarray:
+        p = np.asarray(points, dtype=np.float64)
+        if p.ndim == 0 or p.shape[-1] not in (2, 3):
+            raise ValueError(
+                f"points must be (..., 3) as x,y,z or (..., 2) as x,z; got shape {p.shape}"
+            )
+        return p[..., [0, 2]] if p.shape[-1] == 3 else p
+
+    def world_to_cell(self, points: np.ndarray | list | tuple) -> np.ndarray:
+        """(..., 3) or (..., 2 as x,z) world points -> (..., 2) int (row, col); not clipped."""
+        xz = self._xz(points)
+        col = np.floor((xz[..., 0] - self.origin[0]) / self.cell)
+        row = np.floor((xz[..., 1] - self.origin[1]) / self.cell)
+        return np.stack([row, col], axis=-1).astype(np.int64)
+
+    def cell_to_world(self, rows: np.ndarray | int, cols: np.ndarray | int) -> np.ndarray:
+        """Cell centres (..., 3) at floor_y."""
+        rows, cols = np.broadcast_arrays(np.asarray(rows, np.float64), np.asarray(cols, np.float64))
+        x = self.origin[0] + (cols + 0.5) * self.cell
+        z = self.origin[1] + (rows + 0.5) * self.cell
+        return np.stack([x, np.full_like(x, self.floor_y), z], axis=-1)
+
+    def _cell(self, point: np.ndarray | list | tuple) -> tuple[int, int] | None:
+        p = self._xz(point)
+        if p.shape != (2,):
+            raise ValueError(f"expected one point, got shape {np.shape(point)}")
+        if not np.all(np.isfinite(p)):
+            return None
+        r, c = self.world_to_cell(p)
+        nz, nx = self.shape
+        return (int(r), int(c)) if 0 <= r < nz and 0 <= c < nx else None
+
+    # -- navigability and islands -------------------------------------------------------------
+    def is_navigable(self, point: np.ndarray | list | tuple) -> bool:
+        """True if the point's cell is navigable; False outside the grid."""
+        rc = self._cell(point)
+        return rc is not None and bool(self.navigable[rc])
+
+    def island_of(self, point: np.ndarray | list | tuple) -> int:
+        """Island label of the point's cell; 0 if not navigable or outside the grid."""
+        rc = self._cell(point)
+        return 0 if rc is None else int(self.islands[rc])
+
+    def largest_island(self) -> int:
+        """Label of the island with the most cells (lowest label on ties); 0 if none."""
+        if self.n_islands == 0:
+            return 0
+        return int(np.argmax(self._island_cells[1:]) + 1)
+
+    def island_area(self, label: int) -> float:
+        """Area of island `label` in m²."""
+        if not 1 <= label <= self.n_islands:
+            raise ValueError(f"island {label} does not exist (labels are 1..{self.n_islands})")
+        return float(self._island_cells[label]) * self.cell * self.cell
+
+    def _nearest_navigable(
+        self, point: np.ndarray, max_dist: float
+    ) -> tuple[int, int, float] | None:
+        """Nearest navigable cell centre within max_dist of the (x, z) point: (row, col, dist)."""
+        r, c = self.world_to_cell(point)
+        k = int(math.ceil(max_dist / self.cell)) + 1
+        nz, nx = self.shape
+        r0, r1 = max(int(r) - k, 0), min(int(r) + k + 1, nz)
+        c0, c1 = max(int(c) - k, 0), min(int(c) + k + 1, nx)
+        if r0 >= r1 or c0 >= c1:
+            return None
+        win = self.navigable[r0:r1, c0:c1]
+        rr, cc = np.nonzero(win)
+        if len(rr) == 0:
+            return None
+        centres = self.cell_to_world(rr + r0, cc + c0)[:, [0, 2]]
+        d = np.hypot(centres[:, 0] - point[0], centres[:, 1] - point[1])
+        i = int(np.argmin(d))
+        if d[i] > max_dist:
+            return None
+        return int(rr[i] + r0), int(cc[i] + c0), float(d[i])
+
+    def snap(self, point: np.ndarray | list | tuple, max_dist: float = 0.5) -> np.ndarray:
+        """The point itself (at floor_y) if navigable, else the nearest navigable cell centre;
+        ValueError if none lies within max_dist metres."""
+        xz = self._xz(point)
+        if self.is_navigable(xz):
+            return np.array([xz[0], self.floor_y, xz[1]])
+        hit = self._nearest_navigable(xz, max_dist) if np.all(np.isfinite(xz)) else None
+        if hit is None:
+            raise ValueError(
+                f"point {_fmt(point)} has no navigable cell within {max_dist} m in scene "
+                f"{self.scene_name!r}; pass a larger max_dist or pick a point on the floor"
+            )
+        return self.cell_to_world(hit[0], hit[1])
+
+    def _resolve(
+        self, point: np.ndarray | list | tuple, what: str
+    ) -> tuple[np.ndarray, tuple[int, int]]:
+        """(x, z) used for `point` and its navigable cell; snapped if about a cell off."""
+        xz = self._xz(point)
+        rc = self._cell(xz)
+        if rc is not None and self.navigable[rc]:
+            return xz, rc
+        hit = self._nearest_navigable(xz, self.snap_tolerance) if np.all(np.isfinite(xz)) else None
+        if hit is None:
+            raise ValueError(
+                f"{what} {_fmt(point)} is not on the navigable area of scene {self.scene_name!r} "
+                f"(no navigable cell within {self.snap_tolerance:.3f} m); move it onto the floor, "
+                "use NavGrid.snap(point), or draw points with NavGrid.sample_navigable()"
+            )
+        return self.cell_to_world(hit[0], hit[1])[[0, 2]], (hit[0], hit[1])
+
+    def sample_navigable(self, rng: np.random.Generator, island: int | None = None) -> np.ndarray:
+        """Uniform random navigable point (x, floor_y, z), on `island` if given."""
+        if island is not None and not 1 <= island <= self.n_islands:
+            raise ValueError(f"island {island} does not exist (labels are 1..{self.n_islands})")
+        flat = self._flat_by_island.get(island)
+        if flat is None:
+            mask = self.navigable if island is None else self.islands == island
+            flat = np.flatnonzero(mask)
+            self._flat_by_island[island] = flat
+        if len(flat) == 0:
+            raise ValueError(f"scene {self.scene_name!r} has no navigable cell to sample")
+        i = flat[rng.integers(len(flat))]
+        r, c = divmod(int(i), self.shape[1])
+        u = rng.uniform(0.001, 0.999, size=2)
+        x = self.origin[0] + (c + u[0]) * self.cell
+        z = self.origin[1] + (r + u[1]) * self.cell
+        return np.array([x, self.floor_y, z])
+
+    # -- geodesics ----------------------------------------------------------------------------
+    def distance_field(self, goal: np.ndarray | list | tuple) -> np.ndarray:
+        """(nz, nx) float32 geodesic metres from every cell centre to `goal`, inf on cells that
+        are not navigable or on another island. Read-only and cached (LRU of 64), keyed by the
+        goal's cell and its position to the millimetre: a field is only reused for the same
+        goal, because reusing another point's field in the same cell would cost the sub-cell
+        accuracy (up to 3.5 cm)."""
+        gxz, (gr, gc) = self._resolve(goal, "goal")
+        key = (gr, gc, round(gxz[0] * 1000.0), round(gxz[1] * 1000.0))
+        field = self._fields.get(key)
+        if field is not None:
+            self._fields.move_to_end(key)
+            return field
+        field = self._compute_field(gxz, self.islands[gr, gc])
+        field.setflags(write=False)
+        self._fields[key] = field
+        if len(self._fields) > FIELD_CACHE_SIZE:
+            self._fields.popitem(last=False)
+        return field
+
+    def _compute_field(self, gxz: np.ndarray, label: int) -> np.ndarray:
+        out = np.full(self.shape, np.inf, dtype=np.float32)
+        rows, cols = np.nonzero(self.islands == label)
+        # FMM only over the goal island's bounding box (plus a margin): far cheaper on
+        # multi-room scenes and identical, since nothing else is reachable.
+        r0, r1 = max(rows.min() - 1, 0), min(rows.max() + 2, self.shape[0])
+        c0, c1 = max(cols.min() - 1, 0), min(cols.max() + 2, self.shape[1])
+        sub = self.islands[r0:r1, c0:c1] == label
+        centres = self.cell_to_world(*np.mgrid[r0:r1, c0:c1])
+        euclid = np.hypot(centres[..., 0] - gxz[0], centres[..., 2] - gxz[1])
+        # Zero level set: a circle of two cells around the exact goal (smaller circles give
+        # FMM a larger start-up error; any obstacle is > 2 * agent radius thick after
+        # dilation, so nothing on the far side of one falls inside the circle).
+        radius = _GOAL_CIRCLE * self.cell
+        # The navigable area is the union of navigable cells' squares, whose edge lies half
+        # a cell beyond the outermost navigable centres. FMM only sees centres, so on the
+        # island alone it would run half a cell inside that edge and pay about 1.7 cells at
+        # every corner it passes (5 % through a door). Marching over the island grown by
+        # one cell puts its boundary half a cell outside instead: measured errors -0.05 ..
+        # +0.3 % around corners. The ring cannot open a shortcut: every blocked band is at
+        # least 2 * agent radius wide. Only the island's own cells are returned.
+        domain = ndimage.binary_dilation(sub, structure=np.ones((3, 3), bool))
+        phi = np.ma.MaskedArray(euclid - radius, mask=~domain)
+        try:
+            d = skfmm.distance(phi, dx=self.cell, order=2)
+            dist = np.ma.filled(d, np.inf) + radius
+        except ValueError:
+            # Domain too small to hold the zero contour (a cell or two): all of it lies
+            # within a cell or two of the goal, where the straight line is the geodesic.
+            dist = np.where(sub, euclid, np.inf)
+        dist = np.where(sub, np.maximum(dist, euclid), np.inf)  # never shorter than straight
+        out[r0:r1, c0:c1] = dist
+        return out
+
+    def geodesic_distance(
+        self, a: np.ndarray | list | tuple, b: np.ndarray | list | tuple
+    ) -> float:
+        """Walking distance from a to b in metres (field from b, bilinear at a); inf when they
+        are on different islands. ValueError naming the point if a or b is off the navigable
+        area by more than about a cell."""
+        axz, arc = self._resolve(a, "start point a")
+        bxz, brc = self._resolve(b, "goal point b")
+        if self.islands[arc] != self.islands[brc]:
+            return math.inf
+        straight = math.hypot(axz[0] - bxz[0], axz[1] - bxz[1])
+        if straight <= _GOAL_CIRCLE * self.cell:
+            return straight  # inside the field's start circle, where it is the straight line
+        value = self._interpolate(self.distance_field(bxz), axz)
+        return float(max(value, straight))
+
+    def _interpolate(self, field: np.ndarray, xz: np.ndarray) -> float:
+        """Bilinear interpolation between cell centres, over the finite neighbours only."""
+        u = (xz[0] - self.origin[0]) / self.cell - 0.5
+        v = (xz[1] - self.origin[1]) / self.cell - 0.5
+        c0, r0 = int(math.floor(u)), int(math.floor(v))
+        fu, fv = u - c0, v - r0
+        num = den = 0.0
+        nz, nx = self.shape
+        for dr, dc, wgt in ((0, 0, (1 - fu) * (1 - fv)), (0, 1, fu * (1 - fv)),
+                            (1, 0, (1 - fu) * fv), (1, 1, fu * fv)):  # fmt: skip
+            r, c = r0 + dr, c0 + dc
+            if 0 <= r < nz and 0 <= c < nx and np.isfinite(field[r, c]) and wgt > 0:
+                num += wgt * float(field[r, c])
+                den += wgt
+        if den == 0.0:  # exactly on a finite cell centre whose neighbours carry all weight
+            r, c = self.world_to_cell(xz)
+            return float(field[r, c])
+        return num / den
+
+
+def _fmt(point: np.ndarray | list | tuple) -> str:
+    try:
+        return "(" + ", ".join(f"{float(v):.3f}" for v in np.ravel(point)) + ")"
+    except (TypeError, ValueError):
+        return repr(point)
+
+
+# -- building -------------------------------------------------------------------------------
+
+
+def build_navgrid(
+    scene: Scene, agent: AgentSpec = AgentSpec(), cell: float = 0.05, floor_y: float | None = None
+) -> NavGrid:
+    """Navigable grid of the level at `floor_y` (auto-detected when None) for `agent`."""
+    name = scene.meta.name
+    if not (cell > 0 and math.isfinite(cell)):
+        raise ValueError(f"cell must be a positive number of metres, got {cell}")
+    if floor_y is None:
+        floor_y = detect_floor_y(scene, agent.max_step, min_area=math.pi * agent.radius**2)
+    elif not np.any(scene.face_areas() > 1e-12):
+        raise ValueError(f"scene {name!r} is degenerate: all {scene.n_faces} faces have zero area")
+    floor_y = float(floor_y)
+
+    lo, hi = scene.bounds.astype(np.float64)
+    ox = (math.floor(lo[0] / cell) - 2) * cell
+    oz = (math.floor(lo[2] / cell) - 2) * cell
+    nx = int(math.ceil((hi[0] - ox) / cell)) + 2
+    nz = int(math.ceil((hi[2] - oz) / cell)) + 2
+    if nx * nz > MAX_CELLS:
+        raise ValueError(
+            f"scene {name!r} spans {hi[0] - lo[0]:.1f} x {hi[2] - lo[2]:.1f} m, which at {cell} m "
+            f"cells is {nx * nz:,} cells (limit {MAX_CELLS:,}); is the mesh in metres? "
+            "Otherwise pass a coarser cell"
+        )
+    origin, shape = (ox, oz), (nz, nx)
+    tri = scene.vertices[scene.faces].astype(np.float64)
+    normals = scene.face_normals()
+
+    # Floor: up-facing surface within max_step of the level under each cell centre.
+    up = normals[:, 1] > UP_NORMAL_Y
+    fpoly, _ = _slab_footprints(tri[up], floor_y - agent.max_step, floor_y + agent.max_step)
+    (floor,) = _mark_near(fpoly, origin, cell, shape, (0.0,))
+    floor = ndimage.binary_closing(floor, structure=np.ones((3, 3), bool))  # seams, scan pinholes
+    disc = _disc(agent.radius / cell)
+    support = ndimage.binary_erosion(floor, structure=disc, border_value=0)
+    if not support.any():
+        raise _no_floor_error(
+            name,
+            f"no upward-facing surface near y = {floor_y:.3f} is wide enough for an agent of "
+            f"radius {agent.radius} m",
+        )
+
+    # Obstacles: everything in the height band (floor + max_step, floor + height).
+    y0 = floor_y + agent.max_step + _BAND_EPS
+    y1 = floor_y + agent.height - _BAND_EPS
+    opoly, _ = _slab_footprints(tri, y0, y1)
+    half_diag = cell * math.sqrt(0.5) + 1e-9
+    blocked, obstacle = _mark_near(opoly, origin, cell, shape, (agent.radius, half_diag))
+
+    navigable = floor & support & ~blocked
+    return NavGrid(cell, origin, floor_y, navigable, obstacle, floor, agent, name)
