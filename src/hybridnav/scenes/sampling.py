@@ -49,7 +49,8 @@ def sample_triangles(
         a = (i[keep] / n)[None, :, None]
         b = (j[keep] / n)[None, :, None]
         t = tri[idx]
-        p = t[:, None, 0] + a * (t[:, None, 1] - t[:, None, 0]) + b * (t[:, None, 2] - t[:, None, 0])
+        o = t[:, None, 0]
+        p = o + a * (t[:, None, 1] - o) + b * (t[:, None, 2] - o)
         pts_out.append(p.reshape(-1, 3))
         face_out.append(np.repeat(idx, keep.sum()))
     return np.concatenate(pts_out), np.concatenate(face_out)
