@@ -1,0 +1,490 @@
+"""Sensor noise: depth noise models (``none``, ``redwood``, ``redwood+``) and material effects.
+
+Depth noise follows the Redwood model (Choi et al., "Robust reconstruction of indoor scenes",
+simdepth.py) as habitat-sim's ``RedwoodDepthNoiseModel`` implements it, so that agents
+trained here see the same corruption as agents trained in Habitat:
+
+1. pixel jitter: each pixel reads from ``(j, i) + round(0.25·m·N(0, 1))`` (per axis, clamped
+   to the image), m the noise multiplier;
+2. even-pixel snapping: the depth is read at ``(y - y % 2, x - x % 2)`` of the jittered
+   pixel (the sensor's half-resolution depth);
+3. depth ≥ T (10 m in Habitat) is returned as 0 ("zeroing"); ``redwood+`` truncates it to T
+   instead, as Dey et al. propose for the hybrid planner (and never reports beyond T);
+4. distortion: the depth is divided by a factor looked up in an 80×80×5 table of 8×6-pixel
+   blocks of a 640×480 image and 5 depth bins centred at 1, 3, 5, 7, 9 m, linearly
+   interpolated between bins (clamped outside 1–9 m). Other image sizes are mapped onto
+   640×480 with ``X = int(x / (W - 1) · 639 + 0.5)``, ``Y = int(y / (H - 1) · 479 + 0.5)``
+   from the *jittered, unsnapped* pixel, as Habitat does; a factor of 0 (the table's border)
+   gives no return;
+5. disparity quantisation: ``q = round(8 · (35.130 / d + 0.027778·m·N(0, 1)))`` and the
+   depth ``35.130 · 8 / q`` (0 where q ≤ 0).
+
+A pixel that is 0 on input (no return) stays 0. The published table cannot be shipped with
+hybridnav, so by default a 60-coefficient fit of it is used (`fitted_distortion_table`): per
+depth bin a Legendre polynomial of degree ≤ 4 in the column and ≤ 2 in the row coordinate,
+plus the table's zero border as an exact rule. A user with habitat-sim can point to the real
+table with ``RedwoodNoise(table_path=...)`` or the ``HYBRIDNAV_REDWOOD_TABLE`` variable.
+
+Materials (`apply_materials`) are a separate stage because they are what the physical sensor
+does in every noise setting, ``none`` included, while noiseless ground truth stays available.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from scipy.special import ndtr, ndtri
+
+from hybridnav.scenes.scene import Material
+
+__all__ = [
+    "DEPTH_NOISE_NAMES",
+    "TABLE_ENV_VAR",
+    "DepthNoise",
+    "NoDepthNoise",
+    "RedwoodNoise",
+    "apply_materials",
+    "distortion_zero_mask",
+    "fit_distortion_coefficients",
+    "fitted_distortion_table",
+    "load_distortion_table",
+    "make_depth_noise",
+]
+
+DEPTH_NOISE_NAMES = ("none", "redwood", "redwood+")
+TABLE_ENV_VAR = "HYBRIDNAV_REDWOOD_TABLE"
+
+# Constants of the Redwood model (Habitat's values).
+_JITTER_SIGMA_PX = 0.25  # pixel jitter, per unit of the multiplier
+_DISPARITY_BASELINE = 35.130  # depth · disparity
+_DISPARITY_SIGMA = 0.027778  # disparity noise, per unit of the multiplier
+_SUBPIXEL = 8.0  # disparity is quantised to 1/8
+_TABLE_ROWS, _TABLE_COLS, _TABLE_BINS = 80, 80, 5
+_TABLE_IMAGE_W, _TABLE_IMAGE_H = 640, 480
+_BLOCK_W, _BLOCK_H = _TABLE_IMAGE_W // _TABLE_COLS, _TABLE_IMAGE_H // _TABLE_ROWS  # 8, 6
+
+# -- the parametric distortion table ----------------------------------------------------------
+# Terms (i, j): P_i(u) · P_j(v), Legendre polynomials, u the block column and v the block row
+# mapped to [-1, 1] at block centres. Produced by `fit_distortion_coefficients` on habitat-sim's
+# redwood-depth-dist-model.npy (least squares over its nonzero entries); the test suite refits
+# the shared copy and checks these numbers and the fit error.
+_FIT_TERMS = tuple((i, j) for i in range(5) for j in range(3) if i + j <= 4)  # 12 terms
+_FIT_COEFFS = np.array(
+    [
+        [9.9926473e-01, 1.3836199e-04, -3.1053383e-04, -2.5553954e-04, 7.4400591e-04,
+         1.1317372e-05, 2.1524225e-03, -2.4545101e-04, -1.5130679e-03, -2.4670945e-03,
+         -6.1677850e-04, -6.8256343e-04],
+        [1.0016931e+00, 2.5232905e-03, -4.3035957e-03, 4.4688553e-06, 5.4868084e-04,
+         -1.1260355e-04, 1.9423903e-02, 1.0657565e-04, -1.7017096e-02, -5.8635205e-03,
+         -4.1170003e-03, -4.5698777e-03],
+        [1.0057039e+00, 6.6932781e-03, -4.5729105e-03, 4.2834807e-03, 2.5917076e-03,
+         8.6843637e-04, 4.0336781e-02, -1.0070195e-03, -3.5583493e-02, -1.1465990e-02,
+         -3.2494238e-03, -9.2130718e-03],
+        [1.0073040e+00, 1.2541090e-02, -6.8623980e-03, 3.6217666e-03, 1.9428456e-03,
+         -2.8755460e-03, 5.5446381e-02, 5.7743867e-03, -5.8442884e-02, -2.0339449e-02,
+         -6.1216046e-03, -1.8867772e-02],
+        [9.9476139e-01, 9.5790622e-03, -1.0861439e-02, 8.1960206e-03, -5.0816057e-03,
+         -2.0140330e-02, 3.7499243e-02, -1.5948952e-03, -5.3514867e-02, -2.4323919e-02,
+         -2.2697801e-02, -3.4933460e-02],
+    ]
+)  # fmt: skip
+
+
+def distortion_zero_mask() -> np.ndarray:
+    """(80, 80) bool: the blocks where the published table is 0 (no return), as a rule.
+
+    The table has no data at its border: block rows 0–1 and 78–79, block column 0 and
+    columns 76–79, and block row 2 from column 55 on. The rule matches every bin exactly.
+    """
+    r, c = np.mgrid[0:_TABLE_ROWS, 0:_TABLE_COLS]
+    return (r < 2) | (r >= 78) | (c < 1) | (c >= 76) | ((r == 2) & (c >= 55))
+
+
+def _fit_basis() -> np.ndarray:
+    """(80, 80, n_terms) Legendre basis at the block centres (rows = v, columns = u)."""
+    x = (np.arange(_TABLE_COLS) + 0.5) / (_TABLE_COLS / 2) - 1.0
+    y = (np.arange(_TABLE_ROWS) + 0.5) / (_TABLE_ROWS / 2) - 1.0
+    max_i = max(i for i, _ in _FIT_TERMS)
+    max_j = max(j for _, j in _FIT_TERMS)
+    vu = np.polynomial.legendre.legvander(x, max_i)  # (80, max_i + 1)
+    vv = np.polynomial.legendre.legvander(y, max_j)
+    return np.stack([vv[:, j][:, None] * vu[:, i][None, :] for i, j in _FIT_TERMS], axis=-1)
+
+
+def fit_distortion_coefficients(table: np.ndarray) -> np.ndarray:
+    """Least-squares fit of a (80, 80, 5) distortion table: (5, 12) coefficients.
+
+    This is how the shipped coefficients were made; it is public so that the fit can be
+    reproduced (and checked) against any copy of the table.
+    """
+    table = _check_table(np.asarray(table), "table")
+    keep = ~distortion_zero_mask()
+    basis = _fit_basis()[keep]  # (n, 12)
+    coeffs, *_ = np.linalg.lstsq(basis, table[keep].astype(np.float64), rcond=None)
+    return coeffs.T
+
+
+def fitted_distortion_table(coeffs: np.ndarray | None = None) -> np.ndarray:
+    """(80, 80, 5) float32 distortion table from the shipped fit (or from `coeffs`)."""
+    coeffs = _FIT_COEFFS if coeffs is None else np.asarray(coeffs, dtype=np.float64)
+    table = _fit_basis() @ coeffs.T  # (80, 80, 5)
+    table[distortion_zero_mask()] = 0.0
+    return table.astype(np.float32)
+
+
+def _check_table(table: np.ndarray, where: str) -> np.ndarray:
+    if table.shape == (_TABLE_ROWS, _TABLE_COLS * _TABLE_BINS):
+        table = table.reshape(_TABLE_ROWS, _TABLE_COLS, _TABLE_BINS)  # habitat-sim's layout
+    if table.shape != (_TABLE_ROWS, _TABLE_COLS, _TABLE_BINS):
+        raise ValueError(
+            f"{where}: a Redwood distortion table has shape (80, 400) or (80, 80, 5), "
+            f"got {table.shape}; use habitat-sim's redwood-depth-dist-model.npy"
+        )
+    if not np.issubdtype(table.dtype, np.floating) or not np.isfinite(table).all():
+        raise ValueError(f"{where}: the distortion table must hold finite floats")
+    if (table < 0).any():
+        raise ValueError(f"{where}: the distortion table has negative factors")
+    return table
+
+
+def load_distortion_table(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read habitat-sim's ``redwood-depth-dist-model.npy`` as a (80, 80, 5) float32 table."""
+    p = Path(path).expanduser()
+    if not p.is_file():
+        raise FileNotFoundError(
+            f"Redwood distortion table not found at {p} (from table_path or "
+            f"{TABLE_ENV_VAR}); it ships with habitat-sim as src_python/habitat_sim/sensors/"
+            "noise_models/data/redwood-depth-dist-model.npy, or leave both unset to use the "
+            "built-in fit"
+        )
+    try:
+        table = np.load(p, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        raise ValueError(f"{p}: not a NumPy .npy array ({exc})") from exc
+    return _check_table(table, str(p)).astype(np.float32)
+
+
+# -- depth noise models -----------------------------------------------------------------------
+@runtime_checkable
+class DepthNoise(Protocol):
+    """A depth noise model: float32 metres (H, W), 0 = no return, in; the same shape out."""
+
+    name: str
+
+    def __call__(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray: ...
+
+
+def _check_depth(depth: np.ndarray, what: str = "depth") -> np.ndarray:
+    """float32 (H, W) metres, or a ValueError that says what is wrong with the image."""
+    depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise ValueError(f"{what} image must be (H, W), got shape {depth.shape}")
+    if not np.issubdtype(depth.dtype, np.floating):
+        raise ValueError(
+            f"{what} image must be float metres, got dtype {depth.dtype} "
+            "(convert millimetre images with depth / 1000)"
+        )
+    if depth.size == 0:
+        raise ValueError(f"{what} image is empty")
+    lowest = depth.min()
+    if np.isnan(lowest):
+        raise ValueError(
+            f"{what} image contains NaN: the renderer or a previous stage produced invalid "
+            "depth; use 0 for 'no return'"
+        )
+    if lowest < 0:
+        raise ValueError(f"{what} image contains negative depth ({float(lowest):g} m)")
+    return depth.astype(np.float32, copy=False)
+
+
+class NoDepthNoise:
+    """``none``: the depth as rendered (a float32 copy), checked like the noisy models."""
+
+    name = "none"
+
+    def __call__(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return _check_depth(depth).copy()
+
+    def __repr__(self) -> str:
+        return "NoDepthNoise()"
+
+
+class _ShapeGrids:
+    """Per-image-size lookup grids, computed once per (H, W) and reused for every frame."""
+
+    def __init__(self, h: int, w: int, table_width: int) -> None:
+        ys = np.arange(h)
+        xs = np.arange(w)
+        # Jittered pixel -> block row / column of the 640x480 table (Habitat's remapping),
+        # as an offset into the flat padded table.
+        ymax, xmax = max(h - 1, 1), max(w - 1, 1)
+        big_y = (ys / ymax * (_TABLE_IMAGE_H - 1) + 0.5).astype(np.intp)
+        big_x = (xs / xmax * (_TABLE_IMAGE_W - 1) + 0.5).astype(np.intp)
+        block_y = np.minimum(big_y // _BLOCK_H, _TABLE_ROWS - 1)
+        block_x = np.minimum(big_x // _BLOCK_W, _TABLE_COLS - 1)
+        self.row_cell = block_y * (_TABLE_COLS * table_width)
+        self.col_cell = block_x * table_width
+        # Snapped source pixel: flat row offset and column.
+        self.row_src = (ys - ys % 2) * w
+        self.col_src = xs - xs % 2
+        # Without jitter: source pixel and table cell of every pixel, flat.
+        self.src0 = (self.row_src[:, None] + self.col_src[None, :]).ravel()
+        self.cell0 = (self.row_cell[:, None] + self.col_cell[None, :]).ravel()
+        n = h * w
+        self.src = np.empty(n, np.intp)
+        self.cell = np.empty(n, np.intp)
+        self.k = np.empty(n, np.intp)
+        self.d, self.t, self.a, self.lo, self.hi = np.empty((5, n), np.float32)
+        self.valid = np.empty(n, bool)
+
+
+class _JitterSampler:
+    """Integer pixel offsets ``floor(0.25·m·N(0,1) + 0.5)``, sampled sparsely.
+
+    With m = 1 only ~4.6 % of pixels move, so the offsets are drawn as a Bernoulli process
+    (geometric gaps between moved pixels) and the nonzero values from their exact discrete
+    distribution: the same distribution as one normal per pixel, at a tenth of the cost.
+    """
+
+    def __init__(self, multiplier: float) -> None:
+        sigma = _JITTER_SIGMA_PX * multiplier
+        self.p_move = 0.0
+        if sigma <= 0:
+            return
+        kmax = int(np.ceil(8.0 * sigma + 1.0))
+        k = np.arange(1, kmax + 1)
+        # P(offset = +k) = P(k - 0.5 <= sigma·n < k + 0.5), the same for -k.
+        pk = ndtr((k + 0.5) / sigma) - ndtr((k - 0.5) / sigma)
+        self.p_move = float(2.0 * ndtr(-0.5 / sigma))
+        self.values = k
+        self.cdf = np.cumsum(pk) / pk.sum()
+
+    def sample(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(positions, offsets) of the moved pixels among n."""
+        if self.p_move == 0.0:
+            return np.empty(0, np.intp), np.empty(0, np.intp)
+        if self.p_move >= 0.3:  # dense is cheaper than gaps
+            pos = np.flatnonzero(rng.random(n, dtype=np.float32) < self.p_move)
+        else:
+            mean = n * self.p_move
+            parts, total = [], 0
+            while total < n:
+                gaps = rng.geometric(self.p_move, int(mean + 6.0 * np.sqrt(mean) + 16))
+                parts.append(gaps)
+                total += int(gaps.sum())
+            pos = np.cumsum(np.concatenate(parts)) - 1
+            pos = pos[pos < n]
+        u = rng.random((2, pos.size))
+        mag = self.values[np.minimum(np.searchsorted(self.cdf, u[0]), self.values.size - 1)]
+        return pos, np.where(u[1] < 0.5, -mag, mag)
+
+
+# Standard normal deviates as 2**16 equiprobable quantiles: drawing one is a uint16 and a
+# lookup, 5x cheaper than `standard_normal`. After rounding to 1/8 disparity the outcome
+# probabilities differ from an exact normal's by < 2e-5 (tails cut at 4.3 sigma).
+_NORMAL_QUANTILES = ndtri((np.arange(2**16) + 0.5) / 2**16).astype(np.float32)
+
+
+def _fast_normal(n: int, rng: np.random.Generator) -> np.ndarray:
+    return np.take(_NORMAL_QUANTILES, rng.integers(0, 2**16, n, dtype=np.uint16))
+
+
+class RedwoodNoise:
+    """Habitat's Redwood depth noise; ``truncate=True`` is Redwood+ (depth ≥ T becomes T).
+
+    multiplier scales the pixel jitter and the disparity noise (0: distortion and
+    quantisation only, deterministic). max_depth is the threshold T (Habitat: 10 m).
+    table_path (else ``$HYBRIDNAV_REDWOOD_TABLE``, else the built-in fit) selects the
+    distortion table. Instances cache per-image-size grids and work buffers, so reuse one
+    per camera, and give each thread its own.
+    """
+
+    def __init__(
+        self,
+        multiplier: float = 1.0,
+        max_depth: float = 10.0,
+        truncate: bool = False,
+        table_path: str | os.PathLike[str] | None = None,
+    ) -> None:
+        if not np.isfinite(multiplier) or multiplier < 0:
+            raise ValueError(f"noise multiplier must be a finite number ≥ 0, got {multiplier}")
+        if not np.isfinite(max_depth) or max_depth <= 0:
+            raise ValueError(f"max_depth (the threshold T) must be > 0 metres, got {max_depth}")
+        self.multiplier = float(multiplier)
+        self.max_depth = float(max_depth)
+        self.truncate = bool(truncate)
+        self.name = "redwood+" if truncate else "redwood"
+        if table_path is None and os.environ.get(TABLE_ENV_VAR):
+            table_path = os.environ[TABLE_ENV_VAR]
+        self.table_path = None if table_path is None else str(table_path)
+        self.table = (
+            fitted_distortion_table() if table_path is None else load_distortion_table(table_path)
+        )
+        # Flat table padded so that Habitat's bins (clamp(i2 - 1), min(i2, 4)) are entries
+        # (i2, i2 + 1) of a cell, for every i2 = int((d + 1) / 2) in 0..5.
+        flat = self.table.reshape(-1, _TABLE_BINS)
+        padded = np.concatenate([flat[:, :1], flat, flat[:, -1:]], axis=1)
+        self._width = padded.shape[1]  # 7
+        self._padded = np.ascontiguousarray(padded, dtype=np.float32).ravel()
+        self._jitter = _JitterSampler(self.multiplier)
+        self._disp_sigma = np.float32(_SUBPIXEL * _DISPARITY_SIGMA * self.multiplier)
+        self._grids: dict[tuple[int, int], _ShapeGrids] = {}
+
+    def __repr__(self) -> str:
+        source = self.table_path or "built-in fit"
+        return (
+            f"RedwoodNoise(multiplier={self.multiplier}, max_depth={self.max_depth}, "
+            f"truncate={self.truncate}, table={source!r})"
+        )
+
+    def __getstate__(self) -> dict:
+        # The per-size grids are a cache (megabytes): rebuild them in the receiving process.
+        return {**self.__dict__, "_grids": {}}
+
+    def _grids_for(self, h: int, w: int) -> _ShapeGrids:
+        grids = self._grids.get((h, w))
+        if grids is None:
+            grids = self._grids[(h, w)] = _ShapeGrids(h, w, self._width)
+        return grids
+
+    def __call__(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        depth = _check_depth(depth)
+        h, w = depth.shape
+        n = h * w
+        g = self._grids_for(h, w)
+        t_max = np.float32(self.max_depth)
+        # Every intermediate goes into the per-size work buffers: fresh 256 KB arrays would
+        # cost a page fault per 4 KB and double the time of a frame.
+        src, cell, d, t, a, k = g.src, g.cell, g.d, g.t, g.a, g.k
+        lo, hi, valid = g.lo, g.hi, g.valid
+
+        # 1-2. jitter, snap, and the table cell of the (unsnapped) jittered pixel. Source
+        # index and cell are sums of a row part and a column part, so a pixel moved along
+        # y gets its row part replaced and one moved along x its column part.
+        np.copyto(src, g.src0)
+        np.copyto(cell, g.cell0)
+        pos, off = self._jitter.sample(2 * n, rng)  # slots [0, n): y, [n, 2n): x
+        if pos.size:
+            split = np.searchsorted(pos, n)
+            py, px = pos[:split], pos[split:] - n
+            y0, x0 = py // w, px % w
+            y1 = np.clip(y0 + off[:split], 0, h - 1)
+            x1 = np.clip(x0 + off[split:], 0, w - 1)
+            src[py] += g.row_src[y1] - g.row_src[y0]
+            cell[py] += g.row_cell[y1] - g.row_cell[y0]
+            src[px] += g.col_src[x1] - g.col_src[x0]
+            cell[px] += g.col_cell[x1] - g.col_cell[x0]
+        np.take(depth.reshape(-1), src, out=d)
+
+        # 4. distortion factor f, interpolated between the bins around d: with
+        # t = (d + 1) / 2, Habitat's bins are entries floor(t), floor(t) + 1 of the padded
+        # cell and the weight is frac(t).
+        np.multiply(d, np.float32(0.5), out=t)
+        np.add(t, np.float32(0.5), out=t)
+        np.minimum(t, np.float32(5.0), out=t)
+        np.floor(t, out=a)
+        np.add(cell, a, out=k, casting="unsafe")
+        np.subtract(t, a, out=a)
+        np.take(self._padded, k, out=lo)
+        k += 1
+        np.take(self._padded, k, out=hi)
+        np.subtract(hi, lo, out=hi)
+        np.multiply(hi, a, out=hi)
+        f = np.add(hi, lo, out=lo)
+
+        # 5. disparity in 1/8 units, 8·35.130 / (d / f), noise, quantisation.
+        disp = t  # reuse
+        with np.errstate(divide="ignore", invalid="ignore"):
+            np.multiply(f, np.float32(_SUBPIXEL * _DISPARITY_BASELINE), out=disp)
+            np.divide(disp, d, out=disp)
+        if self.multiplier > 0:
+            np.take(_NORMAL_QUANTILES, rng.integers(0, 2**16, n, dtype=np.uint16), out=hi)
+            np.multiply(hi, self._disp_sigma, out=hi)
+            np.add(disp, hi, out=disp)
+        q = np.rint(disp, out=disp)
+        # 3. no return at or beyond T, where the table has no data, or where q <= 0. A
+        # 0 (no return) on input gives q = inf and so 0 by itself.
+        np.less(d, t_max, out=valid)
+        valid &= f >= np.float32(1e-5)
+        valid &= q > np.float32(0.5)
+        np.copyto(q, np.float32(np.inf), where=~valid)
+        out = np.divide(np.float32(_SUBPIXEL * _DISPARITY_BASELINE), q)
+        if self.truncate:
+            np.minimum(out, t_max, out=out)
+            np.copyto(out, t_max, where=d >= t_max)
+        return out.reshape(h, w)
+
+
+def make_depth_noise(
+    name: str,
+    multiplier: float = 1.0,
+    max_depth: float = 10.0,
+    table_path: str | os.PathLike[str] | None = None,
+) -> DepthNoise:
+    """The depth noise model called `name`: one of ``none``, ``redwood``, ``redwood+``."""
+    key = str(name).strip().lower()
+    if key == "none":
+        return NoDepthNoise()
+    if key in ("redwood", "redwood+"):
+        return RedwoodNoise(
+            multiplier=multiplier,
+            max_depth=max_depth,
+            truncate=key == "redwood+",
+            table_path=table_path,
+        )
+    raise ValueError(
+        f"unknown depth noise {name!r}; choose one of " + ", ".join(map(repr, DEPTH_NOISE_NAMES))
+    )
+
+
+# -- materials --------------------------------------------------------------------------------
+def apply_materials(
+    depth: np.ndarray,
+    depth_opaque: np.ndarray | None,
+    material: np.ndarray,
+    rng: np.random.Generator,
+    dark_dropout: float = 0.5,
+    glass_dropout: float = 0.0,
+) -> np.ndarray:
+    """What an IR depth sensor sees of the materials, before any noise model.
+
+    Glass pixels return the depth of what lies behind the pane (`depth_opaque`), or 0
+    ("nothing", e.g. a reflection lost) with probability `glass_dropout`; dark pixels drop
+    out to 0 with probability `dark_dropout`. Other pixels are unchanged. Returns a new
+    float32 array; the inputs (the ground truth) are left alone. Apply it before the noise
+    model, ``noise(apply_materials(...), rng)``, in every setting, ``none`` included.
+    """
+    depth = _check_depth(depth)
+    material = np.asarray(material)
+    if material.shape != depth.shape:
+        raise ValueError(
+            f"material image shape {material.shape} differs from depth shape {depth.shape}"
+        )
+    for label, p in (("dark_dropout", dark_dropout), ("glass_dropout", glass_dropout)):
+        if not 0.0 <= p <= 1.0:
+            raise ValueError(f"{label} is a probability in [0, 1], got {p}")
+    out = depth.copy()
+    glass = np.flatnonzero(material == Material.GLASS)
+    if glass.size:
+        if depth_opaque is None:
+            raise ValueError(
+                "the material image has glass but depth_opaque is None; render with "
+                "outputs including 'depth_opaque'"
+            )
+        opaque = _check_depth(depth_opaque, "depth_opaque")
+        if opaque.shape != depth.shape:
+            raise ValueError(
+                f"depth_opaque shape {opaque.shape} differs from depth shape {depth.shape}"
+            )
+        flat = out.reshape(-1)
+        flat[glass] = opaque.reshape(-1)[glass]
+        if glass_dropout > 0:
+            flat[glass[rng.random(glass.size) < glass_dropout]] = 0.0
+    if dark_dropout > 0:
+        dark = np.flatnonzero(material == Material.DARK)
+        if dark.size:
+            out.reshape(-1)[dark[rng.random(dark.size) < dark_dropout]] = 0.0
+    return out
