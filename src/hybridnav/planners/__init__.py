@@ -1,0 +1,1 @@
+"""Who decides: planners behind one protocol (`hybridnav.planners.base.Planner`)."""

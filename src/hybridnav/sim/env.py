@@ -1,0 +1,674 @@
+"""PointNavEnv: the PointGoal navigation task with Gymnasium's API.
+
+One env owns one agent in one scene at a time: the scene, its `NavGrid` and a `Renderer`
+(its GL context made lazily, in the process that steps the env), the noise models, and the
+task's bookkeeping (reward, success, SPL, path length, collisions). Everything a planner,
+trainer or evaluation needs goes through `reset` / `step`, so that they all measure the
+same task the same way, Habitat's way:
+
+* reward ``r_t = success_reward * 1[success] - (d_t - d_{t-1}) + slack_reward``, d the
+  geodesic distance from the agent's true position to the goal;
+* an episode ends when the agent calls STOP (``terminated``; success iff d <= success
+  radius at that moment) or after `max_steps` actions (``truncated``);
+* SPL = S * l / max(p, l), l the geodesic start-goal distance on this env's grid (what
+  Habitat's SPL measure takes at reset), p the path length walked.
+
+Observations are Habitat's by default (``rgb``, ``depth`` normalised to [0, 1] over
+[min_depth, max_depth], ``pointgoal_with_gps_compass``); map-building planners may add
+``depth_metres`` and ``odometry``, analysis and privileged baselines ``semantic``,
+``material`` and ``pose``: all chosen by `EnvConfig.sensors`, so the default dict stays
+what a Habitat-trained policy expects. With no image sensor the env renders nothing (the
+oracle and metric tests run at thousands of steps per second).
+
+Depth goes through the sensor's stages in order: materials (glass shows what lies
+behind it, dark surfaces drop out; in every noise setting), then the depth noise model,
+then normalisation. All random draws (noise, actuation noise, episode order, on-the-fly
+sampling) come from the env's `np_random`, seeded by ``reset(seed=...)``; within an
+episode the body (actuation noise) and the sensors draw from two streams split off it at
+reset, so turning a sensor on or off never changes a trajectory.
+
+Episodes come from a list (a dataset, in order or shuffled; scene ids resolved against
+the given scenes and/or a scenes root) or are sampled on the fly over a list of scenes
+(the train split). Loaded scenes and grids are kept in a small LRU, so consecutive
+episodes of one scene cost no reload.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+
+from hybridnav.geometry import Pose2D, pointgoal_polar, quat_to_yaw
+from hybridnav.scenes.navmesh import AgentSpec, NavGrid, build_navgrid
+from hybridnav.scenes.scene import Material, Scene
+from hybridnav.sim.actuation import ACTUATION_NOISE_NAMES, actuation_noise
+from hybridnav.sim.agent import ODOMETRY_MODES, Action, Agent, AgentConfig, Odometry
+from hybridnav.sim.episodes import (
+    SAME_FLOOR_HEIGHT,
+    Episode,
+    ensure_split,
+    list_scene_files,
+    read_dataset,
+    resolve_scene_id,
+    sample_episodes,
+)
+from hybridnav.sim.noise import DEPTH_NOISE_NAMES, apply_materials, make_depth_noise
+from hybridnav.sim.render import CameraSpec, Frame, Renderer
+
+__all__ = [
+    "HABITAT_SENSORS",
+    "PRIVILEGED_SENSORS",
+    "SENSORS",
+    "EnvConfig",
+    "PointNavEnv",
+]
+
+HABITAT_SENSORS = ("rgb", "depth", "pointgoal_with_gps_compass")
+MAP_SENSORS = ("depth_metres", "odometry")
+PRIVILEGED_SENSORS = ("semantic", "material", "pose")
+SENSORS = HABITAT_SENSORS + MAP_SENSORS + PRIVILEGED_SENSORS
+_DEPTH_SENSORS = frozenset({"depth", "depth_metres"})
+_IMAGE_SENSORS = frozenset({"rgb", "semantic", "material"}) | _DEPTH_SENSORS
+_F32_MAX = float(np.finfo(np.float32).max)
+
+
+def _number(v: object) -> bool:
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines the task and its sensors (degrees for turns, metres else).
+
+    sensors: observation keys, any of `SENSORS`; the default is Habitat's PointNav dict.
+    depth_noise: "none" | "redwood" | "redwood+"; redwood_table: the original distortion
+    table (.npy) instead of the built-in fit. actuation_noise: "none" | "locobot" (and
+    "locobot-ilqr", "locobot-movebase"). odometry: what the ``odometry`` sensor reports,
+    "true" (the pose change really made) or "dead_reckoning" (the commanded one).
+    success_radius: Habitat's task success distance, used for every episode (an episode's
+    own ``goals[0].radius`` is kept in the dataset but, as in Habitat, not used for success).
+    render_threads: llvmpipe rasteriser threads (None: Mesa's default; 0 with one env
+    per core). scene_cache: loaded scenes (+ grids) kept per env.
+    """
+
+    camera: str | CameraSpec = "locobot"
+    sensors: tuple[str, ...] = HABITAT_SENSORS
+    min_depth: float = 0.0
+    max_depth: float = 10.0
+    depth_noise: str = "none"
+    depth_noise_multiplier: float = 1.0
+    redwood_table: str | None = None
+    actuation_noise: str = "none"
+    actuation_noise_multiplier: float = 1.0
+    dark_dropout: float = 0.5
+    glass_dropout: float = 0.0
+    max_steps: int = 500
+    success_radius: float = 0.2
+    success_reward: float = 2.5
+    slack_reward: float = -0.01
+    sliding: bool = False
+    forward_step: float = 0.25
+    turn_angle: float = 10.0
+    odometry: str = "true"
+    render_threads: int | None = None
+    scene_cache: int = 4
+
+    def __post_init__(self) -> None:
+        def bad(name: str, what: str) -> ValueError:
+            return ValueError(f"EnvConfig.{name} {what}, got {getattr(self, name)!r}")
+
+        if isinstance(self.camera, str):
+            CameraSpec.preset(self.camera)  # ValueError naming the presets
+        elif not isinstance(self.camera, CameraSpec):
+            raise bad("camera", 'must be a preset name ("locobot", "sim-eval") or a CameraSpec')
+        sensors = self.sensors
+        if isinstance(sensors, str) or not isinstance(sensors, Sequence):
+            raise bad("sensors", f"must be a list of sensor names from {list(SENSORS)}")
+        sensors = tuple(sensors)
+        unknown = [s for s in sensors if s not in SENSORS]
+        if unknown or len(set(sensors)) != len(sensors) or not sensors:
+            raise bad("sensors", f"must be distinct names from {list(SENSORS)} (at least one)")
+        object.__setattr__(self, "sensors", sensors)
+        for name in ("min_depth", "max_depth"):
+            v = getattr(self, name)
+            if not (_number(v) and math.isfinite(v) and v >= 0):
+                raise bad(name, "must be a finite number of metres >= 0")
+        if not self.max_depth > self.min_depth:
+            raise ValueError(
+                f"EnvConfig needs min_depth < max_depth, got {self.min_depth} and {self.max_depth}"
+            )
+        if str(self.depth_noise).strip().lower() not in DEPTH_NOISE_NAMES:
+            raise bad(
+                "depth_noise", f"is not a known depth noise; choose one of {DEPTH_NOISE_NAMES}"
+            )
+        if str(self.actuation_noise).strip().lower() not in ACTUATION_NOISE_NAMES:
+            raise bad(
+                "actuation_noise",
+                f"is not a known actuation noise; choose one of {ACTUATION_NOISE_NAMES}",
+            )
+        for name in ("depth_noise_multiplier", "actuation_noise_multiplier"):
+            v = getattr(self, name)
+            if not (_number(v) and math.isfinite(v) and v >= 0):
+                raise bad(name, "must be a finite number >= 0")
+        for name in ("dark_dropout", "glass_dropout"):
+            v = getattr(self, name)
+            if not (_number(v) and 0.0 <= v <= 1.0):
+                raise bad(name, "is a probability and must lie in [0, 1]")
+        for name in ("max_steps", "scene_cache"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
+                raise bad(name, "must be an integer >= 1")
+        if not (_number(self.success_radius) and 0 < self.success_radius < math.inf):
+            raise bad("success_radius", "must be a positive number of metres")
+        for name in ("success_reward", "slack_reward"):
+            if not (_number(getattr(self, name)) and math.isfinite(getattr(self, name))):
+                raise bad(name, "must be a finite number")
+        if self.odometry not in ODOMETRY_MODES:
+            raise bad("odometry", f"must be one of {ODOMETRY_MODES}")
+        t = self.render_threads
+        if t is not None and (isinstance(t, bool) or not isinstance(t, int) or t < 0):
+            raise bad("render_threads", "must be None or an integer >= 0")
+        self.agent_config  # noqa: B018 - AgentConfig validates the action amounts
+
+    @property
+    def camera_spec(self) -> CameraSpec:
+        return CameraSpec.preset(self.camera) if isinstance(self.camera, str) else self.camera
+
+    @property
+    def agent_config(self) -> AgentConfig:
+        return AgentConfig(self.forward_step, self.turn_angle, self.sliding)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> EnvConfig:
+        """From a config file's mapping; unknown keys are an error naming them."""
+        known = {f.name for f in fields(cls)}
+        extra = sorted(set(d) - known)
+        if extra:
+            raise ValueError(f"unknown env config keys {extra}; known keys: {sorted(known)}")
+        return cls(**dict(d))
+
+
+@dataclass
+class _Loaded:
+    """A scene ready to run episodes in."""
+
+    scene: Scene
+    grid: NavGrid
+    needs_materials: bool  # the scene has glass or dark faces
+    has_glass: bool
+
+
+SceneSource = Scene | str | Path
+
+
+class PointNavEnv(gym.Env):
+    """PointGoal navigation (Gymnasium API): Discrete(4) actions, a Dict of observations.
+
+    Give either `episodes` (a dataset; scene ids resolve against `scenes` and then
+    `scenes_root`) or only `scenes` (Scenes or scene files) or only a `scenes_root`:
+    episodes are then sampled on the fly (Habitat's rules, `sample_episodes`) on a scene
+    drawn uniformly per reset. ``reset(options={"episode": ep})`` runs a given episode.
+    ``reset(seed=s)`` reseeds everything and restarts the episode order, so
+    the same seed gives the same episodes and observations.
+
+    ``step`` returns Gymnasium's (obs, reward, terminated, truncated, info); `info` (also
+    from ``reset``) holds success, spl, distance_to_goal, path_length, collisions (count
+    so far), collided (this step), steps, episode_id, scene_id and geodesic_distance (the
+    start's, SPL's l). Stepping a finished episode raises RuntimeError.
+
+    Privileged state for oracles and analysis: `grid`, `scene`, `agent`, `goal`,
+    `episode`, `distance_to_goal`.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        config: EnvConfig = EnvConfig(),
+        *,
+        episodes: Sequence[Episode] | None = None,
+        scenes: Sequence[SceneSource] | None = None,
+        scenes_root: str | Path | None = None,
+        shuffle: bool = False,
+        render_mode: str | None = None,
+    ) -> None:
+        if not isinstance(config, EnvConfig):
+            raise ValueError(f"config must be an EnvConfig, got {type(config).__name__}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode {render_mode!r} is not supported; use None or 'rgb_array'"
+            )
+        self.config = config
+        self.render_mode = render_mode
+        self.camera = config.camera_spec
+        self._shuffle = bool(shuffle)
+        self._scenes_root = None if scenes_root is None else Path(scenes_root)
+        self._sources: dict[str, SceneSource] = {}
+        for src in scenes or ():
+            self._sources[self._source_id(src)] = src
+        if episodes is not None:
+            episodes = list(episodes)
+            if not episodes:
+                raise ValueError("episodes is empty; pass at least one Episode (or scenes only)")
+            for i, ep in enumerate(episodes):
+                if not isinstance(ep, Episode):
+                    raise ValueError(f"episodes[{i}] is a {type(ep).__name__}, not an Episode")
+            for sid in dict.fromkeys(ep.scene_id for ep in episodes):
+                self._scene_key(sid)  # fails now, naming the scene id, rather than mid-run
+        elif not self._sources and self._scenes_root is not None:
+            root = self._scenes_root  # sample over every scene file under the root
+            for path in list_scene_files(root):
+                self._sources[path.relative_to(root).as_posix()] = path
+        elif not self._sources:
+            raise ValueError(
+                "PointNavEnv needs episodes (a dataset), or scenes or a scenes_root to sample "
+                "episodes on"
+            )
+        self._episodes = episodes
+        self._order: np.ndarray | None = None
+        self._cursor = 0
+        self._sampled = 0
+
+        self.action_space = spaces.Discrete(len(Action))
+        self.observation_space = self._make_observation_space()
+        self._depth_noise = make_depth_noise(
+            config.depth_noise,
+            config.depth_noise_multiplier,
+            config.max_depth,
+            config.redwood_table,
+        )
+        self._actuation = actuation_noise(config.actuation_noise, config.actuation_noise_multiplier)
+        sensors = set(config.sensors)
+        outputs = set()
+        if "rgb" in sensors:
+            outputs.add("rgb")
+        if sensors & _DEPTH_SENSORS:
+            outputs.add("depth")
+        outputs |= sensors & {"semantic", "material"}
+        self._outputs = frozenset(outputs)
+        self._renders = bool(sensors & _IMAGE_SENSORS)
+        # Deterministic by default: seeded with 0 until reset(seed=...) says otherwise.
+        self._np_random, self._np_random_seed = seeding.np_random(0)
+
+        self._cache: OrderedDict[str, _Loaded] = OrderedDict()
+        self._renderer: Renderer | None = None
+        self._loaded: _Loaded | None = None
+        self.episode: Episode | None = None
+        self.agent: Agent | None = None
+        self.goal: np.ndarray | None = None
+        self._odometry = Odometry(config.odometry, config.agent_config)
+        self._done = True
+        self._last_frame_rgb: np.ndarray | None = None
+
+    # -- construction helpers ---------------------------------------------------------------
+    @classmethod
+    def from_split(
+        cls,
+        split: str,
+        config: EnvConfig = EnvConfig(),
+        data_dir: str | Path | None = None,
+        seed: int = 0,
+        **kwargs: Any,
+    ) -> PointNavEnv:
+        """The env of a default split (built and cached on first use): the dataset of
+        "val"/"custom", on-the-fly episodes over the scenes of "train"."""
+        data = ensure_split(split, data_dir, seed)
+        if data.dataset_path is None:
+            return cls(config, scenes=list(data.scene_paths), **kwargs)
+        return cls(
+            config,
+            episodes=read_dataset(data.dataset_path),
+            scenes_root=data.scenes_dir,
+            **kwargs,
+        )
+
+    def _make_observation_space(self) -> spaces.Dict:
+        h, w = self.camera.height, self.camera.width
+        big = _F32_MAX
+        make = {
+            "rgb": lambda: spaces.Box(0, 255, (h, w, 3), np.uint8),
+            "depth": lambda: spaces.Box(0.0, 1.0, (h, w, 1), np.float32),
+            "pointgoal_with_gps_compass": lambda: spaces.Box(
+                np.array([0.0, -np.pi], np.float32), np.array([big, np.pi], np.float32)
+            ),
+            "depth_metres": lambda: spaces.Box(0.0, big, (h, w, 1), np.float32),
+            "odometry": lambda: spaces.Box(-big, big, (3,), np.float32),
+            "semantic": lambda: spaces.Box(0, 255, (h, w), np.uint8),
+            "material": lambda: spaces.Box(0, 255, (h, w), np.uint8),
+            "pose": lambda: spaces.Box(-big, big, (3,), np.float32),
+        }
+        return spaces.Dict({name: make[name]() for name in self.config.sensors})
+
+    # -- scenes -----------------------------------------------------------------------------
+    @staticmethod
+    def _source_id(src: SceneSource) -> str:
+        if isinstance(src, Scene):
+            return f"{src.meta.name}.glb"  # the id sample_episodes / ensure_split give it
+        if isinstance(src, str | Path):
+            return Path(src).name
+        raise ValueError(f"scenes must hold Scenes or scene file paths, got {type(src).__name__}")
+
+    def _scene_key(self, scene_id: str) -> str:
+        """The key in `_sources` serving `scene_id` (added from the scenes root if needed)."""
+        if scene_id in self._sources:
+            return scene_id
+        name = Path(scene_id.replace("\\", "/")).name
+        stem = name.split(".")[0]
+        for match in (lambda k: k == name, lambda k: k.split(".")[0] == stem):
+            keys = [k for k in self._sources if match(k)]
+            if len(keys) == 1:
+                return keys[0]
+        if self._scenes_root is None:
+            raise FileNotFoundError(
+                f"scene id {scene_id!r} matches none of the {len(self._sources)} scenes given "
+                f"({', '.join(list(self._sources)[:5])}); pass its Scene in scenes= or the "
+                "folder of scene files as scenes_root="
+            )
+        path = resolve_scene_id(scene_id, self._scenes_root)  # FileNotFoundError names it
+        self._sources[scene_id] = path
+        return scene_id
+
+    def _load(self, scene_id: str) -> _Loaded:
+        key = self._scene_key(scene_id)
+        hit = self._cache.get(key)
+        if hit is not None:
+            self._cache.move_to_end(key)
+            return hit
+        src = self._sources[key]
+        if isinstance(src, Scene):
+            scene = src
+        else:
+            from hybridnav.scenes.loaders import load_scene
+
+            scene = load_scene(src)
+        grid = build_navgrid(scene, AgentSpec())
+        mats = scene.face_material
+        has_glass = bool(np.any(mats == Material.GLASS))
+        loaded = _Loaded(scene, grid, has_glass or bool(np.any(mats == Material.DARK)), has_glass)
+        self._cache[key] = loaded
+        while len(self._cache) > self.config.scene_cache:
+            self._cache.popitem(last=False)
+        return loaded
+
+    # -- episodes ---------------------------------------------------------------------------
+    def _next_episode(self) -> tuple[Episode, _Loaded]:
+        rng = self.np_random
+        if self._episodes is None:
+            keys = list(self._sources)
+            key = keys[int(rng.integers(len(keys)))]
+            loaded = self._load(key)
+            (ep,) = sample_episodes(key, loaded.grid, 1, rng, first_id=self._sampled)
+            self._sampled += 1
+            return ep, loaded
+        n = len(self._episodes)
+        if self._order is None or self._cursor >= n:
+            self._order = rng.permutation(n) if self._shuffle else np.arange(n)
+            self._cursor = 0
+        ep = self._episodes[int(self._order[self._cursor])]
+        self._cursor += 1
+        return ep, self._load(ep.scene_id)
+
+    def _place(self, ep: Episode, loaded: _Loaded) -> None:
+        """Put the agent at the episode's start; ValueError naming the episode if the start
+        is off the navigable area or the goal cannot be reached from it."""
+        grid = loaded.grid
+        what = f"episode {ep.episode_id!r} of scene {ep.scene_id!r}"
+        start = np.asarray(ep.start_position, dtype=float)
+        goal = np.asarray(ep.goal_position, dtype=float)
+        for name, p in (("start", start), ("goal", goal)):
+            if not np.all(np.isfinite(p)):
+                raise ValueError(f"{what}: {name} position {p.tolist()} is not finite")
+            if abs(p[1] - grid.floor_y) > SAME_FLOOR_HEIGHT:
+                raise ValueError(
+                    f"{what}: {name} position {p.tolist()} is {p[1] - grid.floor_y:+.2f} m from "
+                    f"the floor at y = {grid.floor_y:.3f}; is it on another level, or the scene "
+                    "loaded with the wrong up axis?"
+                )
+        if not grid.is_navigable(start):
+            try:  # a dataset made on another navmesh may be a few cm off ours
+                start = grid.snap(start, max_dist=grid.snap_tolerance)
+            except ValueError:
+                raise ValueError(
+                    f"{what}: start position {start.tolist()} is not on the navigable area "
+                    f"(nothing navigable within {grid.snap_tolerance:.3f} m); the dataset was "
+                    "made for another scene or agent, or the start is inside furniture"
+                ) from None
+        try:
+            yaw = quat_to_yaw(ep.start_rotation)
+            d0 = grid.geodesic_distance(start, goal)
+        except ValueError as e:
+            raise ValueError(f"{what}: {e}") from None
+        if not math.isfinite(d0):
+            raise ValueError(
+                f"{what}: the goal {goal.tolist()} cannot be reached from the start "
+                f"{start.tolist()} (they lie on different navigable islands)"
+            )
+        self.agent = Agent(grid, self.config.agent_config, self._actuation)
+        self.agent.reset(Pose2D(tuple(float(v) for v in start), yaw))
+        self.goal = goal
+        self.episode = ep
+        self._loaded = loaded
+        self._start_distance = d0
+        self._distance = d0
+
+    # -- Gymnasium API ----------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        if seed is not None:
+            self._order, self._cursor, self._sampled = None, 0, 0
+        options = dict(options or {})
+        ep = options.pop("episode", None)
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; the only one is 'episode'")
+        if ep is None:
+            ep, loaded = self._next_episode()
+        elif isinstance(ep, Episode):
+            loaded = self._load(ep.scene_id)
+        else:
+            raise ValueError(f"options['episode'] must be an Episode, got {type(ep).__name__}")
+        self._place(ep, loaded)
+        # Separate streams for the body and the sensors, drawn per episode: the trajectory
+        # under actuation noise is then the same whichever sensors are on.
+        motion_seed, sensor_seed = self.np_random.integers(0, 2**63, size=2)
+        self._motion_rng = np.random.default_rng(int(motion_seed))
+        self._sensor_rng = np.random.default_rng(int(sensor_seed))
+        self._steps = 0
+        self._path_length = 0.0
+        self._collisions = 0
+        self._success = False
+        self._called_stop = False
+        self._done = False
+        self._odometry.reset(self.agent.pose)
+        obs = self._observe(np.zeros(3, np.float32))
+        return obs, self._info(collided=False)
+
+    def step(
+        self, action: int | np.integer
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if self._done:
+            raise RuntimeError(
+                "the episode is over (STOP or max_steps); call reset() before step()"
+                if self.agent is not None
+                else "call reset() before step()"
+            )
+        a = _check_action(action)
+        agent = self.agent
+        prev = agent.pose
+        collided = False
+        if a is Action.STOP:
+            self._called_stop = True
+        else:
+            result = agent.step(a, self._motion_rng)
+            collided = result.collided
+            self._path_length += result.moved_distance
+            self._collisions += int(collided)
+        self._steps += 1
+        d = self._geodesic(agent.pose)
+        cfg = self.config
+        terminated = a is Action.STOP
+        self._success = terminated and d <= cfg.success_radius
+        reward = cfg.slack_reward - (d - self._distance)
+        if self._success:
+            reward += cfg.success_reward
+        self._distance = d
+        truncated = not terminated and self._steps >= cfg.max_steps
+        self._done = terminated or truncated
+        delta = self._odometry.update(a, prev, agent.pose)
+        obs = self._observe(np.array([delta.dx, delta.dz, delta.dyaw], np.float32))
+        return obs, float(reward), terminated, truncated, self._info(collided)
+
+    def render(self) -> np.ndarray | None:
+        """The current RGB view (render_mode "rgb_array"), None otherwise."""
+        if self.render_mode != "rgb_array" or self.agent is None:
+            return None
+        if self._last_frame_rgb is not None:
+            return self._last_frame_rgb.copy()
+        return self._render(frozenset({"rgb"})).rgb
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._cache.clear()
+        self._loaded = None
+
+    def __getstate__(self) -> dict:
+        # Shipped to a worker: no GL context and no loaded scenes travel.
+        state = self.__dict__.copy()
+        state.update(_renderer=None, _cache=OrderedDict(), _loaded=None, _last_frame_rgb=None)
+        state.update(agent=None, episode=None, goal=None, _done=True)
+        return state
+
+    # -- privileged state -------------------------------------------------------------------
+    @property
+    def grid(self) -> NavGrid:
+        """The current scene's navigable grid (after reset)."""
+        if self._loaded is None:
+            raise RuntimeError("no scene yet: call reset() first")
+        return self._loaded.grid
+
+    @property
+    def scene(self) -> Scene:
+        if self._loaded is None:
+            raise RuntimeError("no scene yet: call reset() first")
+        return self._loaded.scene
+
+    @property
+    def episodes(self) -> tuple[Episode, ...] | None:
+        """The dataset's episodes in file order; None when episodes are sampled on the fly."""
+        return None if self._episodes is None else tuple(self._episodes)
+
+    @property
+    def distance_to_goal(self) -> float:
+        """Geodesic metres from the agent's true position to the goal."""
+        return self._distance
+
+    # -- internals --------------------------------------------------------------------------
+    def _geodesic(self, pose: Pose2D) -> float:
+        d = self.grid.geodesic_distance(pose.xyz, self.goal)
+        if not math.isfinite(d):  # pragma: no cover - the agent never leaves its island
+            raise RuntimeError(
+                f"episode {self.episode.episode_id!r}: the agent at {pose.xyz.tolist()} lost "
+                "its way to the goal (left the goal's island); this is a simulator bug"
+            )
+        return d
+
+    def _info(self, collided: bool) -> dict[str, Any]:
+        shortest, p = self._start_distance, self._path_length
+        spl = (1.0 if shortest <= 0 else shortest / max(p, shortest)) if self._success else 0.0
+        return {
+            "success": bool(self._success),
+            "spl": float(spl),
+            "distance_to_goal": float(self._distance),
+            "path_length": float(p),
+            "collisions": int(self._collisions),
+            "collided": bool(collided),
+            "steps": int(self._steps),
+            "episode_id": self.episode.episode_id,
+            "scene_id": self.episode.scene_id,
+            "geodesic_distance": float(shortest),
+        }
+
+    def _render(self, outputs: frozenset[str]) -> Frame:
+        if self._renderer is None:
+            self._renderer = Renderer(self.camera, threads=self.config.render_threads)
+        scene = self._loaded.scene
+        if self._renderer.scene is not scene:
+            self._renderer.set_scene(scene)
+        pose = self.agent.pose
+        eye = pose.xyz + np.array([0.0, self.camera.sensor_height, 0.0])
+        return self._renderer.render(eye, pose.yaw, outputs=outputs)
+
+    def _observe(self, odometry: np.ndarray) -> dict[str, np.ndarray]:
+        cfg, sensors = self.config, self.config.sensors
+        pose = self.agent.pose
+        frame = None
+        if self._renders:
+            outputs = set(self._outputs)
+            loaded = self._loaded
+            if "depth" in outputs and loaded.needs_materials:
+                outputs.add("material")
+                if loaded.has_glass:
+                    outputs.add("depth_opaque")
+            frame = self._render(frozenset(outputs))
+            self._last_frame_rgb = frame.rgb
+        obs: dict[str, np.ndarray] = {}
+        if "depth" in self._outputs:
+            depth = frame.depth
+            rng = self._sensor_rng
+            if self._loaded.needs_materials:
+                depth = apply_materials(
+                    depth, frame.depth_opaque, frame.material, rng,
+                    cfg.dark_dropout, cfg.glass_dropout,
+                )  # fmt: skip
+            depth = self._depth_noise(depth, rng)
+            if "depth" in sensors:
+                lo, hi = np.float32(cfg.min_depth), np.float32(cfg.max_depth)
+                norm = np.clip(depth, lo, hi)
+                norm -= lo
+                norm *= np.float32(1.0 / (cfg.max_depth - cfg.min_depth))
+                obs["depth"] = np.minimum(norm, np.float32(1.0), out=norm)[..., None]
+            if "depth_metres" in sensors:
+                obs["depth_metres"] = depth.reshape(depth.shape + (1,))
+        for name in sensors:
+            if name in ("depth", "depth_metres"):
+                continue
+            if name == "rgb":
+                obs[name] = frame.rgb
+            elif name == "pointgoal_with_gps_compass":
+                rho, phi = pointgoal_polar(pose, self.goal)
+                obs[name] = np.array([rho, phi], np.float32)
+            elif name == "odometry":
+                obs[name] = odometry
+            elif name in ("semantic", "material"):
+                obs[name] = np.ascontiguousarray(getattr(frame, name))
+            elif name == "pose":
+                obs[name] = np.array([pose.position[0], pose.position[2], pose.yaw], np.float32)
+        return {name: obs[name] for name in sensors}
+
+
+def _check_action(action: object) -> Action:
+    if isinstance(action, np.ndarray) and action.shape == ():
+        action = action.item()
+    if isinstance(action, bool) or not isinstance(action, int | np.integer):
+        raise ValueError(
+            f"action must be an integer id, got {action!r}; actions are "
+            + ", ".join(f"{a.name}={int(a)}" for a in Action)
+        )
+    if not 0 <= int(action) < len(Action):
+        raise ValueError(
+            f"unknown action {int(action)}; actions are "
+            + ", ".join(f"{a.name}={int(a)}" for a in Action)
+        )
+    return Action(int(action))
