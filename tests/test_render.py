@@ -1,0 +1,479 @@
+"""The renderer against geometry we can work out by hand and against an independent ray
+caster (Embree via trimesh), on small real scenes rendered with real OpenGL (EGL)."""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import pickle
+import threading
+
+import numpy as np
+import pytest
+
+from hybridnav.scenes.primitives import box_room
+from hybridnav.scenes.scene import Material, Scene, SceneMeta, SemanticClass
+from hybridnav.sim.render import CameraSpec, Frame, Renderer, RendererUnavailable
+
+ALL = ("rgb", "depth", "depth_opaque", "semantic", "material")
+
+
+def _make(camera: CameraSpec, scene: Scene) -> Renderer:
+    r = Renderer(camera)
+    r.set_scene(scene)
+    try:
+        r.gl_renderer  # noqa: B018 - creates the context
+    except RendererUnavailable as e:  # pragma: no cover - depends on the machine
+        pytest.skip(f"no EGL context here: {e}")
+    return r
+
+
+@pytest.fixture(scope="module")
+def room() -> Scene:
+    return box_room(size=(4.0, 3.0), height=2.5).build(SceneMeta("room"))
+
+
+def _furnished() -> Scene:
+    """box_room plus a table with thin legs, chairs, a shelf, a plant and a glass pane."""
+    b = box_room(size=(5.0, 4.0), height=2.5)
+    tex = b.add_texture(
+        (np.indices((16, 16)).sum(axis=0) % 2 * 120 + 100).astype(np.uint8)[..., None].repeat(3, 2)
+    )
+    b.add_quad(  # a textured rug just above the floor
+        np.array([[1.0, 0.005, 3.0], [3.0, 0.005, 3.0], [3.0, 0.005, 1.5], [1.0, 0.005, 1.5]]),
+        SemanticClass.CARPET,
+        texture=tex,
+        uv=np.array([[0, 0], [4, 0], [4, 3], [0, 3]], float),
+        color=(200, 80, 80),
+    )
+    b.add_box((2.0, 0.72, 1.6), (3.2, 0.76, 2.4), SemanticClass.TABLE, color=(170, 110, 60))
+    for x in (2.05, 3.15):
+        for z in (1.65, 2.35):
+            b.add_cylinder((x, z), 0.0, 0.72, 0.02, SemanticClass.TABLE, color=(90, 60, 30))
+    for k, (x, z) in enumerate([(1.5, 2.0), (3.7, 2.0), (2.6, 1.0)]):
+        b.add_box(
+            (x - 0.2, 0.42, z - 0.2),
+            (x + 0.2, 0.46, z + 0.2),
+            SemanticClass.CHAIR,
+            color=(220, 170, 40),
+            yaw=0.4 * k,
+        )
+        for dx in (-0.15, 0.15):
+            for dz in (-0.15, 0.15):
+                b.add_cylinder((x + dx, z + dz), 0.0, 0.42, 0.015, SemanticClass.CHAIR)
+    b.add_box((4.5, 0.0, 0.5), (4.9, 1.8, 1.8), SemanticClass.SHELF, color=(120, 70, 30))
+    b.add_cylinder(
+        (0.5, 3.5), 0.0, 0.4, 0.15, SemanticClass.PLANT, color=(40, 160, 60), segments=16
+    )
+    b.add_box(
+        (0.5, 0.0, 1.2),
+        (1.6, 2.2, 1.22),
+        SemanticClass.GLASS_PARTITION,
+        Material.GLASS,
+        color=(150, 210, 230),
+    )
+    return b.build(SceneMeta("furnished"))
+
+
+# -- camera ---------------------------------------------------------------------------------
+def test_presets_have_the_papers_sizes_and_fields_of_view() -> None:
+    loco = CameraSpec.preset("locobot")
+    assert (loco.width, loco.height, loco.hfov_deg) == (160, 120, 56.0)
+    ev = CameraSpec.preset("sim-eval")
+    assert (ev.width, ev.height, ev.hfov_deg) == (256, 256, 79.0)
+    assert CameraSpec.preset("locobot", far=10.0).far == 10.0
+    # square pixels: the vertical FOV follows from the aspect ratio
+    assert math.tan(loco.vfov / 2) == pytest.approx(math.tan(loco.hfov / 2) * 120 / 160)
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"hfov_deg": 0.0}, "hfov_deg"),
+        ({"hfov_deg": -10.0}, "hfov_deg"),
+        ({"hfov_deg": 180.0}, "hfov_deg"),
+        ({"width": 0}, "width"),
+        ({"height": 0}, "height"),
+        ({"near": 1.0, "far": 1.0}, "near"),
+        ({"near": 2.0, "far": 1.0}, "near"),
+        ({"near": 0.0}, "near"),
+    ],
+)
+def test_bad_camera_is_a_value_error_naming_the_field(kwargs: dict, field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        CameraSpec(**kwargs)
+
+
+def test_unknown_preset_lists_the_presets() -> None:
+    with pytest.raises(ValueError, match="locobot.*sim-eval"):
+        CameraSpec.preset("kinect")
+
+
+# -- depth against hand-worked geometry -----------------------------------------------------
+def test_depth_of_a_fronto_parallel_wall_is_exact_everywhere(room: Scene) -> None:
+    # 2.0 m in front of the z = 0 wall; locobot's 56 deg x 43 deg view sees only that wall.
+    with _make(CameraSpec.preset("locobot"), room) as r:
+        f = r.render(np.array([2.0, 1.2, 2.0]), 0.0, outputs=ALL)
+    assert f.depth.shape == (120, 160) and f.depth.dtype == np.float32
+    assert np.all(f.semantic == SemanticClass.WALL)
+    assert abs(f.depth[60, 80] - 2.0) < 0.01
+    # along the optical axis, not along the ray: constant on the wall, corners included
+    assert np.abs(f.depth - 2.0).max() < 0.01
+    np.testing.assert_array_equal(f.depth, f.depth_opaque)
+
+
+def test_floor_and_wall_depths_follow_the_pinhole_model(room: Scene) -> None:
+    cam = CameraSpec.preset("sim-eval")
+    eye = np.array([2.0, 1.2, 2.0])
+    with _make(cam, room) as r:
+        f = r.render(eye, 0.0)
+    rays = cam.pixel_rays()  # camera frame, z = -1; with yaw 0 camera frame == world frame
+    wall = f.semantic == SemanticClass.WALL
+    floor = f.semantic == SemanticClass.FLOOR
+    assert wall.mean() > 0.3 and floor.mean() > 0.05
+    assert np.abs(f.depth[wall] - 2.0).max() < 0.01
+    # a floor pixel's ray reaches y = 0 at optical depth eye_y / -ray_y
+    expected = eye[1] / -rays[..., 1]
+    assert np.abs(f.depth[floor] - expected[floor]).max() < 0.01
+    # top rows see the ceiling, bottom rows the floor (image rows go downwards)
+    assert f.semantic[0, 128] == SemanticClass.CEILING
+    assert f.semantic[-1, 128] == SemanticClass.FLOOR
+
+
+def test_positive_yaw_turns_left(room: Scene) -> None:
+    # From x = 1.5, turning +90 deg faces -x: the wall at x = 0 is 1.5 m away.
+    with _make(CameraSpec.preset("locobot"), room) as r:
+        f = r.render(np.array([1.5, 1.2, 1.5]), math.pi / 2)
+        g = r.render(np.array([1.5, 1.2, 1.5]), -math.pi / 2)
+    assert abs(f.depth[60, 80] - 1.5) < 0.01
+    assert abs(g.depth[60, 80] - 2.5) < 0.01
+
+
+# -- an independent ray caster ---------------------------------------------------------------
+def _camera_to_world(yaw: float, pitch: float) -> np.ndarray:
+    """Columns: right, up, back (camera +x, +y, +z) in the world, worked out directly."""
+    fwd = np.array(
+        [-math.sin(yaw) * math.cos(pitch), math.sin(pitch), -math.cos(yaw) * math.cos(pitch)]
+    )
+    right = np.array([math.cos(yaw), 0.0, -math.sin(yaw)])
+    up = np.cross(right, fwd)
+    return np.stack([right, up, -fwd], axis=1)
+
+
+def _embree_depth(scene: Scene, mask: np.ndarray, cam: CameraSpec, eye, yaw, pitch):
+    """Optical-axis depth and hit-face index per pixel centre, over faces in `mask`."""
+    import trimesh
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    keep = np.flatnonzero(mask)
+    mesh = trimesh.Trimesh(scene.vertices, scene.faces[keep], process=False)
+    rays_cam = cam.pixel_rays().reshape(-1, 3)
+    dirs = rays_cam @ _camera_to_world(yaw, pitch).T
+    unit = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    origins = np.tile(np.asarray(eye, float), (len(dirs), 1))
+    tri = RayMeshIntersector(mesh).intersects_first(origins, unit)
+    depth = np.zeros(len(dirs))
+    hit = tri >= 0
+    # exact distance along the ray to the hit face's plane, then onto the optical axis
+    v = scene.vertices[scene.faces[keep[tri[hit]]]].astype(np.float64)
+    n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    t = np.einsum("ij,ij->i", n, v[:, 0] - origins[hit]) / np.einsum("ij,ij->i", n, unit[hit])
+    depth[hit] = t / np.linalg.norm(dirs[hit], axis=1)  # dirs have unit optical component
+    face = np.full(len(dirs), -1)
+    face[hit] = keep[tri[hit]]
+    shape = (cam.height, cam.width)
+    return depth.reshape(shape), face.reshape(shape)
+
+
+def _views(n: int, seed: int, lo, hi, targets=()) -> list[tuple[np.ndarray, float, float]]:
+    """Seeded eye positions in the box lo..hi (x, z); every other view aims at one of
+    `targets` (x, z) with some jitter, the rest look anywhere."""
+    rng = np.random.default_rng(seed)
+    views = []
+    for i in range(n):
+        eye = np.array(
+            [rng.uniform(lo[0], hi[0]), rng.uniform(0.4, 1.6), rng.uniform(lo[1], hi[1])]
+        )
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        if targets and i % 2 == 0:
+            tx, tz = targets[(i // 2) % len(targets)]
+            yaw = math.atan2(-(tx - eye[0]), -(tz - eye[2])) + float(rng.uniform(-0.3, 0.3))
+        views.append((eye, yaw, float(rng.uniform(-0.4, 0.2))))
+    return views
+
+
+FURNISHED_TARGETS = ((2.6, 2.0), (1.05, 1.2), (1.5, 2.0), (4.7, 1.2))
+
+
+def _procedural_scene() -> Scene | None:
+    try:
+        from hybridnav.scenes.procedural import generate_scene
+
+        return generate_scene("val", 0, seed=0, n_rooms=3)
+    except Exception:  # the generator is optional for this test
+        return None
+
+
+def _scenes() -> list[tuple[str, Scene, tuple, tuple]]:
+    out = [("furnished", _furnished(), (0.4, 0.4), (4.6, 3.6), FURNISHED_TARGETS)]
+    proc = _procedural_scene()
+    if proc is not None:
+        lo, hi = proc.bounds
+        out.append(("procedural", proc, (lo[0] + 0.5, lo[2] + 0.5), (hi[0] - 0.5, hi[2] - 0.5), ()))
+    return out
+
+
+@pytest.mark.parametrize("name, scene, lo, hi, targets", _scenes(), ids=[s[0] for s in _scenes()])
+def test_agrees_with_embree_on_random_views(name: str, scene: Scene, lo, hi, targets) -> None:
+    cam = CameraSpec.preset("locobot")
+    glass = scene.face_material == Material.GLASS
+    everything = np.ones(scene.n_faces, bool)
+    with _make(cam, scene) as r:
+        for eye, yaw, pitch in _views(6, seed=7, lo=lo, hi=hi, targets=targets):
+            f = r.render(eye, yaw, pitch, outputs=ALL)
+            d_all, face = _embree_depth(scene, everything, cam, eye, yaw, pitch)
+            d_opaque, _ = _embree_depth(scene, ~glass, cam, eye, yaw, pitch)
+            ok_depth = np.abs(f.depth - d_all) < 0.01
+            ok_opaque = np.abs(f.depth_opaque - d_opaque) < 0.01
+            cls = np.where(face >= 0, scene.face_class[np.maximum(face, 0)], 0)
+            mat = np.where(face >= 0, scene.face_material[np.maximum(face, 0)], 0)
+            assert ok_depth.mean() >= 0.99, (name, eye, yaw, pitch, ok_depth.mean())
+            assert ok_opaque.mean() >= 0.99, (name, eye, yaw, pitch, ok_opaque.mean())
+            assert (f.semantic == cls).mean() >= 0.99, (name, eye, yaw, pitch)
+            assert (f.material == mat).mean() >= 0.99, (name, eye, yaw, pitch)
+
+
+def test_the_furnished_views_actually_contain_thin_legs_and_glass() -> None:
+    # guards the comparison above against views that only see walls
+    scene = _furnished()
+    cam = CameraSpec.preset("locobot")
+    seen: set[int] = set()
+    with _make(cam, scene) as r:
+        for eye, yaw, pitch in _views(6, 7, (0.4, 0.4), (4.6, 3.6), FURNISHED_TARGETS):
+            f = r.render(eye, yaw, pitch)
+            seen |= set(np.unique(f.semantic).tolist())
+    assert {SemanticClass.TABLE, SemanticClass.CHAIR, SemanticClass.GLASS_PARTITION} <= seen
+
+
+# -- glass ----------------------------------------------------------------------------------
+def _pane_room(with_pane: bool, material: Material = Material.GLASS) -> Scene:
+    b = box_room(size=(4.0, 4.0), height=2.5)
+    if with_pane:  # a pane at z = 2, filling the view from z = 3; the wall is at z = 0
+        b.add_quad(
+            np.array([[0.5, 0.1, 2.0], [3.5, 0.1, 2.0], [3.5, 2.4, 2.0], [0.5, 2.4, 2.0]]),
+            SemanticClass.WINDOW,
+            material,
+            color=(60, 200, 240),
+        )
+    return b.build(SceneMeta("pane"))
+
+
+def test_glass_pane_in_front_of_a_wall() -> None:
+    cam = CameraSpec.preset("locobot")
+    eye = np.array([2.0, 1.2, 3.0])
+    frames = {}
+    for key, scene in {
+        "glass": _pane_room(True),
+        "none": _pane_room(False),
+        "opaque_pane": _pane_room(True, Material.MATTE),
+    }.items():
+        with _make(cam, scene) as r:
+            frames[key] = r.render(eye, 0.0, outputs=ALL)
+    f = frames["glass"]
+    c = (slice(40, 80), slice(50, 110))  # well inside the pane
+    assert np.abs(f.depth[c] - 1.0).max() < 0.01  # the pane
+    assert np.abs(f.depth_opaque[c] - 3.0).max() < 0.01  # the wall behind it
+    assert np.all(f.material[c] == Material.GLASS)
+    assert np.all(f.semantic[c] == SemanticClass.WINDOW)
+    rgb = f.rgb[c].astype(float).mean(axis=(0, 1))
+    behind = frames["none"].rgb[c].astype(float).mean(axis=(0, 1))
+    pane = frames["opaque_pane"].rgb[c].astype(float).mean(axis=(0, 1))
+    assert np.abs(rgb - behind).max() > 10 and np.abs(rgb - pane).max() > 10
+    # a mix: every channel between the wall seen without the pane and the pane itself
+    assert np.all(rgb >= np.minimum(behind, pane) - 2) and np.all(
+        rgb <= np.maximum(behind, pane) + 2
+    )
+    # without glass in view both depths agree
+    np.testing.assert_array_equal(frames["none"].depth, frames["none"].depth_opaque)
+
+
+# -- RGB ------------------------------------------------------------------------------------
+def test_walls_facing_different_ways_are_shaded_differently(room: Scene) -> None:
+    # From the room's middle, look 45 deg left into the corner of the x = 0 and z = 0 walls
+    # (same albedo): the left half sees one wall, the right half the other, at equal range.
+    cam = CameraSpec.preset("locobot")
+    with _make(cam, room) as r:
+        f = r.render(np.array([1.5, 1.2, 1.5]), math.pi / 4)
+    left, right = (slice(50, 70), slice(10, 40)), (slice(50, 70), slice(120, 150))
+    assert np.all(f.semantic[left] == SemanticClass.WALL)
+    assert np.all(f.semantic[right] == SemanticClass.WALL)
+    a, b = f.rgb[left].astype(float).mean((0, 1)), f.rgb[right].astype(float).mean((0, 1))
+    assert np.abs(a - b).max() > 10
+    assert f.rgb.std() > 5  # not a flat image
+
+
+def test_textures_show_on_the_image() -> None:
+    b = box_room(size=(4.0, 4.0))
+    checker = (np.indices((8, 8)).sum(axis=0) % 2 * 200 + 30).astype(np.uint8)
+    tex = b.add_texture(checker[..., None].repeat(3, axis=2))
+    b.add_box((0.0, 0.0, 0.0), (4.0, 0.01, 4.0), SemanticClass.CARPET, texture=tex, uv_scale=1.0)
+    plain = box_room(size=(4.0, 4.0)).build(SceneMeta("plain"))
+    textured = b.build(SceneMeta("textured"))
+    cam = CameraSpec.preset("locobot")
+    eye, pitch = np.array([2.0, 1.2, 3.5]), -0.6
+    detail = []  # mean step between neighbouring floor pixels
+    for scene in (plain, textured):
+        with _make(cam, scene) as r:
+            f = r.render(eye, 0.0, pitch)
+            detail.append(np.abs(np.diff(f.rgb[90:].astype(float), axis=1)).mean())
+    assert detail[1] > 5 * detail[0] + 1.0
+
+
+# -- API behaviour --------------------------------------------------------------------------
+def test_skipped_outputs_are_none_and_out_reuses_buffers(room: Scene) -> None:
+    with _make(CameraSpec.preset("locobot"), room) as r:
+        eye = np.array([2.0, 1.2, 2.0])
+        f = r.render(eye, 0.3, outputs=("depth",))
+        assert f.rgb is None and f.semantic is None and f.material is None
+        assert f.depth_opaque is None and f.depth.shape == (120, 160)
+        full = r.render(eye, 0.3, outputs=ALL)
+        again = r.render(eye, -0.4, outputs=ALL, out=full)
+        assert again is full
+        fresh = r.render(eye, -0.4, outputs=ALL)
+        for k in ALL:
+            np.testing.assert_array_equal(getattr(again, k), getattr(fresh, k))
+        with pytest.raises(ValueError, match="normals"):
+            r.render(eye, 0.0, outputs=("normals",))
+        with pytest.raises(ValueError, match="eye"):
+            r.render(np.array([1.0, 2.0]), 0.0)
+
+
+def test_two_live_renderers_each_draw_their_own_scene(room: Scene) -> None:
+    # moderngl draws into whichever context is current: interleaved renderers must switch.
+    small = box_room(size=(2.0, 2.0)).build(SceneMeta("small"))
+    eye = np.array([1.0, 1.2, 0.5])
+    with _make(CameraSpec.preset("locobot"), room) as a:
+        with _make(CameraSpec.preset("sim-eval"), small) as b:
+            for _ in range(2):  # looking +z: room's wall at z = 3, small room's at z = 2
+                fa = a.render(eye, math.pi, outputs=("depth",))
+                fb = b.render(eye, math.pi, outputs=("depth",))
+                assert fa.depth.shape == (120, 160) and fb.depth.shape == (256, 256)
+                assert abs(fa.depth[60, 80] - 2.5) < 0.01
+                assert abs(fb.depth[128, 128] - 1.5) < 0.01
+
+
+def test_missing_egl_says_which_packages_to_install(room: Scene, monkeypatch) -> None:
+    import moderngl
+
+    def no_egl(*args, **kwargs):
+        raise Exception("libEGL.so.1: cannot open shared object file")  # as glcontext does
+
+    monkeypatch.setattr(moderngl, "create_context", no_egl)
+    r = Renderer(CameraSpec.preset("locobot"))
+    r.set_scene(room)
+    with pytest.raises(RendererUnavailable, match="libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1"):
+        r.render(np.array([2.0, 1.2, 2.0]), 0.0)
+
+
+def test_render_before_set_scene_is_an_error() -> None:
+    r = Renderer(CameraSpec.preset("locobot"))
+    with pytest.raises(RuntimeError, match="set_scene"):
+        r.render(np.zeros(3), 0.0)
+    r.close()
+
+
+def test_construction_makes_no_context_and_other_threads_are_refused(room: Scene) -> None:
+    r = Renderer(CameraSpec.preset("locobot"))
+    r.set_scene(room)
+    assert r._ctx is None  # lazily created on first use
+    errors: list[BaseException] = []
+    r.render(np.array([2.0, 1.2, 2.0]), 0.0)
+
+    def other() -> None:
+        try:
+            r.render(np.array([2.0, 1.2, 2.0]), 0.0)
+        except RuntimeError as e:
+            errors.append(e)
+
+    t = threading.Thread(target=other)
+    t.start()
+    t.join()
+    assert errors and "thread" in str(errors[0])
+    r.close()
+
+
+def _forked_child(r: Renderer, conn) -> None:
+    try:
+        r.render(np.array([2.0, 1.2, 2.0]), 0.5, outputs=("depth",))
+        conn.send("rendered")
+    except RuntimeError as e:
+        conn.send(str(e))
+    finally:
+        conn.close()
+        os._exit(0)  # skip interpreter teardown: the inherited GL state must not be touched
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+def test_a_forked_child_is_refused_instead_of_hanging(room: Scene) -> None:
+    with _make(CameraSpec.preset("locobot"), room) as r:
+        parent = r.render(np.array([2.0, 1.2, 2.0]), 0.5, outputs=("depth",)).depth
+        ctx = mp.get_context("fork")
+        recv, send = ctx.Pipe(duplex=False)
+        p = ctx.Process(target=_forked_child, args=(r, send))
+        p.start()
+        assert recv.poll(30), "forked child did not answer"
+        msg = recv.recv()
+        p.join(timeout=10)
+        assert "fork" in msg and "spawn" in msg, msg
+        # the parent's context still works after the fork
+        again = r.render(np.array([2.0, 1.2, 2.0]), 0.5, outputs=("depth",)).depth
+        np.testing.assert_array_equal(again, parent)
+
+
+def _spawned_child(r: Renderer) -> np.ndarray:
+    return r.render(np.array([2.0, 1.2, 2.0]), 0.5, outputs=("depth",)).depth
+
+
+def test_a_renderer_used_here_renders_in_a_spawned_worker(room: Scene) -> None:
+    with _make(CameraSpec.preset("locobot"), room) as r:
+        parent = r.render(np.array([2.0, 1.2, 2.0]), 0.5, outputs=("depth",)).depth
+        with mp.get_context("spawn").Pool(1) as pool:
+            child = pool.apply(_spawned_child, (r,))
+    np.testing.assert_array_equal(child, parent)
+
+
+def test_a_pickled_renderer_rebuilds_its_context(room: Scene) -> None:
+    with _make(CameraSpec.preset("locobot"), room) as r:
+        a = r.render(np.array([2.0, 1.2, 2.0]), 1.0).rgb
+        r2 = pickle.loads(pickle.dumps(r))
+        with r2:
+            np.testing.assert_array_equal(r2.render(np.array([2.0, 1.2, 2.0]), 1.0).rgb, a)
+
+
+def test_frame_is_a_plain_dataclass() -> None:
+    f = Frame(None, None, None, None, None)
+    assert f.rgb is None
+
+
+def test_faces_sharing_every_vertex_still_get_their_own_ids() -> None:
+    # A square fan whose four triangles alternate classes, so no vertex belongs to one class
+    # only: the provoking-vertex layout has to copy vertices to keep ids per face.
+    v = np.array([[0, 0, -3], [-2, -2, -3], [2, -2, -3], [2, 2, -3], [-2, 2, -3]], float)
+    faces = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1]])
+    a, b = SemanticClass.WALL, SemanticClass.DOOR_FRAME
+    scene = Scene(
+        v,
+        faces,
+        np.array([a, b, a, b], np.uint8),
+        np.array([Material.MATTE, Material.DARK] * 2, np.uint8),
+        np.full((5, 3), 200, np.uint8),
+        SceneMeta("fan"),
+    )
+    with _make(CameraSpec(width=64, height=64, hfov_deg=60.0), scene) as r:
+        f = r.render(np.zeros(3), 0.0, outputs=ALL)
+    # bottom and top triangles are class a, right and left ones class b
+    for (row, col), cls in {(60, 32): a, (3, 32): a, (32, 60): b, (32, 3): b}.items():
+        assert f.semantic[row, col] == cls
+        assert f.material[row, col] == (Material.MATTE if cls == a else Material.DARK)
+    assert np.abs(f.depth - 3.0).max() < 0.01
