@@ -377,3 +377,27 @@ def test_islands_use_the_same_4_connectivity_as_fmm():
     a, b = g.cell_to_world(3, 3), g.cell_to_world(8, 8)
     assert g.geodesic_distance(a, b) == math.inf
     assert np.isinf(g.distance_field(b)[1:6, 1:6]).all()
+
+
+def _grid_from_mask(nav: np.ndarray, cell: float = 0.05) -> NavGrid:
+    return NavGrid(cell, (0.0, 0.0), 0.0, nav, ~nav, np.ones_like(nav))
+
+
+def test_field_does_not_jump_a_narrow_gap_between_parts_of_one_island():
+    # A U-shaped island whose two arms end two cells apart, diagonally: the agent must
+    # walk round the U, and so must the field (the ring FMM marches on must not bridge).
+    nav = np.zeros((40, 40), bool)
+    nav[2:12, 2:38] = True  # top bar
+    nav[2:38, 2:12] = True  # left arm
+    nav[2:38, 28:38] = True  # right arm
+    nav[26:38, 12:19] = True  # a bump off the left arm ...
+    nav[21:25, 21:28] = True  # ... and one off the right arm, a diagonal gap apart
+    nav[24, 19:21] = False
+    g = _grid_from_mask(nav)
+    a = g.cell_to_world(26, 18)
+    b = g.cell_to_world(24, 21)
+    straight = float(np.hypot(a[0] - b[0], a[2] - b[2]))
+    assert straight < 0.2
+    d = g.geodesic_distance(a, b)
+    # round the U: at least down the left arm, across the top and down the right arm
+    assert d > 2.0 * (24 - 12) * g.cell, d

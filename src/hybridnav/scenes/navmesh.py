@@ -23,6 +23,7 @@ queries interpolate bilinearly.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -464,9 +465,12 @@ class NavGrid:
         # island alone it would run half a cell inside that edge and pay about 1.7 cells at
         # every corner it passes (5 % through a door). Marching over the island grown by
         # one cell puts its boundary half a cell outside instead: measured errors -0.05 ..
-        # +0.3 % around corners. The ring cannot open a shortcut: every blocked band is at
-        # least 2 * agent radius wide. Only the island's own cells are returned.
-        domain = ndimage.binary_dilation(sub, structure=np.ones((3, 3), bool))
+        # +0.3 % around corners. Blocked bands are mostly 2 * agent radius wide, but the
+        # floor's edge and the removal of slits leave gaps of a cell or two, which the
+        # ring would bridge: ring cells that join island cells not connected within their
+        # neighbourhood are left out (`_ring_bridges`). Only the island's cells are returned.
+        ring = ndimage.binary_dilation(sub, structure=np.ones((3, 3), bool)) & ~sub
+        domain = sub | (ring & ~_ring_bridges(sub, ring))
         phi = np.ma.MaskedArray(euclid - radius, mask=~domain)
         try:
             d = skfmm.distance(phi, dx=self.cell, order=2)
@@ -525,6 +529,44 @@ def _fmt(point: np.ndarray | list | tuple) -> str:
 # -- building -------------------------------------------------------------------------------
 
 
+@functools.cache
+def _split_patterns(h: int, w: int) -> np.ndarray:
+    """LUT over the 2**(h*w) occupancy patterns of an h x w window: True where the
+    occupied cells form more than one 4-connected piece."""
+    n = h * w
+    codes = np.arange(2**n)
+    bits = ((codes[:, None] >> np.arange(n)) & 1).astype(bool).reshape(-1, h, w)
+    four = ndimage.generate_binary_structure(2, 1)
+    return np.array([ndimage.label(b, structure=four)[1] > 1 for b in bits])
+
+
+def _window_codes(mask: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Pattern code of the h x w window whose top-left corner sits one cell above and to
+    the left of each cell (so the window covers the cell's 3 x 3 neighbourhood and,
+    for wider windows, its right or lower neighbour's too)."""
+    nz, nx = mask.shape
+    p = np.pad(mask, ((1, h), (1, w))).astype(np.int64)
+    code = np.zeros((nz, nx), np.int64)
+    for k in range(h * w):
+        dr, dc = divmod(k, w)
+        code |= p[dr : dr + nz, dc : dc + nx] << k
+    return code
+
+
+def _ring_bridges(sub: np.ndarray, ring: np.ndarray) -> np.ndarray:
+    """Ring cells that, alone or with a 4-adjacent ring cell, touch island cells which are
+    not connected within their joint neighbourhood: marching through them would let the
+    field cross a gap the agent cannot."""
+    bad = ring & _split_patterns(3, 3)[_window_codes(sub, 3, 3)]
+    pair_h = ring[:, :-1] & ring[:, 1:] & _split_patterns(3, 4)[_window_codes(sub, 3, 4)][:, :-1]
+    bad[:, :-1] |= pair_h
+    bad[:, 1:] |= pair_h
+    pair_v = ring[:-1] & ring[1:] & _split_patterns(4, 3)[_window_codes(sub, 4, 3)][:-1]
+    bad[:-1] |= pair_v
+    bad[1:] |= pair_v
+    return bad
+
+
 def build_navgrid(
     scene: Scene, agent: AgentSpec = AgentSpec(), cell: float = 0.05, floor_y: float | None = None
 ) -> NavGrid:
@@ -575,4 +617,8 @@ def build_navgrid(
     blocked, obstacle = _mark_near(opoly, origin, cell, shape, (agent.radius, half_diag))
 
     navigable = floor & support & ~blocked
+    # Drop passages narrower than three cells: a 10-degree, no-sliding agent cannot
+    # follow a one-cell slit that FMM happily routes through, so episodes whose shortest
+    # path needs one could never be solved (the oracle pushed at such slits to the end).
+    navigable = ndimage.binary_opening(navigable, structure=np.ones((3, 3), bool))
     return NavGrid(cell, origin, floor_y, navigable, obstacle, floor, agent, name)
