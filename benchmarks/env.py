@@ -1,0 +1,334 @@
+"""PointNavEnv throughput: env steps/s (render + noise + step + sensors, random moves) with
+Redwood+ depth noise at both camera presets, for one env in-process and for two worker
+processes (VectorEnv), beside the renderer's own rate on the same scene and poses.
+
+    python benchmarks/env.py              # full run (~3 minutes on 2 cores)
+    python benchmarks/env.py --quick      # about a minute
+    python benchmarks/env.py --profile    # adds where an in-process step spends its time
+
+Prints ONE JSON object. The scene is the generated val scene 0 (`generate_scene("val", 0)`);
+episodes are sampled on the fly (a reset every 500 steps, included in the time). Actions are
+seeded random MOVE_FORWARD / TURN_LEFT / TURN_RIGHT (no STOP, which would end an episode
+every few steps and measure episode sampling instead of stepping).
+
+All set-ups of a preset stay alive side by side and are timed in turns, one chunk each per
+round, so that every ratio compares rates measured under the same machine load (on a
+shared machine the load moves a lot); each rate is the median over the rounds, and each
+ratio the median of the per-round ratios:
+
+* ``env``: one PointNavEnv stepped in a child process (its own GL context), and right after
+  each env chunk the bare `Renderer.render` of the poses that chunk visited, with the
+  outputs Habitat's sensors need (rgb + depth) and with what the env reads back (plus
+  material and the opaque depth when the scene has dark or glass surfaces, for the
+  material effects that apply in every noise setting);
+* ``vector_in_process``: the same through ``VectorEnv(in_process=True)``;
+* ``workers``: VectorEnv with 2 workers x 1 env and 2 x 2, shared memory or pickled;
+* ``independent``: two processes each stepping its own env with nothing between them,
+  the ceiling for two workers on this machine at that moment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import functools
+import json
+import multiprocessing as mp
+import os
+import pstats
+import statistics
+import time
+
+import numpy as np
+
+from hybridnav.scenes.procedural import generate_scene
+from hybridnav.scenes.scene import Material
+from hybridnav.sim.env import EnvConfig, PointNavEnv
+from hybridnav.sim.vector import VectorEnv
+
+NOISE = "redwood+"
+PRESETS = ("locobot", "sim-eval")
+MOVES = (1, 2, 3)  # MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+
+
+def _scene():
+    return generate_scene("val", 0)
+
+
+def _env_outputs(scene) -> tuple[str, ...]:
+    mats = scene.face_material
+    out = ("rgb", "depth")
+    if np.any(mats == Material.DARK) or np.any(mats == Material.GLASS):
+        out += ("material",)
+    if np.any(mats == Material.GLASS):
+        out += ("depth_opaque",)
+    return out
+
+
+def _config(preset: str, threads: int | None) -> EnvConfig:
+    return EnvConfig(camera=preset, depth_noise=NOISE, render_threads=threads)
+
+
+def _timed(step, seconds: float, every: int = 25) -> tuple[int, float]:
+    n, t0 = 0, time.perf_counter()
+    while n % every or time.perf_counter() - t0 < seconds:
+        step(n)
+        n += 1
+    return n, time.perf_counter() - t0
+
+
+# -- set-ups living in child processes ----------------------------------------------------
+def _serve(conn, kind: str, preset: str, threads: int | None, seed: int, barrier) -> None:
+    """A child process that times chunks on request: ("chunk", seconds) -> rates dict."""
+    from hybridnav.sim.render import Renderer
+
+    scene = _scene()
+    cfg = _config(preset, threads)
+    rng = np.random.default_rng(seed)
+    env = PointNavEnv(cfg, scenes=[scene])
+    env.reset(seed=seed)
+    cam = cfg.camera_spec
+    lift = np.array([0.0, cam.sensor_height, 0.0])
+    renderer = vec = None
+    env_outputs = _env_outputs(scene)
+    if kind == "env":
+        renderer = Renderer(cam, threads=threads)
+        renderer.set_scene(scene)
+        vec = VectorEnv([functools.partial(PointNavEnv, cfg, scenes=[scene])], in_process=True)
+        vec.reset(seed=seed)
+
+    def env_chunk(secs: float) -> tuple[float, list]:
+        poses, acts = [], rng.choice(MOVES, size=1_000_000)
+
+        def one(n: int) -> None:
+            _, _, term, trunc, _ = env.step(int(acts[n]))
+            poses.append(env.agent.pose)
+            if term or trunc:
+                env.reset()
+
+        n, dt = _timed(one, secs)
+        return n / dt, poses
+
+    def render_chunk(poses: list, outputs: tuple[str, ...]) -> float:
+        t0 = time.perf_counter()
+        for p in poses:
+            renderer.render(p.xyz + lift, p.yaw, outputs=outputs)
+        return len(poses) / (time.perf_counter() - t0)
+
+    def vec_chunk(secs: float) -> float:
+        acts = rng.choice(MOVES, size=(1_000_000, 1))
+        n, dt = _timed(lambda k: vec.step(acts[k]), secs)
+        return n / dt
+
+    _, warm = env_chunk(0.3)
+    if kind == "env":
+        render_chunk(warm, env_outputs)
+        vec_chunk(0.3)
+    conn.send(list(env_outputs))
+    while True:
+        cmd = conn.recv()
+        if cmd is None:
+            break
+        secs = cmd
+        if kind == "solo":
+            barrier.wait()
+            conn.send({"env": env_chunk(secs)[0]})
+            continue
+        rate, poses = env_chunk(secs)
+        conn.send(
+            {
+                "env": rate,
+                "rgbd": render_chunk(poses, ("rgb", "depth")),
+                "env_outputs": render_chunk(poses, env_outputs),
+                "vector": vec_chunk(secs),
+            }
+        )
+    env.close()
+    if vec is not None:
+        vec.close()
+        renderer.close()
+
+
+class _Child:
+    def __init__(self, ctx, kind: str, preset: str, threads, seed: int, barrier=None) -> None:
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(
+            target=_serve, args=(child, kind, preset, threads, seed, barrier), daemon=True
+        )
+        self.proc.start()
+        self.outputs = self.conn.recv()
+
+    def close(self) -> None:
+        self.conn.send(None)
+        self.proc.join(10)
+
+
+def _vector_chunk(vec: VectorEnv, rng: np.random.Generator, secs: float) -> float:
+    acts = rng.choice(MOVES, size=(1_000_000, vec.num_envs))
+    n, dt = _timed(lambda k: vec.step(acts[k]), secs, every=10)
+    return n * vec.num_envs / dt
+
+
+def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
+    ctx = mp.get_context("spawn")
+    scene = _scene()
+    fn = functools.partial(PointNavEnv, _config(preset, 0), scenes=[scene])
+    rng = np.random.default_rng(seed)
+    env_child = _Child(ctx, "env", preset, 0, seed)
+    barrier = ctx.Barrier(2)
+    solos = [_Child(ctx, "solo", preset, 0, seed + 1 + i, barrier) for i in range(2)]
+    vecs = {
+        "2x1_shm": VectorEnv([fn] * 2, num_workers=2),
+        "2x1_pickle": VectorEnv([fn] * 2, num_workers=2, shared_memory=False),
+        "2x2_shm": VectorEnv([fn] * 4, num_workers=2),
+    }
+    for v in vecs.values():
+        v.reset(seed=seed)
+        _vector_chunk(v, rng, 0.3)
+    samples: dict[str, list[float]] = {}
+
+    def add(key: str, value: float) -> None:
+        samples.setdefault(key, []).append(value)
+
+    try:
+        for _ in range(rounds):
+            env_child.conn.send(secs)
+            for k, v in env_child.conn.recv().items():
+                add(k, v)
+            for key, v in vecs.items():
+                add("workers_" + key, _vector_chunk(v, rng, secs))
+            for s in solos:
+                s.conn.send(secs)
+            add("independent", sum(s.conn.recv()["env"] for s in solos))
+    finally:
+        for v in vecs.values():
+            v.close()
+        for c in (env_child, *solos):
+            c.close()
+    med = {k: statistics.median(v) for k, v in samples.items()}
+
+    def ratio(a: str, b: str) -> float:
+        """Median over the rounds of a / b, each round's pair timed back to back."""
+        pairs = zip(samples[a], samples[b], strict=True)
+        return round(statistics.median(x / y for x, y in pairs), 3)
+
+    workers = {k[8:]: round(v, 1) for k, v in med.items() if k.startswith("workers_")}
+    best = max(workers, key=workers.get)
+    return {
+        "env_steps_per_s_in_process": round(med["env"], 1),
+        "vector_in_process_steps_per_s": round(med["vector"], 1),
+        "renderer_fps_rgbd": round(med["rgbd"], 1),
+        "renderer_fps_env_outputs": round(med["env_outputs"], 1),
+        "renderer_outputs_env_reads": env_child.outputs,
+        "env_vs_renderer_rgbd": ratio("env", "rgbd"),
+        "env_vs_renderer_env_outputs": ratio("env", "env_outputs"),
+        "workers_steps_per_s": workers,
+        "best_workers": best,
+        "speedup_2_workers": ratio("workers_" + best, "env"),
+        "two_independent_processes_steps_per_s": round(med["independent"], 1),
+        "speedup_2_independent_processes": ratio("independent", "env"),
+        "workers_vs_independent": ratio("workers_" + best, "independent"),
+        "env_samples": [round(x, 1) for x in samples["env"]],
+        "workers_best_samples": [round(x, 1) for x in samples["workers_" + best]],
+    }
+
+
+# -- extras ---------------------------------------------------------------------------------
+def _threads_default_rate(preset: str, secs: float, seed: int) -> float:
+    """One env with Mesa's default rasteriser threads (one per core), in a fresh process."""
+    env = PointNavEnv(_config(preset, None), scenes=[_scene()])
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    acts = rng.choice(MOVES, size=1_000_000)
+
+    def one(n: int) -> None:
+        _, _, term, trunc, _ = env.step(int(acts[n]))
+        if term or trunc:
+            env.reset()
+
+    _timed(one, 0.3)
+    n, dt = _timed(one, secs)
+    env.close()
+    return n / dt
+
+
+def _profile(preset: str, seconds: float, seed: int) -> list[dict]:
+    """Top functions (own time) of in-process env steps, in ms per step and share."""
+    env = PointNavEnv(_config(preset, 0), scenes=[_scene()])
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    acts = rng.choice(MOVES, size=1_000_000)
+
+    def one(n: int) -> None:
+        _, _, term, trunc, _ = env.step(int(acts[n]))
+        if term or trunc:
+            env.reset()
+
+    _timed(one, 0.3)
+    prof = cProfile.Profile()
+    prof.enable()
+    n, _ = _timed(one, seconds)
+    prof.disable()
+    env.close()
+    stats = pstats.Stats(prof)
+    total = sum(v[2] for v in stats.stats.values())
+    rows = sorted(stats.stats.items(), key=lambda kv: kv[1][2], reverse=True)[:12]
+    return [
+        {
+            "function": f"{os.path.basename(f)}:{line}({name})",
+            "ms_per_step": round(1e3 * tt / n, 4),
+            "share": round(tt / total, 3),
+        }
+        for (f, line, name), (_, _, tt, _, _) in rows
+    ]
+
+
+def _in_child(fn, *args):
+    with mp.get_context("spawn").Pool(1) as pool:
+        return pool.apply(fn, args)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="short run (about a minute)")
+    ap.add_argument("--seconds", type=float, default=None, help="seconds per timed chunk")
+    ap.add_argument("--rounds", type=int, default=None, help="timed rounds per preset")
+    ap.add_argument("--profile", action="store_true", help="add a cProfile of in-process steps")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    secs = args.seconds if args.seconds is not None else (0.5 if args.quick else 1.5)
+    rounds = args.rounds if args.rounds is not None else (3 if args.quick else 5)
+    scene = _scene()
+    out: dict = {
+        "scene": scene.meta.name,
+        "triangles": int(scene.n_faces),
+        "depth_noise": NOISE,
+        "cpu_count": os.cpu_count(),
+        "render_threads": 0,
+        "load_average_at_start": [round(x, 2) for x in os.getloadavg()],
+        "seconds_per_chunk": secs,
+        "rounds": rounds,
+        "presets": {},
+    }
+    for preset in PRESETS:
+        r = _measure_preset(preset, secs, rounds, args.seed)
+        r["env_steps_per_s_in_process_threads_default"] = round(
+            _in_child(_threads_default_rate, preset, secs, args.seed), 1
+        )
+        out["presets"][preset] = r
+    loco = out["presets"]["locobot"]
+    out["targets"] = {
+        "locobot_in_process_ge_800": loco["env_steps_per_s_in_process"] >= 800,
+        "locobot_env_ge_70pct_of_renderer_rgbd": loco["env_vs_renderer_rgbd"] >= 0.7,
+        "speedup_2_workers_ge_1.7": {
+            p: out["presets"][p]["speedup_2_workers"] >= 1.7 for p in PRESETS
+        },
+    }
+    if args.profile:
+        out["profile_locobot_in_process"] = _in_child(_profile, "locobot", 2 * secs, args.seed)
+    out["load_average_at_end"] = [round(x, 2) for x in os.getloadavg()]
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,853 @@
+"""Many envs in worker processes, stepped as one batch: `VectorEnv`.
+
+Why our own and not Gymnasium's AsyncVectorEnv: every worker must be *spawned* (a GL
+context does not survive fork, see `hybridnav.sim.render`), a worker may host several envs
+(one process per core, not per env), and a failure must say which worker, which env and
+which scene, where a dead worker in AsyncVectorEnv shows up as a bare EOFError or a hang.
+
+Batches. ``reset`` and ``step`` return observations as a dict of stacked arrays (key ->
+``(num_envs, ...)``; a plain array for a non-Dict observation space), rewards ``(n,)``
+float64, terminated / truncated ``(n,)`` bool, and a list of one info dict per env.
+Arrays are the caller's own (copies), so they may be kept across steps.
+
+Auto-reset (Gymnasium's "same-step" convention). When env i's episode ends in a step, the
+worker resets it at once: ``obs[i]`` is the new episode's first observation, while
+``rewards[i]``, ``terminated[i]`` and ``truncated[i]`` are those of the step that ended the
+episode, and ``infos[i]`` is the new episode's reset info plus
+
+* ``"final_info"``: the info of the episode's last step (success, spl, ... for PointNav);
+* ``"final_observation"``: the episode's last observation (a dict of single-env arrays);
+* ``"episode"``: ``{"r": return, "l": length}`` (the keys of Gymnasium's
+  RecordEpisodeStatistics).
+
+Seeds. ``reset(seed=s)`` gives env i the seed ``derive_seeds(s, num_envs)[i]``
+(`numpy.random.SeedSequence(s).spawn`), whatever the number of workers, so the same seed and
+actions give the same batch stream in workers or in-process. Auto-resets draw from each
+env's own generator and stay deterministic.
+
+Transport. Box observations (rgb, depth, ...) travel through one shared-memory buffer per
+key that every worker writes its envs' rows into; the rest (rewards, infos, non-Box keys)
+is pickled over a Pipe. ``shared_memory=False`` pickles everything (slower for images; see
+benchmarks/env.py).
+
+Failures never hang the caller: an exception in an env comes back as `WorkerError` naming the
+worker, the env and its scene, with the worker's traceback; a worker that dies (killed,
+segfault, out of memory) is seen through its process sentinel while waiting for its reply
+and raised as `WorkerError` with its exit code and last scene; a worker that does not answer
+within `timeout` seconds is a `WorkerError` too. After a `WorkerError` the VectorEnv is
+broken: close it (``with VectorEnv(...)`` does) and make a new one.
+
+Workers are spawned, so env factories must be picklable (cloudpickle: module-level functions,
+classes, `functools.partial`, also lambdas) and a script that makes a VectorEnv needs the
+``if __name__ == "__main__":`` guard. With one env per core, build envs with llvmpipe's
+rasteriser in the calling thread (``EnvConfig(render_threads=0)``).
+"""
+
+from __future__ import annotations
+
+import functools
+import multiprocessing as mp
+import os
+import signal
+import time
+import traceback
+from collections.abc import Callable, Mapping, Sequence
+from multiprocessing import shared_memory as shm_module
+from multiprocessing.connection import Connection, wait
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector.utils import batch_space
+
+try:  # Gymnasium depends on cloudpickle; it ships lambdas and closures to spawned workers
+    import cloudpickle as _pickler
+except ImportError:  # pragma: no cover
+    import pickle as _pickler
+
+__all__ = ["VectorEnv", "WorkerError", "derive_seeds"]
+
+EnvFn = Callable[[], gym.Env]
+_JOIN_S = 3.0  # grace period for a worker to exit after "close"
+_STARTUP_S = 120.0  # at least this long for a spawned worker to import and build its envs
+
+
+class WorkerError(RuntimeError):
+    """An env in a worker raised, or a worker died or stopped answering.
+
+    worker: the worker's index; env_index: the env's index in the batch (None when a worker
+    hosting several envs died); scene: the env's last scene id (None if the env has none);
+    exitcode: the process's exit code if it died (negative: killed by that signal);
+    remote_traceback: the traceback text from the worker, if it raised.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        worker: int,
+        env_index: int | None = None,
+        scene: str | None = None,
+        exitcode: int | None = None,
+        remote_traceback: str | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.worker = worker
+        self.env_index = env_index
+        self.scene = scene
+        self.exitcode = exitcode
+        self.remote_traceback = remote_traceback
+
+
+def derive_seeds(seed: int, n: int) -> list[int]:
+    """`n` independent env seeds (63-bit ints) from one run seed, by SeedSequence.spawn."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    children = np.random.SeedSequence(int(seed)).spawn(n)
+    return [int(c.generate_state(1, np.uint64)[0] >> np.uint64(1)) for c in children]
+
+
+# -- the envs of one worker -----------------------------------------------------------------
+
+
+def _scene_of(env: gym.Env) -> str | None:
+    """The scene id an env is in: PointNavEnv's episode.scene_id, or a `scene_id` attribute."""
+    u = getattr(env, "unwrapped", env)
+    sid = getattr(getattr(u, "episode", None), "scene_id", None)
+    if sid is None:
+        sid = getattr(u, "scene_id", None)
+    return None if sid is None else str(sid)
+
+
+class _EnvFailure(Exception):
+    """Raised by `_Runner` around an env's exception, with the env's place."""
+
+    def __init__(self, local: int, scene: str | None, exc: BaseException) -> None:
+        super().__init__(str(exc))
+        self.local, self.scene, self.exc = local, scene, exc
+        self.text = "".join(traceback.format_exception(exc))
+
+
+def _call(env: gym.Env, name: str, args: tuple, kwargs: dict) -> Any:
+    attr = getattr(env, name)
+    return attr(*args, **kwargs) if callable(attr) else attr
+
+
+class _Runner:
+    """The envs hosted by one worker and the commands on them. The same code runs in a
+    worker process and in-process, so both give the same results."""
+
+    def __init__(self, fns: Sequence[EnvFn]) -> None:
+        self.envs: list[gym.Env] = []
+        for j, fn in enumerate(fns):
+            try:
+                env = fn()
+                if not isinstance(env, gym.Env):
+                    raise TypeError(
+                        f"the env factory returned a {type(env).__name__}, not a gymnasium.Env"
+                    )
+            except Exception as e:
+                self.close()
+                raise _EnvFailure(j, None, e) from e
+            self.envs.append(env)
+        n = len(self.envs)
+        self.returns = np.zeros(n)
+        self.lengths = np.zeros(n, np.int64)
+        self.scenes: list[str | None] = [None] * n
+
+    def spaces(self) -> tuple[gym.Space, gym.Space]:
+        obs, act = self.envs[0].observation_space, self.envs[0].action_space
+        for j, env in enumerate(self.envs[1:], 1):
+            if env.observation_space != obs or env.action_space != act:
+                raise _EnvFailure(
+                    j,
+                    None,
+                    ValueError(
+                        "all envs of a VectorEnv must have the same observation and action "
+                        f"spaces; env {j} of this worker differs from its env 0"
+                    ),
+                )
+        return obs, act
+
+    def _guard(self, j: int, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except Exception as e:
+            raise _EnvFailure(j, _scene_of(self.envs[j]) or self.scenes[j], e) from e
+
+    def _note_scene(self, j: int, info: Mapping[str, Any]) -> None:
+        sid = info.get("scene_id") if isinstance(info, Mapping) else None
+        self.scenes[j] = str(sid) if sid is not None else _scene_of(self.envs[j])
+
+    def reset(
+        self, seeds: Sequence[int | None], options: Sequence[Mapping | None]
+    ) -> tuple[list, list[dict]]:
+        obs, infos = [], []
+        for j, env in enumerate(self.envs):
+            o, info = self._guard(j, env.reset, seed=seeds[j], options=options[j])
+            self.returns[j], self.lengths[j] = 0.0, 0
+            self._note_scene(j, info)
+            obs.append(o)
+            infos.append(info)
+        return obs, infos
+
+    def step(self, actions: Sequence[Any]) -> tuple[list, list, list, list, list[dict]]:
+        obs, rewards, terms, truncs, infos = [], [], [], [], []
+        for j, env in enumerate(self.envs):
+            o, r, term, trunc, info = self._guard(j, env.step, actions[j])
+            self.returns[j] += float(r)
+            self.lengths[j] += 1
+            if term or trunc:
+                episode = {"r": float(self.returns[j]), "l": int(self.lengths[j])}
+                final_obs, final_info = o, info
+                o, info = self._guard(j, env.reset)
+                info = dict(info)
+                info.update(final_info=final_info, final_observation=final_obs, episode=episode)
+                self.returns[j], self.lengths[j] = 0.0, 0
+            self._note_scene(j, info)
+            obs.append(o)
+            rewards.append(float(r))
+            terms.append(bool(term))
+            truncs.append(bool(trunc))
+            infos.append(info)
+        return obs, rewards, terms, truncs, infos
+
+    def call(self, name: str, args: tuple, kwargs: dict) -> list:
+        return [self._guard(j, _call, env, name, args, kwargs) for j, env in enumerate(self.envs)]
+
+    def get_attr(self, name: str) -> list:
+        return [self._guard(j, getattr, env, name) for j, env in enumerate(self.envs)]
+
+    def close(self) -> None:
+        for env in self.envs:
+            try:
+                env.close()
+            except Exception:  # best effort: closing must not hide the error that led here
+                pass
+        self.envs = []
+
+
+# -- observation layout ---------------------------------------------------------------------
+
+
+def _obs_keys(space: gym.Space) -> list[Any]:
+    """Keys of the observation dict; [None] for a non-Dict space."""
+    return list(space.spaces) if isinstance(space, spaces.Dict) else [None]
+
+
+def _subspace(space: gym.Space, key: Any) -> gym.Space:
+    return space if key is None else space.spaces[key]
+
+
+def _get(obs: Any, key: Any) -> Any:
+    return obs if key is None else obs[key]
+
+
+def _shm_layout(space: gym.Space) -> dict[Any, tuple[tuple[int, ...], np.dtype]]:
+    """The keys that can live in shared memory: fixed-shape Box arrays."""
+    out = {}
+    for key in _obs_keys(space):
+        sub = _subspace(space, key)
+        if isinstance(sub, spaces.Box):
+            out[key] = (tuple(sub.shape), np.dtype(sub.dtype))
+    return out
+
+
+def _write_row(buf: np.ndarray, row: int, value: Any, key: Any, env_index: int) -> None:
+    a = np.asarray(value)
+    if a.shape != buf.shape[1:] or a.dtype != buf.dtype:
+        name = "the observation" if key is None else f"observation {key!r}"
+        raise ValueError(
+            f"env {env_index} returned {name} with shape {a.shape} and dtype {a.dtype}, but its "
+            f"observation_space says {buf.shape[1:]} {buf.dtype}; fix the env or its space"
+        )
+    buf[row] = a
+
+
+# -- worker process -------------------------------------------------------------------------
+
+
+def _worker_main(worker: int, conn: Connection, payload: bytes, first: int) -> None:
+    """Entry point of a spawned worker: build the envs, then serve commands until "close"."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    runner: _Runner | None = None
+    shms: list[shm_module.SharedMemory] = []
+    bufs: dict[Any, np.ndarray] = {}
+
+    def fail(f: _EnvFailure | None, exc: BaseException) -> None:
+        text = f.text if f is not None else "".join(traceback.format_exception(exc))
+        inner = f.exc if f is not None else exc
+        conn.send(
+            (
+                "error",
+                {
+                    "local": None if f is None else f.local,
+                    "scene": None if f is None else f.scene,
+                    "type": type(inner).__name__,
+                    "message": str(inner),
+                    "traceback": text,
+                },
+            )
+        )
+
+    try:
+        try:
+            runner = _Runner(_pickler.loads(payload))
+            conn.send(("ok", runner.spaces()))
+        except _EnvFailure as f:
+            fail(f, f.exc)
+            return
+        except Exception as e:
+            fail(None, e)
+            return
+        while True:
+            try:
+                cmd, arg = conn.recv()
+            except (EOFError, OSError):  # the parent is gone
+                return
+            try:
+                if cmd == "attach":
+                    for key, (name, shape, dtype) in arg.items():
+                        shm = shm_module.SharedMemory(name=name)
+                        shms.append(shm)
+                        bufs[key] = np.ndarray(shape, dtype, buffer=shm.buf)
+                    reply: Any = None
+                elif cmd in ("reset", "step"):
+                    if cmd == "reset":
+                        obs, infos = runner.reset(*arg)
+                        rest: tuple = (infos,)
+                    else:
+                        obs, *rest = runner.step(arg)
+                    pipe_obs = []
+                    for j, o in enumerate(obs):
+                        for key, buf in bufs.items():
+                            _write_row(buf, first + j, _get(o, key), key, first + j)
+                        if None in bufs:
+                            o = None
+                        elif bufs:
+                            o = {k: v for k, v in o.items() if k not in bufs}
+                        pipe_obs.append(o)
+                    reply = (pipe_obs, *rest, list(runner.scenes))
+                elif cmd == "call":
+                    reply = runner.call(*arg)
+                elif cmd == "get_attr":
+                    reply = runner.get_attr(arg)
+                elif cmd == "close":
+                    runner.close()
+                    conn.send(("ok", None))
+                    return
+                else:  # pragma: no cover - a VectorEnv bug
+                    raise RuntimeError(f"unknown worker command {cmd!r}")
+                conn.send(("ok", reply))
+            except _EnvFailure as f:
+                fail(f, f.exc)
+            except Exception as e:
+                fail(None, e)
+    finally:
+        bufs.clear()
+        for shm in shms:
+            try:
+                shm.close()
+            except Exception:
+                pass
+        if runner is not None:
+            runner.close()
+        try:
+            conn.close()
+        except Exception:
+            pass
+
+
+# -- the vector env -------------------------------------------------------------------------
+
+
+def _env_fns(
+    env_fns: Sequence[EnvFn] | tuple[Callable[..., gym.Env], Sequence[Mapping[str, Any]]],
+) -> list[EnvFn]:
+    if (
+        isinstance(env_fns, tuple)
+        and len(env_fns) == 2
+        and callable(env_fns[0])
+        and not callable(env_fns[1])
+    ):
+        factory, kwargs_list = env_fns
+        if isinstance(kwargs_list, Mapping) or not isinstance(kwargs_list, Sequence):
+            raise ValueError(
+                "VectorEnv((factory, kwargs_list)) needs a list of keyword dicts, one per env, "
+                f"got {type(kwargs_list).__name__}"
+            )
+        fns = []
+        for i, kw in enumerate(kwargs_list):
+            if not isinstance(kw, Mapping):
+                raise ValueError(f"kwargs_list[{i}] is a {type(kw).__name__}, not a dict")
+            fns.append(functools.partial(factory, **kw))
+        env_fns = fns
+    if isinstance(env_fns, str | bytes) or not isinstance(env_fns, Sequence):
+        raise ValueError(
+            "env_fns must be a list of zero-argument env factories or a (factory, list of "
+            f"kwargs) pair, got {type(env_fns).__name__}"
+        )
+    env_fns = list(env_fns)
+    if not env_fns:
+        raise ValueError("env_fns is empty; give at least one env factory")
+    for i, fn in enumerate(env_fns):
+        if not callable(fn):
+            raise ValueError(f"env_fns[{i}] is a {type(fn).__name__}, not a callable")
+    return env_fns
+
+
+def _per_env(value: Any, n: int, what: str) -> list:
+    if value is None or isinstance(value, int | np.integer | Mapping):
+        return [value] * n
+    value = list(value)
+    if len(value) != n:
+        raise ValueError(f"{what} has {len(value)} entries for {n} envs")
+    return value
+
+
+class VectorEnv:
+    """`num_envs` envs stepped as one batch, in spawned worker processes or in-process.
+
+    `env_fns`: zero-argument factories, one per env, or a ``(factory, [kwargs, ...])`` pair.
+    `num_workers`: processes (default: one per CPU core, at most one per env); envs are split
+    into contiguous blocks, so worker w hosts envs ``worker_envs[w]``. `in_process=True` or
+    ``num_workers=0`` steps the envs in this process (same interface; for debugging and
+    single-env runs). `shared_memory`: Box observations through shared memory (faster for
+    images). `timeout`: seconds to wait for a worker's reply (None: as long as it lives;
+    start-up gets at least 120 s).
+    """
+
+    def __init__(
+        self,
+        env_fns: Sequence[EnvFn] | tuple[Callable[..., gym.Env], Sequence[Mapping[str, Any]]],
+        num_workers: int | None = None,
+        in_process: bool = False,
+        *,
+        shared_memory: bool = True,
+        timeout: float | None = 600.0,
+    ) -> None:
+        fns = _env_fns(env_fns)
+        n = len(fns)
+        if num_workers is not None and (
+            isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 0
+        ):
+            raise ValueError(f"num_workers must be None or an integer >= 0, got {num_workers!r}")
+        if num_workers is not None and num_workers > n:
+            raise ValueError(f"num_workers={num_workers} is more than the {n} envs to host")
+        if timeout is not None and not timeout > 0:
+            raise ValueError(f"timeout must be None or > 0 seconds, got {timeout!r}")
+        if in_process or num_workers == 0:
+            num_workers = 0
+        elif num_workers is None:
+            num_workers = min(n, os.cpu_count() or 1)
+        self.num_envs = n
+        self.num_workers = num_workers
+        self.in_process = num_workers == 0
+        self.timeout = timeout
+        self.closed = False
+        self._broken: str | None = None
+        self._waiting = False
+        self._has_reset = False
+        self._scenes: list[str | None] = [None] * n
+        self.env_seeds: list[int | None] = [None] * n
+        self._procs: list[mp.process.BaseProcess] = []
+        self._conns: list[Connection] = []
+        self._shms: list[shm_module.SharedMemory] = []
+        self._bufs: dict[Any, np.ndarray] = {}
+        self._runner: _Runner | None = None
+        blocks = np.array_split(np.arange(n), max(num_workers, 1))
+        self.worker_envs: list[range] = [range(int(b[0]), int(b[-1]) + 1) for b in blocks]
+        try:
+            if self.in_process:
+                try:
+                    self._runner = _Runner(fns)
+                    obs_space, act_space = self._runner.spaces()
+                except _EnvFailure as f:
+                    raise self._env_error(0, f.local, f.scene, type(f.exc).__name__, str(f.exc),
+                                          f.text) from f.exc  # fmt: skip
+            else:
+                obs_space, act_space = self._start(fns, shared_memory)
+        except BaseException:
+            self.close()
+            raise
+        self.single_observation_space = obs_space
+        self.single_action_space = act_space
+        self.observation_space = batch_space(obs_space, n)
+        self.action_space = batch_space(act_space, n)
+        self._keys = _obs_keys(obs_space)
+
+    # -- start-up ---------------------------------------------------------------------------
+    def _start(self, fns: list[EnvFn], use_shm: bool) -> tuple[gym.Space, gym.Space]:
+        ctx = mp.get_context("spawn")
+        for w, block in enumerate(self.worker_envs):
+            try:
+                payload = _pickler.dumps([fns[i] for i in block])
+            except Exception as e:
+                raise ValueError(
+                    f"the env factories of envs {list(block)} cannot be pickled for a spawned "
+                    f"worker ({type(e).__name__}: {e}); use module-level functions, classes or "
+                    "functools.partial, or in_process=True"
+                ) from e
+            parent, child = ctx.Pipe(duplex=True)
+            proc = ctx.Process(
+                target=_worker_main,
+                args=(w, child, payload, block.start),
+                name=f"hybridnav-vector-{w}",
+                daemon=True,
+            )
+            proc.start()
+            child.close()
+            self._procs.append(proc)
+            self._conns.append(parent)
+        startup = None if self.timeout is None else max(self.timeout, _STARTUP_S)
+        got = [self._recv(w, "building its envs", startup) for w in range(self.num_workers)]
+        obs_space, act_space = got[0]
+        for w, (o, a) in enumerate(got[1:], 1):
+            if o != obs_space or a != act_space:
+                raise ValueError(
+                    "all envs of a VectorEnv must have the same observation and action spaces; "
+                    f"worker {w}'s envs differ from worker 0's"
+                )
+        if use_shm:
+            layout = {}
+            for key, (shape, dtype) in _shm_layout(obs_space).items():
+                full = (self.num_envs, *shape)
+                size = max(int(np.prod(full)) * dtype.itemsize, 1)
+                shm = shm_module.SharedMemory(create=True, size=size)
+                self._shms.append(shm)
+                self._bufs[key] = np.ndarray(full, dtype, buffer=shm.buf)
+                layout[key] = (shm.name, full, dtype)
+            if layout:
+                for w in range(self.num_workers):
+                    self._send(w, ("attach", layout), "attaching shared memory")
+                for w in range(self.num_workers):
+                    self._recv(w, "attaching shared memory", startup)
+        return obs_space, act_space
+
+    # -- messaging ----------------------------------------------------------------------------
+    def _send(self, w: int, msg: tuple, doing: str) -> None:
+        try:
+            self._conns[w].send(msg)
+        except (BrokenPipeError, EOFError, OSError):
+            raise self._dead_error(w, doing) from None
+
+    def _recv(self, w: int, doing: str, timeout: float | None = -1.0) -> Any:
+        conn, proc = self._conns[w], self._procs[w]
+        timeout = self.timeout if timeout == -1.0 else timeout
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+            ready = wait([conn, proc.sentinel], timeout=left)
+            if conn in ready or (ready and conn.poll(0)):
+                try:
+                    status, payload = conn.recv()
+                except (EOFError, OSError):
+                    raise self._dead_error(w, doing) from None
+                break
+            if ready:  # only the sentinel: the process has ended
+                raise self._dead_error(w, doing)
+            if deadline is not None and time.monotonic() >= deadline:
+                self._broken = f"worker {w} did not answer within {timeout} s"
+                raise WorkerError(
+                    f"worker {w} (pid {proc.pid}, envs {list(self.worker_envs[w])}, last scene "
+                    f"{self._worker_scene(w)}) did not answer within {timeout} s while "
+                    f"{doing}; raise VectorEnv(timeout=...) if its envs are just slow",
+                    worker=w,
+                    env_index=self._sole_env(w),
+                    scene=self._worker_scene_id(w),
+                )
+        if status == "error":
+            p = payload
+            local = p["local"]
+            env = None if local is None else self.worker_envs[w].start + local
+            raise self._env_error(w, env, p["scene"], p["type"], p["message"], p["traceback"])
+        return payload
+
+    def _sole_env(self, w: int) -> int | None:
+        block = self.worker_envs[w]
+        return block.start if len(block) == 1 else None
+
+    def _worker_scene_id(self, w: int) -> str | None:
+        scenes = [self._scenes[i] for i in self.worker_envs[w]]
+        return scenes[0] if len(scenes) == 1 else None
+
+    def _worker_scene(self, w: int) -> str:
+        block = self.worker_envs[w]
+        if len(block) == 1:
+            return repr(self._scenes[block.start])
+        return ", ".join(f"env {i}: {self._scenes[i]!r}" for i in block)
+
+    def _env_error(
+        self, w: int, env: int | None, scene: str | None, typ: str, message: str, tb: str
+    ) -> WorkerError:
+        where = "in-process" if self.in_process else f"worker {w}"
+        what = f"env {env}" if env is not None else f"envs {list(self.worker_envs[w])}"
+        if scene is None and env is not None:
+            scene = self._scenes[env]
+        if scene is not None:
+            what += f", scene {scene!r}"
+        self._broken = f"{where} raised {typ}"
+        return WorkerError(
+            f"{where} ({what}) raised {typ}: {message}\n"
+            f"--- traceback in {where} ---\n{tb.rstrip()}",
+            worker=w,
+            env_index=env,
+            scene=scene,
+            remote_traceback=tb,
+        )
+
+    def _dead_error(self, w: int, doing: str) -> WorkerError:
+        proc = self._procs[w]
+        proc.join(1.0)
+        code = proc.exitcode
+        if code is None:
+            how = "closed its pipe"
+        elif code < 0:
+            try:
+                how = f"was killed by {signal.Signals(-code).name}"
+            except ValueError:
+                how = f"was killed by signal {-code}"
+        else:
+            how = f"exited with code {code}"
+        self._broken = f"worker {w} {how}"
+        return WorkerError(
+            f"worker {w} (pid {proc.pid}, envs {list(self.worker_envs[w])}) {how} while "
+            f"{doing}; last scene {self._worker_scene(w)}",
+            worker=w,
+            env_index=self._sole_env(w),
+            scene=self._worker_scene_id(w),
+            exitcode=code,
+        )
+
+    def _check_usable(self) -> None:
+        if self.closed:
+            raise RuntimeError("this VectorEnv is closed")
+        if self._broken is not None:
+            raise RuntimeError(
+                f"this VectorEnv is unusable after an earlier WorkerError ({self._broken}); "
+                "close it and make a new one"
+            )
+
+    def _broadcast(self, msgs: Sequence[tuple], doing: str) -> list:
+        """Send one message per worker, then gather the replies in worker order."""
+        for w, msg in enumerate(msgs):
+            self._send(w, msg, doing)
+        return [self._recv(w, doing) for w in range(self.num_workers)]
+
+    # -- batching -----------------------------------------------------------------------------
+    def _batch(self, pipe_obs: list) -> Any:
+        out = {}
+        for key in self._keys:
+            if key in self._bufs:
+                out[key] = self._bufs[key].copy()
+            else:
+                out[key] = np.stack([np.asarray(_get(o, key)) for o in pipe_obs])
+        return out[None] if self._keys == [None] else out
+
+    def _gather(self, replies: list, n_rest: int) -> tuple:
+        pipe_obs: list = []
+        rest: list[list] = [[] for _ in range(n_rest)]
+        for w, (obs, *more, scenes) in enumerate(replies):
+            pipe_obs.extend(obs)
+            for k in range(n_rest):
+                rest[k].extend(more[k])
+            for i, s in zip(self.worker_envs[w], scenes, strict=True):
+                self._scenes[i] = s
+        return self._batch(pipe_obs), rest
+
+    # -- public API ---------------------------------------------------------------------------
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: Mapping[str, Any] | Sequence[Mapping[str, Any] | None] | None = None,
+    ) -> tuple[Any, list[dict]]:
+        """Reset every env. `seed`: one run seed (env seeds derived by `derive_seeds`) or one
+        seed per env; None continues each env's generator. `options`: one dict for all envs
+        or one per env (e.g. ``[{"episode": ep}, ...]`` for PointNavEnv)."""
+        self._check_usable()
+        if self._waiting:
+            raise RuntimeError("reset() while a step_async() is pending; call step_wait() first")
+        n = self.num_envs
+        if seed is None or isinstance(seed, int | np.integer):
+            seeds = [None] * n if seed is None else derive_seeds(int(seed), n)
+        else:
+            seeds = _per_env(seed, n, "seed")
+        opts = _per_env(options, n, "options")
+        if seed is not None:
+            self.env_seeds = list(seeds)
+        if self.in_process:
+            obs, infos = self._local(lambda: self._runner.reset(seeds, opts))
+            self._note_scenes()
+            batch = self._stack(obs)
+        else:
+            replies = self._broadcast(
+                [
+                    ("reset", ([seeds[i] for i in b], [opts[i] for i in b]))
+                    for b in self.worker_envs
+                ],
+                "resetting",
+            )
+            batch, (infos,) = self._gather(replies, 1)
+        self._has_reset = True
+        return batch, infos
+
+    def step_async(self, actions: Any) -> None:
+        """Send one action per env to the workers; `step_wait` collects the results."""
+        self._check_usable()
+        if not self._has_reset:
+            raise RuntimeError("call reset() before step()")
+        if self._waiting:
+            raise RuntimeError("step_async() called twice; call step_wait() in between")
+        acts = np.asarray(actions)
+        if acts.ndim == 0 or len(acts) != self.num_envs:
+            raise ValueError(
+                f"step needs one action per env ({self.num_envs}), got shape {acts.shape}"
+            )
+        self._actions = acts
+        if not self.in_process:
+            for w, b in enumerate(self.worker_envs):
+                self._send(w, ("step", acts[b.start : b.stop]), "stepping")
+        self._waiting = True
+
+    def step_wait(self) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        """(observations, rewards (n,), terminated (n,), truncated (n,), infos) of the step
+        sent by `step_async`."""
+        self._check_usable()
+        if not self._waiting:
+            raise RuntimeError("step_wait() without a pending step_async()")
+        self._waiting = False
+        if self.in_process:
+            obs, rewards, terms, truncs, infos = self._local(
+                lambda: self._runner.step(self._actions)
+            )
+            self._note_scenes()
+            batch = self._stack(obs)
+        else:
+            replies = [self._recv(w, "stepping") for w in range(self.num_workers)]
+            batch, (rewards, terms, truncs, infos) = self._gather(replies, 4)
+        return (
+            batch,
+            np.asarray(rewards, np.float64),
+            np.asarray(terms, bool),
+            np.asarray(truncs, bool),
+            infos,
+        )
+
+    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        """Step every env with its action; finished episodes are reset at once (see the
+        module docstring for where the final step's info and observation go)."""
+        self.step_async(actions)
+        return self.step_wait()
+
+    def call(self, name: str, *args: Any, **kwargs: Any) -> list:
+        """``env.name(*args, **kwargs)`` (or the attribute, if not callable) in every env;
+        one result per env, pickled back from the workers."""
+        self._check_usable()
+        if self.in_process:
+            return self._local(lambda: self._runner.call(name, args, kwargs))
+        replies = self._broadcast([("call", (name, args, kwargs))] * self.num_workers, "calling")
+        return [r for rs in replies for r in rs]
+
+    def get_attr(self, name: str) -> list:
+        """The attribute `name` of every env (e.g. "episode", "distance_to_goal")."""
+        self._check_usable()
+        if self.in_process:
+            return self._local(lambda: self._runner.get_attr(name))
+        replies = self._broadcast([("get_attr", name)] * self.num_workers, "getting " + name)
+        return [r for rs in replies for r in rs]
+
+    @property
+    def worker_pids(self) -> list[int]:
+        """Process ids of the workers (empty in-process)."""
+        return [p.pid for p in self._procs]
+
+    @property
+    def scene_ids(self) -> list[str | None]:
+        """Each env's current scene id, as of the last reset/step."""
+        return list(self._scenes)
+
+    def close(self) -> None:
+        """Stop the workers (politely, then terminate, then kill) and free shared memory.
+        Safe to call twice, after a WorkerError, and from ``__del__``."""
+        if getattr(self, "closed", True):
+            return
+        self.closed = True
+        if getattr(self, "_runner", None) is not None:
+            self._runner.close()
+            self._runner = None
+        procs, conns = getattr(self, "_procs", []), getattr(self, "_conns", [])
+        deadline = time.monotonic() + _JOIN_S
+        for proc, conn in zip(procs, conns, strict=False):
+            # Every live worker gets "close", even after a WorkerError (one that raised is
+            # back in its loop); one with a reply in flight is drained first so that it is
+            # not left blocked on a full pipe. Whatever does not exit in time is terminated.
+            try:
+                if self._waiting and self._broken is None:
+                    if wait([conn, proc.sentinel], max(deadline - time.monotonic(), 0.0)):
+                        if conn.poll(0):
+                            conn.recv()
+                if proc.is_alive():
+                    conn.send(("close", None))
+            except Exception:
+                pass
+        for proc in procs:
+            proc.join(max(deadline - time.monotonic(), 0.0))
+        for proc in procs:
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(1.0)
+            if proc.is_alive():  # pragma: no cover - a worker stuck in uninterruptible code
+                proc.kill()
+                proc.join(1.0)
+        for conn in conns:
+            try:
+                conn.close()
+            except Exception:
+                pass
+        for proc in procs:
+            try:
+                proc.close()
+            except Exception:  # pragma: no cover - still alive after kill
+                pass
+        self._bufs = {}
+        for shm in getattr(self, "_shms", []):
+            try:
+                shm.close()
+                shm.unlink()
+            except Exception:
+                pass
+        self._shms = []
+
+    def __enter__(self) -> VectorEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def __repr__(self) -> str:
+        where = "in-process" if self.in_process else f"{self.num_workers} workers"
+        return f"VectorEnv({self.num_envs} envs, {where})"
+
+    # -- in-process helpers -----------------------------------------------------------------
+    def _local(self, fn: Callable[[], Any]) -> Any:
+        try:
+            return fn()
+        except _EnvFailure as f:
+            raise self._env_error(
+                0, f.local, f.scene, type(f.exc).__name__, str(f.exc), f.text
+            ) from f.exc
+
+    def _note_scenes(self) -> None:
+        self._scenes = list(self._runner.scenes)
+
+    def _stack(self, obs: list) -> Any:
+        out = {key: np.stack([np.asarray(_get(o, key)) for o in obs]) for key in self._keys}
+        return out[None] if self._keys == [None] else out

@@ -1,0 +1,335 @@
+"""VectorEnv: batched PointNavEnvs in spawned workers, seeding, auto-reset, failures, close."""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import math
+import multiprocessing as mp
+import os
+import signal
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from hybridnav.geometry import yaw_to_quat
+from hybridnav.scenes.navmesh import build_navgrid
+from hybridnav.scenes.primitives import box_room
+from hybridnav.scenes.scene import SceneMeta, SemanticClass
+from hybridnav.sim.agent import Action
+from hybridnav.sim.env import EnvConfig, PointNavEnv
+from hybridnav.sim.episodes import Episode, sample_episodes
+from hybridnav.sim.vector import VectorEnv, WorkerError, derive_seeds
+
+MAX_STEPS = 6
+CFG = EnvConfig(camera="locobot", depth_noise="redwood+", max_steps=MAX_STEPS, render_threads=0)
+STOP, FWD, LEFT, RIGHT = (int(a) for a in (Action.STOP, Action.MOVE_FORWARD, Action.TURN_LEFT,
+                                           Action.TURN_RIGHT))  # fmt: skip
+
+
+def _scenes():
+    a = box_room((4.0, 3.0)).build(SceneMeta("room_a"))
+    b = box_room((5.0, 3.5))
+    b.add_box((2.0, 0.0, 1.0), (2.6, 0.8, 1.8), SemanticClass.TABLE, color=(150, 90, 40))
+    return a, b.build(SceneMeta("room_b"))
+
+
+SCENE_A, SCENE_B = _scenes()
+
+
+def env_fns(cfg: EnvConfig = CFG) -> list:
+    """Env 0 samples episodes in room_a, env 1 in room_b."""
+    return [functools.partial(PointNavEnv, cfg, scenes=[s]) for s in (SCENE_A, SCENE_B)]
+
+
+def actions(n_steps: int, seed: int = 3) -> np.ndarray:
+    """Random moves for 2 envs, with a STOP for env 1 at step 2 (an early termination)."""
+    a = np.random.default_rng(seed).integers(FWD, RIGHT + 1, size=(n_steps, 2))
+    a[2, 1] = STOP
+    return a
+
+
+def rollout(vec: VectorEnv, seed: int, acts: np.ndarray) -> list:
+    obs, _ = vec.reset(seed=seed)
+    stream = [obs]
+    for a in acts:
+        obs, rew, term, trunc, _ = vec.step(a)
+        stream.append({**obs, "reward": rew, "done": term | trunc})
+    return stream
+
+
+def assert_same_stream(s1: list, s2: list) -> None:
+    assert len(s1) == len(s2)
+    for t, (b1, b2) in enumerate(zip(s1, s2, strict=True)):
+        assert b1.keys() == b2.keys()
+        for k in b1:
+            np.testing.assert_array_equal(b1[k], b2[k], err_msg=f"step {t}, key {k}")
+
+
+@contextlib.contextmanager
+def deadline(seconds: int):
+    """Fail (instead of hanging the suite) if the block takes longer than `seconds`."""
+
+    def boom(*_):
+        raise TimeoutError(f"no answer within {seconds} s: the VectorEnv hangs")
+
+    old = signal.signal(signal.SIGALRM, boom)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def assert_all_gone(pids: list[int]) -> None:
+    assert pids
+    live = {p.pid for p in mp.active_children()}
+    for pid in pids:
+        assert pid not in live
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)  # reaped, not a zombie
+
+
+@pytest.fixture(scope="module")
+def vec2():
+    with deadline(60):
+        vec = VectorEnv(env_fns(), num_workers=2)
+    with vec:
+        yield vec
+
+
+def test_batched_shapes_dtypes_and_spaces(vec2):
+    assert vec2.num_envs == 2 and vec2.num_workers == 2 and len(set(vec2.worker_pids)) == 2
+    assert os.getpid() not in vec2.worker_pids
+    obs, infos = vec2.reset(seed=0)
+    space = vec2.single_observation_space
+    assert set(obs) == {"rgb", "depth", "pointgoal_with_gps_compass"}
+    for k, sub in space.spaces.items():
+        assert obs[k].shape == (2, *sub.shape) and obs[k].dtype == sub.dtype
+        assert vec2.observation_space[k].contains(obs[k])
+    assert obs["rgb"].shape == (2, 120, 160, 3) and obs["depth"].shape == (2, 120, 160, 1)
+    assert [i["scene_id"] for i in infos] == ["room_a.glb", "room_b.glb"]
+    assert vec2.scene_ids == ["room_a.glb", "room_b.glb"]
+    # two different rooms seen through real rendering: different images
+    assert not np.array_equal(obs["rgb"][0], obs["rgb"][1])
+    assert obs["rgb"].std() > 1.0 and 0.0 < obs["depth"].mean() < 1.0
+    obs2, rew, term, trunc, infos = vec2.step([FWD, LEFT])
+    assert rew.shape == (2,) and rew.dtype == np.float64
+    assert term.dtype == bool and trunc.dtype == bool and term.shape == trunc.shape == (2,)
+    assert len(infos) == 2 and all(i["steps"] == 1 for i in infos)
+    # returned arrays are the caller's: a later step does not overwrite them
+    kept = obs2["rgb"].copy()
+    vec2.step([LEFT, LEFT])
+    np.testing.assert_array_equal(obs2["rgb"], kept)
+
+
+def test_auto_reset_matches_a_single_env_run(vec2):
+    """Env 1 STOPs at step 2 (terminated), env 0 runs out of steps (truncated); both come back
+    reset, with the final step under final_info / final_observation / episode, exactly as a
+    plain PointNavEnv with the derived seed sees it."""
+    seed, acts = 11, actions(MAX_STEPS + 2)
+    obs, _ = vec2.reset(seed=seed)
+    ref = PointNavEnv(CFG, scenes=[SCENE_B])
+    ref_obs, _ = ref.reset(seed=derive_seeds(seed, 2)[1])
+    np.testing.assert_array_equal(obs["depth"][1], ref_obs["depth"])
+    ret = 0.0
+    for t in range(3):
+        obs, rew, term, trunc, infos = vec2.step(acts[t])
+        ref_obs, ref_r, ref_term, *_ = ref.step(int(acts[t, 1]))
+        ret += ref_r
+        assert rew[1] == ref_r
+    assert term.tolist() == [False, True] and not trunc.any()
+    info = infos[1]
+    assert info["steps"] == 0 and info["episode_id"] == "1"  # the new episode's reset info
+    assert info["final_info"]["steps"] == 3 and info["final_info"]["episode_id"] == "0"
+    assert info["episode"] == {"r": pytest.approx(ret), "l": 3}
+    for k in ref_obs:
+        np.testing.assert_array_equal(info["final_observation"][k], ref_obs[k])
+    new_obs, _ = ref.reset()  # the auto-reset draws from the env's own generator
+    for k in new_obs:
+        np.testing.assert_array_equal(obs[k][1], new_obs[k])
+    assert "final_info" not in infos[0]
+    for t in range(3, MAX_STEPS):
+        obs, rew, term, trunc, infos = vec2.step(acts[t])
+    assert trunc.tolist() == [True, False] and not term.any()
+    assert infos[0]["final_info"]["steps"] == MAX_STEPS and infos[0]["episode"]["l"] == MAX_STEPS
+    assert infos[0]["steps"] == 0 and infos[1]["steps"] == MAX_STEPS - 3
+    ref.close()
+
+
+def test_same_seed_same_stream_in_workers_and_in_process(vec2):
+    """2 workers x 1 env, 1 worker x 2 envs (pickled, no shared memory) and in-process give
+    the same batch stream for the same seed; another seed gives another."""
+    acts = actions(MAX_STEPS + 3)
+    s_workers = rollout(vec2, 5, acts)
+    assert s_workers[3]["done"][1]  # the stream goes through an auto-reset
+    with VectorEnv(env_fns(), num_workers=1, shared_memory=False) as one:
+        assert one.num_workers == 1 and list(one.worker_envs[0]) == [0, 1]
+        s_one = rollout(one, 5, acts)
+    with VectorEnv(env_fns(), in_process=True) as local:
+        assert local.worker_pids == [] and local.in_process
+        s_local = rollout(local, 5, acts)
+        s_other = rollout(local, 6, acts)
+    assert_same_stream(s_workers, s_one)
+    assert_same_stream(s_workers, s_local)
+    assert_same_stream(s_workers, rollout(vec2, 5, acts))  # again, after other episodes
+    assert not np.array_equal(s_other[0]["pointgoal_with_gps_compass"],
+                              s_local[0]["pointgoal_with_gps_compass"])  # fmt: skip
+    seeds = derive_seeds(5, 2)
+    assert seeds == derive_seeds(5, 2) and seeds[0] != seeds[1]
+
+
+def _episodes_with_a_bad_one(scene) -> list[Episode]:
+    grid = build_navgrid(scene)
+    good = sample_episodes(scene, grid, 1, np.random.default_rng(0))
+    bad = Episode(
+        episode_id="bad",
+        scene_id=f"{scene.meta.name}.glb",
+        start_position=(-3.0, 0.0, -3.0),  # outside the room
+        start_rotation=tuple(yaw_to_quat(0.0)),
+        goal_position=good[0].goal_position,
+        geodesic_distance=1.0,
+        euclidean_distance=1.0,
+    )
+    return [*good, bad]
+
+
+def test_a_worker_that_raises_names_worker_env_and_scene():
+    fns = [
+        functools.partial(PointNavEnv, CFG, scenes=[SCENE_A]),
+        functools.partial(PointNavEnv, CFG, episodes=_episodes_with_a_bad_one(SCENE_B),
+                          scenes=[SCENE_B]),
+    ]  # fmt: skip
+    with deadline(60):
+        vec = VectorEnv(fns, num_workers=2)
+        pids = vec.worker_pids
+        vec.reset(seed=0)
+        with pytest.raises(WorkerError) as err:
+            vec.step([FWD, STOP])  # env 1's auto-reset reaches the bad episode
+        e = err.value
+        assert (e.worker, e.env_index, e.scene, e.exitcode) == (1, 1, "room_b.glb", None)
+        msg = str(e)
+        assert "worker 1" in msg and "env 1" in msg and "room_b.glb" in msg
+        assert "ValueError" in msg and "not on the navigable area" in msg
+        assert "Traceback" in e.remote_traceback and "_place" in e.remote_traceback
+        with pytest.raises(RuntimeError, match="unusable after an earlier WorkerError"):
+            vec.step([FWD, FWD])
+        vec.close()
+    assert_all_gone(pids)
+
+
+def test_a_factory_that_raises_fails_the_constructor():
+    fns = env_fns()
+    fns[1] = functools.partial(PointNavEnv, CFG, episodes=_episodes_with_a_bad_one(SCENE_B))
+    before = set(mp.active_children())
+    with deadline(60), pytest.raises(WorkerError, match=r"worker 1 \(env 1\) raised FileNotFound"):
+        VectorEnv(fns, num_workers=2)  # episodes of a scene it was not given
+    assert set(mp.active_children()) <= before  # both workers, the good one too, are gone
+
+
+def test_in_process_errors_are_worker_errors_too():
+    fns = [functools.partial(PointNavEnv, CFG, episodes=_episodes_with_a_bad_one(SCENE_A),
+                             scenes=[SCENE_A])]  # fmt: skip
+    with VectorEnv(fns, in_process=True) as vec:
+        vec.reset(seed=0)
+        with pytest.raises(WorkerError, match="in-process.*env 0.*room_a.glb") as err:
+            vec.step([STOP])
+        assert isinstance(err.value.__cause__, ValueError)
+
+
+def test_a_killed_worker_is_an_error_not_a_hang():
+    vec = VectorEnv(env_fns(), num_workers=2)
+    pids = vec.worker_pids
+    try:
+        vec.reset(seed=0)
+        vec.step([FWD, FWD])
+        os.kill(pids[0], signal.SIGKILL)
+        t0 = time.monotonic()
+        with deadline(30), pytest.raises(WorkerError) as err:
+            for _ in range(3):  # the first step after the kill must already fail
+                vec.step([FWD, FWD])
+        assert time.monotonic() - t0 < 10
+        e = err.value
+        assert (e.worker, e.env_index, e.scene) == (0, 0, "room_a.glb")
+        assert e.exitcode == -signal.SIGKILL
+        assert "SIGKILL" in str(e) and "worker 0" in str(e) and "room_a.glb" in str(e)
+    finally:
+        with deadline(30):
+            vec.close()
+    assert_all_gone(pids)
+    vec.close()  # twice is fine
+
+
+def test_close_leaves_no_children_and_rejects_use(vec2):
+    with VectorEnv(env_fns(), num_workers=2) as vec:
+        pids = vec.worker_pids
+        vec.reset(seed=1)
+        vec.step_async([FWD, FWD])  # closing with a step in flight is fine too
+    assert_all_gone(pids)
+    with pytest.raises(RuntimeError, match="closed"):
+        vec.reset()
+
+
+def test_bad_input_is_a_clear_error(vec2):
+    with pytest.raises(ValueError, match="one action per env"):
+        vec2.step([FWD])
+    with pytest.raises(ValueError, match="more than the 2 envs"):
+        VectorEnv(env_fns(), num_workers=3)
+    with pytest.raises(ValueError, match=r"env_fns\[1\] is a int"):
+        VectorEnv([env_fns()[0], 3])
+    with pytest.raises(ValueError, match="empty"):
+        VectorEnv([])
+    with pytest.raises(ValueError, match="seed has 3 entries for 2 envs"):
+        vec2.reset(seed=[1, 2, 3])
+    with pytest.raises(ValueError, match="non-negative"):
+        derive_seeds(-1, 2)
+
+
+def test_factory_and_kwargs_form():
+    kw = [{"scenes": [SCENE_A]}, {"scenes": [SCENE_B]}]
+    with VectorEnv((functools.partial(PointNavEnv, CFG), kw), in_process=True) as vec:
+        _, infos = vec.reset(seed=0)
+        assert [i["scene_id"] for i in infos] == ["room_a.glb", "room_b.glb"]
+        assert vec.get_attr("distance_to_goal") == [i["distance_to_goal"] for i in infos]
+        assert all(math.isfinite(d) for d in vec.call("distance_to_goal"))
+
+
+class Sleepy(gym.Env):
+    """A tiny non-Dict env whose step takes `delay` seconds (for the reply timeout)."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, delay: float) -> None:
+        self.delay = delay
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.np_random.uniform(-1, 1, 3).astype(np.float32), {}
+
+    def step(self, action):
+        if action:
+            time.sleep(self.delay)
+        return self.np_random.uniform(-1, 1, 3).astype(np.float32), 0.0, False, False, {}
+
+
+def test_plain_box_observations_and_a_reply_timeout():
+    vec = VectorEnv((Sleepy, [{"delay": 0.0}, {"delay": 5.0}]), num_workers=2, timeout=0.5)
+    pids = vec.worker_pids
+    try:
+        obs, _ = vec.reset(seed=2)
+        assert obs.shape == (2, 3) and obs.dtype == np.float32
+        ref, _ = Sleepy(0.0).reset(seed=derive_seeds(2, 2)[1])
+        np.testing.assert_array_equal(obs[1], ref)
+        obs, *_ = vec.step([0, 0])
+        assert obs.shape == (2, 3)
+        t0 = time.monotonic()
+        with deadline(30), pytest.raises(WorkerError, match=r"worker 1 .*within 0.5 s") as err:
+            vec.step([1, 1])  # env 1 now sleeps 5 s
+        assert time.monotonic() - t0 < 3 and err.value.worker == 1
+    finally:
+        vec.close()
+    assert_all_gone(pids)
