@@ -1,0 +1,280 @@
+"""The `hybridnav` command line.
+
+Every sub-command is a thin layer over a library function so that what a user runs
+and what a test calls are the same code. Errors about the user's input are printed
+as one clear line (set HYBRIDNAV_DEBUG=1 for the traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _cmd_scenes_generate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from hybridnav.scenes.loaders import save_scene
+    from hybridnav.scenes.procedural import SPLITS, generate_scene, scene_seed
+
+    count = args.count if args.count is not None else SPLITS[args.split]
+    if count < 1:
+        raise ValueError(f"--count must be at least 1, got {count}")
+    scene_seed(args.split, 0, args.seed)  # validates the split name before any work
+    out = Path(args.out if args.out else f"data/scenes/{args.split}")
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for i in tqdm(range(count), desc=f"scenes {args.split}", unit="scene", disable=args.quiet):
+        scene = generate_scene(args.split, i, seed=args.seed)
+        path = save_scene(scene, out / f"{scene.meta.name}.glb")
+        written.append(path)
+    if not args.quiet:
+        print(f"wrote {len(written)} scenes to {out}/")
+    return 0
+
+
+def _cmd_scenes_show(args: argparse.Namespace) -> int:
+    from hybridnav.eval.viz import save_png, topdown_map
+    from hybridnav.scenes.loaders import load_scene
+    from hybridnav.scenes.navmesh import build_navgrid
+
+    scene = load_scene(args.scene, up=args.up)
+    grid = build_navgrid(scene)
+    out = Path(args.out) if args.out else Path(args.scene).with_suffix(".top.png")
+    save_png(topdown_map(scene, grid, scale=args.scale), out)
+    if args.frames:
+        frames_out = out.with_name(out.stem + ".frames.png")
+        _render_frames(scene, grid, args.frames, args.camera, args.seed, frames_out)
+        print(f"wrote {frames_out}")
+    island = grid.largest_island()
+    print(
+        json.dumps(
+            {
+                "scene": scene.meta.name,
+                "faces": scene.n_faces,
+                "bounds_m": np.round(scene.bounds, 2).tolist(),
+                "navigable_m2": round(float(grid.navigable.sum()) * grid.cell**2, 2),
+                "largest_island_m2": round(grid.island_area(island), 2) if island else 0.0,
+                "picture": str(out),
+            }
+        )
+    )
+    return 0
+
+
+def _render_frames(scene, grid, n: int, camera: str, seed: int, out: Path) -> Path:
+    """Render `n` views from random navigable poses and save RGB|depth|semantic rows."""
+    from hybridnav.eval.viz import frame_strip, save_png
+    from hybridnav.sim.render import CameraSpec, Renderer
+
+    rng = np.random.default_rng(seed)
+    cam = CameraSpec.preset(camera)
+    island = grid.largest_island()
+    frames = []
+    with Renderer(cam) as renderer:
+        renderer.set_scene(scene)
+        for _ in range(n):
+            p = grid.sample_navigable(rng, island=island)
+            # Face another navigable point a few metres away: random yaws mostly show a
+            # wall at arm's length, which tells a viewer little about the scene.
+            for _try in range(20):
+                q = grid.sample_navigable(rng, island=island)
+                if np.hypot(q[0] - p[0], q[2] - p[2]) > 3.0:
+                    break
+            yaw = float(np.arctan2(-(q[0] - p[0]), -(q[2] - p[2])))
+            eye = np.array([p[0], p[1] + cam.sensor_height, p[2]])
+            frames.append(renderer.render(eye, yaw))
+    return save_png(frame_strip(frames), out)
+
+
+def _cmd_episodes_generate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from hybridnav.scenes.loaders import load_scene
+    from hybridnav.sim.episodes import (
+        DATASET_SUFFIX,
+        generate_for_scenes,
+        list_scene_files,
+        write_dataset,
+    )
+
+    if args.per_scene < 1:
+        raise ValueError(f"--per-scene must be at least 1, got {args.per_scene}")
+    out = Path(args.out)
+    if not out.name.endswith(DATASET_SUFFIX):
+        raise ValueError(f"--out {out}: the dataset is gzip JSON, give a path ending in .json.gz")
+    root = Path(args.scenes)
+    files = list_scene_files(root)  # clear errors for a missing or empty folder
+    scenes = (
+        (path.relative_to(root).as_posix(), load_scene(path, up=args.up))
+        for path in tqdm(files, desc="episodes", unit="scene", disable=args.quiet)
+    )
+    episodes = generate_for_scenes(scenes, [args.per_scene] * len(files), args.seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_dataset(episodes, out)
+    geo = np.array([e.geodesic_distance for e in episodes])
+    print(
+        f"wrote {len(episodes)} episodes over {len(files)} scenes to {out} "
+        f"(geodesic distance mean {geo.mean():.2f} m, min {geo.min():.2f} m, max {geo.max():.2f} m)"
+    )
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    """Until the planners land: a tour of the simulator on generated val scenes."""
+    from tqdm import tqdm
+
+    from hybridnav.eval.viz import save_png, topdown_map
+    from hybridnav.scenes.loaders import save_scene
+    from hybridnav.scenes.navmesh import build_navgrid
+    from hybridnav.scenes.procedural import generate_scene
+
+    out = Path(args.out)
+    (out / "scenes").mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i in tqdm(range(args.scenes), desc="demo", unit="scene"):
+        scene = generate_scene("val", i, seed=args.seed)
+        save_scene(scene, out / "scenes" / f"{scene.meta.name}.glb")
+        grid = build_navgrid(scene)
+        save_png(topdown_map(scene, grid), out / f"{scene.meta.name}.top.png")
+        _render_frames(
+            scene, grid, args.frames, args.camera, args.seed + i,
+            out / f"{scene.meta.name}.frames.png",
+        )
+        rows.append(
+            {
+                "scene": scene.meta.name,
+                "rooms": len(scene.meta.extra.get("rooms", [])),
+                "faces": scene.n_faces,
+                "navigable_m2": round(float(grid.navigable.sum()) * grid.cell**2, 1),
+            }
+        )
+    print(f"{'scene':<16}{'rooms':>6}{'faces':>9}{'navigable m²':>14}")
+    for r in rows:
+        print(f"{r['scene']:<16}{r['rooms']:>6}{r['faces']:>9}{r['navigable_m2']:>14}")
+    print(f"pictures in {out}/ (top-down maps *.top.png, rendered RGB|depth|semantic *.frames.png)")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from hybridnav.eval.metrics import format_table
+    from hybridnav.eval.runner import evaluate
+    from hybridnav.sim.env import EnvConfig
+
+    if args.dataset is not None and args.split is not None:
+        raise ValueError("give either --split or --dataset (with --scenes), not both")
+    if args.scenes is not None and args.dataset is None:
+        raise ValueError("--scenes goes with --dataset FILE.json.gz (the dataset's scenes root)")
+    split = args.split if args.split is not None or args.dataset is not None else "val"
+    config = EnvConfig(camera=args.camera, depth_noise=args.noise, actuation_noise=args.actuation)
+    res = evaluate(
+        args.agent,
+        config,
+        split=split,
+        dataset=args.dataset,
+        scenes=args.scenes,
+        out_dir=args.out,
+        episodes=args.episodes,
+        seed=args.seed,
+        workers=args.workers,
+        data_dir=args.data_dir,
+        resume=args.resume,
+        progress=not args.quiet,
+    )
+    source = f"split {split}" if args.dataset is None else f"dataset {args.dataset}"
+    print(
+        f"agent {args.agent} · {source} · noise {args.noise} · actuation {args.actuation} · "
+        f"camera {args.camera} · seed {args.seed} · {res['n']} episodes"
+        + (f" ({res['resumed']} from an earlier run)" if res["resumed"] else "")
+    )
+    print(format_table(res["metrics"]))
+    print(f"n = {res['n']}; per-episode records in {res['records']}, summary in {res['summary']}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="hybridnav",
+        description="PointGoal navigation that learns whom to trust (classical vs neural).",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+
+    scenes = sub.add_parser("scenes", help="generate and inspect scenes")
+    ssub = scenes.add_subparsers(dest="scenes_command", required=True)
+    g = ssub.add_parser("generate", help="write procedural scenes (.glb + .json sidecar)")
+    g.add_argument("--split", default="val", help="train, custom or val (disjoint seed streams)")
+    g.add_argument("--count", type=int, default=None, help="number of scenes (default: split size)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--out", default=None, help="output folder (default data/scenes/SPLIT)")
+    g.add_argument("--quiet", action="store_true")
+    g.set_defaults(func=_cmd_scenes_generate)
+
+    s = ssub.add_parser("show", help="draw a scene's top-down map (classes, navigable area)")
+    s.add_argument("scene", help="a .glb/.gltf/.obj/.ply file")
+    s.add_argument("--out", default=None, help="PNG path (default SCENE.top.png)")
+    s.add_argument("--up", default="y", choices=["y", "z"], help="the mesh's up axis")
+    s.add_argument("--scale", type=int, default=4, help="pixels per 5 cm cell")
+    s.add_argument("--frames", type=int, default=0, help="also render N views to OUT.frames.png")
+    s.add_argument("--camera", default="sim-eval", help="camera preset: locobot or sim-eval")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(func=_cmd_scenes_show)
+
+    episodes = sub.add_parser("episodes", help="sample PointNav episode datasets")
+    esub = episodes.add_subparsers(dest="episodes_command", required=True)
+    e = esub.add_parser("generate", help="sample episodes on every scene in a folder")
+    e.add_argument("--scenes", required=True, help="folder of .glb/.gltf/.obj/.ply scenes")
+    e.add_argument("--per-scene", type=int, required=True, help="episodes per scene")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--out", required=True, help="dataset path ending in .json.gz (Habitat format)")
+    e.add_argument("--up", default="y", choices=["y", "z"], help="the meshes' up axis")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.set_defaults(func=_cmd_episodes_generate)
+
+    v = sub.add_parser("evaluate", help="run an agent on a split or dataset; Success, SPL, ...")
+    v.add_argument("--agent", required=True, help="agent, e.g. oracle (a wrong name lists all)")
+    v.add_argument("--split", default=None, help="default split: val or custom (default val)")
+    v.add_argument("--dataset", default=None, help="a Habitat PointNav .json.gz instead of a split")
+    v.add_argument("--scenes", default=None, help="the scenes root of --dataset")
+    v.add_argument("--episodes", type=int, default=None, help="the first N episodes (default all)")
+    v.add_argument("--noise", default="none", help="depth noise: none, redwood or redwood+")
+    v.add_argument("--actuation", default="none", help="actuation noise: none or locobot")
+    v.add_argument("--camera", default="locobot", help="camera preset: locobot or sim-eval")
+    v.add_argument("--out", default="runs/eval", help="run folder (episodes.jsonl, summary.json)")
+    v.add_argument("--seed", type=int, default=0, help="seeds every episode's noise")
+    v.add_argument("--workers", type=int, default=1, help="worker processes")
+    v.add_argument("--data-dir", default=None, help="where default splits are cached")
+    v.add_argument(
+        "--resume", action=argparse.BooleanOptionalAction, default=True,
+        help="skip episodes already in OUT/episodes.jsonl (default); --no-resume starts afresh",
+    )  # fmt: skip
+    v.add_argument("--quiet", action="store_true", help="no progress bar")
+    v.set_defaults(func=_cmd_evaluate)
+
+    d = sub.add_parser("demo", help="the main job (for now: a tour of the simulator)")
+    d.add_argument("--out", default="out/demo")
+    d.add_argument("--scenes", type=int, default=2, help="number of val scenes")
+    d.add_argument("--frames", type=int, default=4, help="rendered views per scene")
+    d.add_argument("--camera", default="sim-eval")
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=_cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+        if os.environ.get("HYBRIDNAV_DEBUG"):
+            raise
+        print(f"hybridnav: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""How we know: metrics, evaluation runs, reports and pictures."""

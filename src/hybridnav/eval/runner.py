@@ -1,0 +1,477 @@
+"""Evaluation runs: an agent on a dataset's episodes, resumable, with metrics and intervals.
+
+`evaluate` runs an agent (a name in `AGENTS`) on the episodes of a default split or of any
+Habitat PointNav dataset with its scenes root, and leaves in `out_dir`:
+
+* ``config.json``: what is being evaluated (agent, episodes' source, env config, seed),
+  written first, so that a resume can refuse to mix two different evaluations;
+* ``episodes.jsonl``: one record per finished episode (the env's final `info` plus the
+  episode's index and seed), appended, flushed and fsynced line by line as episodes end;
+* ``summary.json``: the metrics with 95 % bootstrap intervals, written atomically at the end.
+
+A killed evaluation resumes where it stopped: episodes already in ``episodes.jsonl`` are
+skipped (a last line cut off by the kill is dropped), and because every episode runs with
+its own seed, derived from the run's seed and the episode id and not from what ran before
+it, the resumed run ends with the same numbers as an uninterrupted one. The same holds for
+any number of worker processes, which only change who runs an episode.
+
+Agents are plain factories from a `PointNavEnv` to a `Planner`, listed in `AGENTS` with the
+sensors they need (the oracle reads the simulator's state and needs no image, so nothing is
+rendered for it).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import os
+import tempfile
+import time
+import zlib
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hybridnav.eval.metrics import MetricSummary, aggregate
+from hybridnav.planners.base import Planner, run_episode
+from hybridnav.planners.oracle import OraclePlanner
+from hybridnav.sim.env import EnvConfig, PointNavEnv
+from hybridnav.sim.episodes import SPLIT_EPISODES, Episode, ensure_split, read_dataset
+
+__all__ = [
+    "AGENTS",
+    "AgentEntry",
+    "episode_seed",
+    "evaluate",
+    "read_records",
+]
+
+RECORDS_FILE = "episodes.jsonl"
+SUMMARY_FILE = "summary.json"
+CONFIG_FILE = "config.json"
+RUN_FORMAT = "hybridnav-eval"
+RUN_FORMAT_VERSION = 1
+# EnvConfig fields that change speed, never results: a resume may differ in them.
+_NO_EFFECT_ON_RESULTS = ("render_threads", "scene_cache")
+
+
+@dataclass(frozen=True)
+class AgentEntry:
+    """How to build an agent: `make(env)` gives its Planner; `sensors` are the observation
+    keys it needs (None: the env config's, e.g. for agents that see images)."""
+
+    make: Callable[[PointNavEnv], Planner]
+    sensors: tuple[str, ...] | None = None
+
+
+AGENTS: dict[str, AgentEntry] = {
+    "oracle": AgentEntry(OraclePlanner, ("pointgoal_with_gps_compass",)),
+}
+
+
+def _agent(name: str) -> AgentEntry:
+    if name not in AGENTS:
+        raise ValueError(f"unknown agent {name!r}; known agents: {', '.join(sorted(AGENTS))}")
+    return AGENTS[name]
+
+
+def episode_seed(seed: int, episode_id: str) -> int:
+    """The env seed of one episode: from the run's seed and the episode id only, so an
+    episode's noise is the same whatever ran before it (resume, workers, --episodes)."""
+    key = zlib.crc32(str(episode_id).encode("utf-8"))
+    ss = np.random.SeedSequence(entropy=int(seed), spawn_key=(key,))
+    return int(ss.generate_state(1, np.uint32)[0])
+
+
+# -- the episodes' source ---------------------------------------------------------------------
+
+
+def _source(
+    split: str | None,
+    dataset: str | Path | None,
+    scenes: str | Path | None,
+    data_dir: str | Path | None,
+    progress: bool,
+) -> tuple[list[Episode], Path, dict[str, Any]]:
+    """(episodes in file order, scenes root, a description for config/summary)."""
+    if dataset is not None:
+        if split is not None:
+            raise ValueError("give either a split or a dataset (with its scenes), not both")
+        if scenes is None:
+            raise ValueError(
+                f"dataset {dataset}: also give the folder holding its scenes (--scenes DIR); "
+                "scene ids in a dataset are relative to a scenes root"
+            )
+        root = Path(scenes).expanduser()
+        if not root.is_dir():
+            raise FileNotFoundError(f"scenes folder {root} does not exist")
+        episodes = read_dataset(Path(dataset).expanduser())  # FileNotFoundError / DatasetError
+        desc = {"dataset": str(Path(dataset).expanduser().resolve()), "scenes": str(root.resolve())}
+        return episodes, root, desc
+    if split is None:
+        raise ValueError("give a split (e.g. 'val') or a dataset with its scenes folder")
+    no_dataset = ValueError(
+        f"split {split!r} has no fixed episodes (they are sampled on the fly for training); "
+        "evaluate on 'val' or 'custom', or on a dataset with --dataset/--scenes"
+    )
+    if SPLIT_EPISODES.get(split) == 0:  # checked first: building train's scenes takes long
+        raise no_dataset
+    data = ensure_split(split, data_dir, 0, progress=progress)  # ValueError naming the splits
+    if data.dataset_path is None:
+        raise no_dataset
+    return read_dataset(data.dataset_path), data.scenes_dir, {"split": split}
+
+
+# -- the records file ---------------------------------------------------------------------------
+
+
+def read_records(path: str | Path, repair: bool = False) -> list[dict[str, Any]]:
+    """The records of an ``episodes.jsonl`` (empty if the file is missing).
+
+    A last line without its newline is what a kill mid-write leaves: it is dropped (and,
+    with `repair`, cut from the file so that appends start on a clean line). Any other line
+    that is not a JSON object is an error naming the file and line."""
+    p = Path(path)
+    if not p.exists():
+        return []
+    data = p.read_bytes()
+    records: list[dict[str, Any]] = []
+    good = 0
+    pieces = data.split(b"\n")
+    for i, line in enumerate(pieces[:-1]):  # every piece but the last ended with a newline
+        try:
+            rec = json.loads(line.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            rec = None
+        if not isinstance(rec, dict) or "episode_id" not in rec:
+            raise ValueError(
+                f"{p}: line {i + 1} is not an episode record; the file is damaged. Delete it "
+                "or run without resume (--no-resume) to start the evaluation afresh"
+            )
+        records.append(rec)
+        good += len(line) + 1
+    if repair and good < len(data):
+        with open(p, "r+b") as f:
+            f.truncate(good)
+            f.flush()
+            os.fsync(f.fileno())
+    return records
+
+
+def _append(f: Any, record: dict[str, Any]) -> None:
+    f.write(json.dumps(record, allow_nan=False) + "\n")
+    f.flush()
+    os.fsync(f.fileno())
+
+
+def _write_json_atomic(path: Path, obj: Any) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=1, allow_nan=False)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _episodes_digest(episodes: Sequence[Episode]) -> str:
+    """A fingerprint of a dataset's episodes: a split rebuilt by changed code, or a dataset
+    file rewritten, under the same name must not resume onto the old records."""
+    h = hashlib.sha256()
+    for ep in episodes:
+        h.update(json.dumps(ep.to_habitat(), sort_keys=True).encode("utf-8"))
+    return h.hexdigest()[:16]
+
+
+def _jsonable(obj: Any) -> Any:
+    return json.loads(json.dumps(obj, default=str))
+
+
+# -- running episodes -----------------------------------------------------------------------------
+
+
+def _record(index: int, seed: int, info: dict[str, Any], seconds: float) -> dict[str, Any]:
+    keep = (
+        "episode_id", "scene_id", "success", "spl", "distance_to_goal", "path_length",
+        "geodesic_distance", "collisions", "steps",
+    )  # fmt: skip
+    rec: dict[str, Any] = {"index": int(index), "seed": int(seed)}
+    rec.update({k: info[k] for k in keep})
+    rec["time_s"] = round(float(seconds), 4)
+    return rec
+
+
+class _Runner:
+    """One env and one agent, running episodes by index (in-process or in a worker)."""
+
+    def __init__(
+        self,
+        agent: str,
+        config: EnvConfig,
+        episodes: Sequence[Episode],
+        scenes_root: Path,
+        seed: int,
+    ) -> None:
+        self.env = PointNavEnv(config, episodes=episodes, scenes_root=scenes_root)
+        self.planner = _agent(agent).make(self.env)
+        self.episodes = episodes
+        self.seed = seed
+
+    def run(self, index: int) -> dict[str, Any]:
+        ep = self.episodes[index]
+        s = episode_seed(self.seed, ep.episode_id)
+        t0 = time.perf_counter()
+        info = run_episode(self.env, self.planner, episode=ep, seed=s)
+        return _record(index, s, info, time.perf_counter() - t0)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+_WORKER: _Runner | None = None
+
+
+def _worker_init(*args: Any) -> None:
+    global _WORKER
+    _WORKER = _Runner(*args)
+
+
+def _worker_run(index: int) -> dict[str, Any]:
+    assert _WORKER is not None
+    return _WORKER.run(index)
+
+
+def _run_all(
+    todo: list[int],
+    runner_args: tuple,
+    workers: int,
+    on_record: Callable[[dict[str, Any]], None],
+) -> None:
+    if not todo:
+        return
+    if workers == 1:
+        runner = _Runner(*runner_args)
+        try:
+            for i in todo:
+                on_record(runner.run(i))
+        finally:
+            runner.close()
+        return
+    import multiprocessing as mp
+
+    episodes = runner_args[2]
+    ex = ProcessPoolExecutor(
+        max_workers=min(workers, len(todo)),
+        mp_context=mp.get_context("spawn"),
+        initializer=_worker_init,
+        initargs=runner_args,
+    )
+    try:
+        # A bounded window of submitted episodes, in order: workers stay busy on nearby
+        # episodes (the same scene, cached), and a failure stops the run early.
+        pending: dict[Any, int] = {}
+        it = iter(todo)
+        window = 4 * workers
+        while True:
+            while len(pending) < window:
+                i = next(it, None)
+                if i is None:
+                    break
+                pending[ex.submit(_worker_run, i)] = i
+            if not pending:
+                break
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                i = pending.pop(fut)
+                try:
+                    rec = fut.result()
+                except BrokenProcessPool:
+                    ep = episodes[i]
+                    raise RuntimeError(
+                        f"an evaluation worker process died while running episode "
+                        f"{ep.episode_id!r} of scene {ep.scene_id!r}; the episodes finished so "
+                        "far are saved, rerun to resume (with --workers 1 to see the error)"
+                    ) from None
+                on_record(rec)
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
+# -- the evaluation --------------------------------------------------------------------------------
+
+
+def evaluate(
+    agent: str,
+    env_config: EnvConfig | None = None,
+    *,
+    split: str | None = None,
+    dataset: str | Path | None = None,
+    scenes: str | Path | None = None,
+    out_dir: str | Path = "runs/eval",
+    episodes: int | None = None,
+    seed: int = 0,
+    workers: int = 1,
+    data_dir: str | Path | None = None,
+    resume: bool = True,
+    n_boot: int = 1000,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate `agent` on a split (`split`, built and cached under `data_dir` on first use)
+    or on a Habitat PointNav `dataset` with its `scenes` root; returns the summary.
+
+    `env_config` is the task and its noise (default ``EnvConfig()``; the sensors are the
+    agent's). `episodes` takes the first N episodes of the dataset (all if None). `seed`
+    seeds every episode's env (noise) through `episode_seed`. `workers` > 1 spreads the
+    episodes over that many spawned processes. With `resume`, episodes already recorded in
+    ``out_dir/episodes.jsonl`` by the same evaluation are not rerun; without, the run starts
+    afresh. The summary is what ``out_dir/summary.json`` holds, but for ``metrics`` whose
+    values are `MetricSummary`s, plus ``ran`` (episodes run by this call)."""
+    entry = _agent(agent)
+    env_config = EnvConfig() if env_config is None else env_config
+    if not isinstance(env_config, EnvConfig):
+        raise ValueError(f"env_config must be an EnvConfig, got {type(env_config).__name__}")
+    if episodes is not None and (
+        isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1
+    ):
+        raise ValueError(f"episodes must be a positive integer or None (all), got {episodes!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    t_start = time.perf_counter()
+    all_eps, scenes_root, source = _source(split, dataset, scenes, data_dir, progress)
+    ids = [ep.episode_id for ep in all_eps]
+    if len(set(ids)) != len(ids):
+        dup = next(i for i in ids if ids.count(i) > 1)
+        raise ValueError(
+            f"{source}: episode id {dup!r} appears more than once; results are keyed by "
+            "episode id, so ids must be unique"
+        )
+    selected = all_eps if episodes is None else all_eps[:episodes]
+    config = env_config
+    if entry.sensors is not None:
+        config = dataclasses.replace(env_config, sensors=entry.sensors)
+
+    out = Path(out_dir).expanduser()
+    out.mkdir(parents=True, exist_ok=True)
+    env_dict = {
+        k: v for k, v in dataclasses.asdict(config).items() if k not in _NO_EFFECT_ON_RESULTS
+    }
+    run_config = _jsonable(
+        {
+            "format": RUN_FORMAT,
+            "format_version": RUN_FORMAT_VERSION,
+            "agent": agent,
+            "source": source,
+            "episodes_digest": _episodes_digest(all_eps),
+            "env_config": env_dict,
+            "seed": seed,
+        }
+    )
+    records_path, config_path = out / RECORDS_FILE, out / CONFIG_FILE
+    if resume and records_path.exists():
+        try:
+            old = json.loads(config_path.read_text())
+        except (OSError, ValueError):
+            old = None
+        if old != run_config:
+            if not isinstance(old, dict):
+                what = "no readable config.json"
+            else:
+                keys = [k for k in run_config if old.get(k) != run_config[k]]
+                what = "differences in " + ", ".join(
+                    "episodes_digest (the dataset's episodes changed)"
+                    if k == "episodes_digest"
+                    else k
+                    for k in keys
+                )
+            raise ValueError(
+                f"{out} holds the records of another evaluation ({what}); use another output "
+                "folder, or --no-resume to overwrite it"
+            )
+    else:
+        for name in (RECORDS_FILE, SUMMARY_FILE):
+            with contextlib.suppress(FileNotFoundError):
+                (out / name).unlink()
+    _write_json_atomic(config_path, run_config)
+
+    wanted = {ep.episode_id: i for i, ep in enumerate(selected)}
+    by_id: dict[str, dict[str, Any]] = {}
+    for rec in read_records(records_path, repair=True):
+        if rec["episode_id"] in wanted:
+            by_id.setdefault(rec["episode_id"], rec)
+    resumed = len(by_id)
+    todo = [i for i, ep in enumerate(selected) if ep.episode_id not in by_id]
+
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=len(selected), initial=resumed, desc=f"evaluate {agent}", unit="ep",
+        disable=not progress, dynamic_ncols=True,
+    )  # fmt: skip
+    sums = {"success": 0.0, "spl": 0.0}
+    for rec in by_id.values():
+        sums["success"] += float(rec["success"])
+        sums["spl"] += float(rec["spl"])
+
+    ran = 0
+    with open(records_path, "a", encoding="utf-8") as f:
+
+        def on_record(rec: dict[str, Any]) -> None:
+            nonlocal ran
+            _append(f, rec)
+            by_id[rec["episode_id"]] = rec
+            ran += 1
+            sums["success"] += float(rec["success"])
+            sums["spl"] += float(rec["spl"])
+            k = len(by_id)
+            running = {"Success": f"{sums['success'] / k:.3f}", "SPL": f"{sums['spl'] / k:.3f}"}
+            bar.set_postfix(running, refresh=False)
+            bar.update(1)
+
+        try:
+            _run_all(todo, (agent, config, selected, scenes_root, seed), workers, on_record)
+        finally:
+            bar.close()
+
+    records = [by_id[ep.episode_id] for ep in selected]
+    metrics = aggregate(records, n_boot=n_boot, seed=seed)
+    from hybridnav import __version__
+
+    summary: dict[str, Any] = {
+        "format": RUN_FORMAT,
+        "format_version": RUN_FORMAT_VERSION,
+        "hybridnav_version": __version__,
+        "agent": agent,
+        **source,
+        "episodes_digest": run_config["episodes_digest"],
+        "env_config": _jsonable(dataclasses.asdict(config)),
+        "seed": seed,
+        "episodes_requested": episodes,
+        "n": len(records),
+        "n_boot": n_boot,
+        "metrics": {k: m.to_dict() for k, m in metrics.items()},
+        "resumed": resumed,
+        "ran": ran,
+        "workers": workers,
+        "wall_time_s": round(time.perf_counter() - t_start, 3),
+        "episode_time_s": round(sum(float(r.get("time_s", 0.0)) for r in records), 3),
+        "records": str(records_path),
+        "summary": str(out / SUMMARY_FILE),
+    }
+    _write_json_atomic(out / SUMMARY_FILE, summary)
+    result = dict(summary)
+    result["metrics"] = {k: MetricSummary.from_dict(v) for k, v in summary["metrics"].items()}
+    return result

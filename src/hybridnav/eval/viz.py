@@ -1,0 +1,133 @@
+"""Pictures people look at instead of reading numbers: top-down maps and sensor frames."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from hybridnav.scenes.navmesh import NavGrid
+from hybridnav.scenes.sampling import sample_triangles
+from hybridnav.scenes.scene import CLASS_COLORS, Scene, SemanticClass
+
+_CLASS_LUT = np.zeros((256, 3), np.uint8)
+for _c, _rgb in CLASS_COLORS.items():
+    _CLASS_LUT[int(_c)] = _rgb
+
+# A perceptually ordered ramp (dark blue -> teal -> yellow) for depth images.
+_RAMP = np.array(
+    [[13, 8, 135], [84, 2, 163], [139, 10, 165], [185, 50, 137], [219, 92, 104],
+     [244, 136, 73], [254, 188, 43], [240, 249, 33]],
+    dtype=np.float64,
+)
+
+
+def depth_to_rgb(depth: np.ndarray, max_depth: float = 10.0) -> np.ndarray:
+    """Colour a depth image (metres); 0 (no return) is drawn black."""
+    d = np.clip(np.nan_to_num(depth, nan=0.0) / max_depth, 0.0, 1.0)
+    x = d * (len(_RAMP) - 1)
+    lo = np.floor(x).astype(int).clip(0, len(_RAMP) - 2)
+    t = (x - lo)[..., None]
+    rgb = (1 - t) * _RAMP[lo] + t * _RAMP[lo + 1]
+    rgb[depth <= 0] = 0
+    return rgb.astype(np.uint8)
+
+
+def semantic_to_rgb(semantic: np.ndarray) -> np.ndarray:
+    """Colour a semantic-class image with the scene classes' palette."""
+    return _CLASS_LUT[np.asarray(semantic, dtype=np.uint8)]
+
+
+def topdown_classes(scene: Scene, grid: NavGrid, ceiling_clearance: float = 2.2) -> np.ndarray:
+    """(nz, nx) class id of the highest surface in each grid cell, ceilings excluded.
+
+    Heights above `ceiling_clearance` over the floor are ignored so that lintels and
+    lamps do not hide what stands on the floor.
+    """
+    keep = scene.face_class != SemanticClass.CEILING
+    tri = scene.vertices[scene.faces[keep]]
+    face_ids = np.flatnonzero(keep)
+    pts, face = sample_triangles(tri, grid.cell * 0.5)
+    y = pts[:, 1] - grid.floor_y
+    ok = (y > -0.2) & (y < ceiling_clearance)
+    pts, face, y = pts[ok], face_ids[face[ok]], y[ok]
+    rc = grid.world_to_cell(pts)
+    nz, nx = grid.navigable.shape
+    inside = (rc[:, 0] >= 0) & (rc[:, 0] < nz) & (rc[:, 1] >= 0) & (rc[:, 1] < nx)
+    rc, face, y = rc[inside], face[inside], y[inside]
+    flat = rc[:, 0] * nx + rc[:, 1]
+    # Highest sample per cell: sort by (cell, height) and keep each cell's last entry.
+    order = np.lexsort((y, flat))
+    flat, face = flat[order], face[order]
+    last = np.r_[flat[1:] != flat[:-1], True]
+    out = np.zeros(nz * nx, np.uint8)
+    out[flat[last]] = scene.face_class[face[last]]
+    return out.reshape(nz, nx)
+
+
+def topdown_map(
+    scene: Scene,
+    grid: NavGrid,
+    scale: int = 4,
+    path: Sequence[np.ndarray] | None = None,
+    legend: bool = True,
+) -> Image.Image:
+    """Top-down picture: classes coloured, navigable area shaded green, north (-z) up.
+
+    `path`: optional world points drawn as a line (an agent's trajectory).
+    """
+    classes = topdown_classes(scene, grid)
+    rgb = semantic_to_rgb(classes).astype(np.float64)
+    rgb[classes == SemanticClass.UNKNOWN] = 255
+    nav = grid.navigable
+    rgb[nav] = 0.55 * rgb[nav] + 0.45 * np.array([90, 200, 120])
+    img = Image.fromarray(rgb.astype(np.uint8)).resize(
+        (nav.shape[1] * scale, nav.shape[0] * scale), Image.NEAREST
+    )
+    draw = ImageDraw.Draw(img)
+    if path is not None and len(path) > 1:
+        rc = grid.world_to_cell(np.asarray(path, dtype=float))
+        xy = [((c + 0.5) * scale, (r + 0.5) * scale) for r, c in rc]
+        draw.line(xy, fill=(20, 20, 220), width=max(1, scale // 2))
+    if legend:
+        present = sorted(set(np.unique(classes).tolist()) - {0})
+        img = _add_legend(img, [SemanticClass(c) for c in present])
+    return img
+
+
+def _add_legend(img: Image.Image, classes: list[SemanticClass]) -> Image.Image:
+    font = ImageFont.load_default()
+    row = 14
+    width = 130
+    out = Image.new("RGB", (img.width + width, max(img.height, row * (len(classes) + 2))), "white")
+    out.paste(img, (0, 0))
+    d = ImageDraw.Draw(out)
+    x0 = img.width + 8
+    d.rectangle([x0, 4, x0 + 10, 14], fill=(90, 200, 120))
+    d.text((x0 + 14, 3), "navigable", fill="black", font=font)
+    for k, c in enumerate(classes, start=1):
+        y = 4 + k * row
+        d.rectangle([x0, y, x0 + 10, y + 10], fill=CLASS_COLORS[c])
+        d.text((x0 + 14, y - 1), c.name.lower().replace("_", " "), fill="black", font=font)
+    return out
+
+
+def frame_strip(frames: Sequence, max_depth: float = 10.0) -> Image.Image:
+    """Rows of RGB | depth | semantic for a sequence of rendered frames."""
+    rows = []
+    for f in frames:
+        rows.append(np.concatenate([f.rgb, depth_to_rgb(f.depth, max_depth),
+                                    semantic_to_rgb(f.semantic)], axis=1))
+    return Image.fromarray(np.concatenate(rows, axis=0))
+
+
+def save_png(img: Image.Image, path: str | Path) -> Path:
+    """Write a PNG atomically (a killed job never leaves half a picture)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    img.save(tmp, format="PNG")
+    tmp.replace(path)
+    return path

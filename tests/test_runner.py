@@ -1,0 +1,187 @@
+"""Evaluation runs end to end on a tiny dataset: the oracle's numbers, resume, errors, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hybridnav.cli import main
+from hybridnav.eval.runner import episode_seed, evaluate, read_records
+from hybridnav.scenes.loaders import save_scene
+from hybridnav.scenes.navmesh import build_navgrid
+from hybridnav.scenes.procedural import generate_scene
+from hybridnav.sim.env import EnvConfig
+from hybridnav.sim.episodes import read_dataset, sample_episodes, write_dataset
+
+NOISY = EnvConfig(actuation_noise="locobot")  # makes the per-episode seeds matter
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """One val apartment saved as a scenes root, and 10 short episodes on it (a Habitat
+    PointNav dataset file), as a user would evaluate on their own data."""
+    root = tmp_path_factory.mktemp("tiny")
+    scenes = root / "scenes"
+    scenes.mkdir()
+    scene = generate_scene("val", 1)
+    save_scene(scene, scenes / f"{scene.meta.name}.glb")
+    eps = sample_episodes(
+        scene, build_navgrid(scene), 10, np.random.default_rng(5), max_geodesic=6.0
+    )
+    dataset = write_dataset(eps, root / "tiny.json.gz")
+    return dataset, scenes
+
+
+def run(tiny, out, **kw):
+    dataset, scenes = tiny
+    kw.setdefault("progress", False)
+    return evaluate(
+        "oracle", kw.pop("config", None), dataset=dataset, scenes=scenes, out_dir=out, **kw
+    )
+
+
+def metric_means(res):
+    return {k: (m.mean, m.lo, m.hi, m.n) for k, m in res["metrics"].items()}
+
+
+def test_oracle_evaluation_writes_records_and_summary(tiny, tmp_path):
+    res = run(tiny, tmp_path / "run")
+    m = res["metrics"]
+    assert res["n"] == 10 and res["ran"] == 10 and res["resumed"] == 0
+    assert m["success"].mean >= 0.9
+    assert m["spl"].mean >= 0.85
+    assert m["spl"].lo <= m["spl"].mean <= m["spl"].hi
+    records = read_records(tmp_path / "run" / "episodes.jsonl")
+    ids = [ep.episode_id for ep in read_dataset(tiny[0])]
+    assert [r["episode_id"] for r in records] == ids  # one per episode, in order (1 worker)
+    for r in records:
+        assert r["seed"] == episode_seed(0, r["episode_id"])
+        assert r["distance_to_goal"] <= 0.2 or not r["success"]
+    # The env's own SPL and the metrics' recomputation agree.
+    assert m["spl"].mean == pytest.approx(np.mean([r["spl"] for r in records]), abs=1e-12)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["agent"] == "oracle" and summary["n"] == 10
+    assert summary["metrics"]["spl_succ"]["n"] == sum(r["success"] for r in records)
+    assert summary["metrics"]["success"]["mean"] == m["success"].mean
+    assert summary["env_config"]["sensors"] == ["pointgoal_with_gps_compass"]  # no rendering
+    assert summary["wall_time_s"] > 0
+    # A second call finds everything done: nothing reruns, same numbers.
+    again = run(tiny, tmp_path / "run")
+    assert again["ran"] == 0 and again["resumed"] == 10
+    assert metric_means(again) == metric_means(res)
+
+
+def test_episodes_takes_the_first_n(tiny, tmp_path):
+    res = run(tiny, tmp_path / "run", episodes=3)
+    ids = [r["episode_id"] for r in read_records(tmp_path / "run" / "episodes.jsonl")]
+    assert res["n"] == 3 and ids == [ep.episode_id for ep in read_dataset(tiny[0])[:3]]
+    # Extending the same run to more episodes reruns only the new ones.
+    res = run(tiny, tmp_path / "run", episodes=5)
+    assert res["n"] == 5 and res["ran"] == 2 and res["resumed"] == 3
+
+
+def test_killed_evaluation_resumes_to_the_same_numbers(tiny, tmp_path):
+    full = run(tiny, tmp_path / "full", config=NOISY)
+    out = tmp_path / "killed"
+    run(tiny, out, config=NOISY)
+    path = out / "episodes.jsonl"
+    lines = path.read_text().splitlines(keepends=True)
+    kept = len(lines) // 2
+    # As a kill leaves it: half the records, then a line cut off mid-write.
+    path.write_text("".join(lines[:kept]) + lines[kept][: len(lines[kept]) // 2])
+    (out / "summary.json").unlink()
+    resumed = run(tiny, out, config=NOISY, workers=2)  # the rest over two worker processes
+    assert resumed["resumed"] == kept and resumed["ran"] == len(lines) - kept
+    assert metric_means(resumed) == metric_means(full)
+    records = read_records(path)
+    assert len(records) == len(lines)  # the cut line was dropped, not kept as garbage
+    assert sorted(r["episode_id"] for r in records) == sorted(
+        r["episode_id"] for r in read_records(tmp_path / "full" / "episodes.jsonl")
+    )
+    # Noise is on, so other seeds walk other paths: the per-episode seeds made them equal.
+    reseeded = run(tiny, tmp_path / "seed1", config=NOISY, seed=1, episodes=3)
+    walked = [r["path_length"] for r in read_records(tmp_path / "seed1" / "episodes.jsonl")]
+    assert walked != [r["path_length"] for r in records[:3]]
+    assert reseeded["n"] == 3
+
+
+def test_no_resume_starts_afresh_and_a_different_run_is_refused(tiny, tmp_path):
+    out = tmp_path / "run"
+    run(tiny, out, episodes=2)
+    with pytest.raises(ValueError, match=r"another evaluation \(differences in env_config"):
+        run(tiny, out, episodes=2, config=NOISY)
+    with pytest.raises(ValueError, match="differences in seed"):
+        run(tiny, out, episodes=2, seed=3)
+    res = run(tiny, out, episodes=2, seed=3, resume=False)
+    assert res["ran"] == 2 and res["resumed"] == 0
+    # The same dataset file rewritten with other episodes: its old records must not count.
+    dataset, scenes = tiny
+    copy = tmp_path / "copy.json.gz"
+    eps = read_dataset(dataset)
+    write_dataset(eps, copy)
+    evaluate(
+        "oracle", dataset=copy, scenes=scenes, out_dir=tmp_path / "c", episodes=1, progress=False
+    )
+    write_dataset(eps[::-1], copy)
+    with pytest.raises(ValueError, match="the dataset's episodes changed"):
+        evaluate(
+            "oracle",
+            dataset=copy,
+            scenes=scenes,
+            out_dir=tmp_path / "c",
+            episodes=1,
+            progress=False,
+        )
+    # A damaged line in the middle (not a kill) is an error, not silently skipped.
+    path = out / "episodes.jsonl"
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("{not json\n" + "".join(lines))
+    with pytest.raises(ValueError, match="line 1 is not an episode record"):
+        run(tiny, out, episodes=2, seed=3)
+
+
+def test_bad_input_is_a_clear_error(tiny, tmp_path):
+    dataset, scenes = tiny
+    with pytest.raises(ValueError, match=r"unknown agent 'nosuch'; known agents: .*\boracle\b"):
+        evaluate("nosuch", dataset=dataset, scenes=scenes, out_dir=tmp_path)
+    with pytest.raises(FileNotFoundError, match="nope.json.gz"):
+        evaluate("oracle", dataset=tmp_path / "nope.json.gz", scenes=scenes, out_dir=tmp_path)
+    with pytest.raises(ValueError, match="--scenes DIR"):
+        evaluate("oracle", dataset=dataset, out_dir=tmp_path)
+    with pytest.raises(FileNotFoundError, match="scenes folder"):
+        evaluate("oracle", dataset=dataset, scenes=tmp_path / "none", out_dir=tmp_path)
+    with pytest.raises(ValueError, match="episodes must be a positive integer"):
+        evaluate("oracle", dataset=dataset, scenes=scenes, out_dir=tmp_path, episodes=0)
+    with pytest.raises(ValueError, match="workers must be"):
+        evaluate("oracle", dataset=dataset, scenes=scenes, out_dir=tmp_path, workers=0)
+    with pytest.raises(ValueError, match="sampled on the fly"):
+        evaluate("oracle", split="train", out_dir=tmp_path, data_dir=tmp_path / "data")
+
+
+def test_cli_evaluate_end_to_end(tiny, tmp_path, capsys):
+    dataset, scenes = tiny
+    out = tmp_path / "cli"
+    argv = ["evaluate", "--agent", "oracle", "--dataset", str(dataset), "--scenes", str(scenes),
+            "--out", str(out), "--episodes", "4", "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    rows = {ln.split()[0]: ln.split() for ln in text.splitlines() if ln.strip()}
+    summary = json.loads((out / "summary.json").read_text())
+    for label, key in (("Success", "success"), ("SPL", "spl"), ("SPL^succ", "spl_succ")):
+        assert rows[label][1] == f"{summary['metrics'][key]['mean']:.3f}"
+        assert rows[label][2].startswith("[")  # the 95 % interval
+    assert "n = 4" in text and str(out / "summary.json") in text
+    assert len(read_records(out / "episodes.jsonl")) == 4
+
+    assert main(["evaluate", "--agent", "nosuch", "--dataset", str(dataset), "--scenes",
+                 str(scenes), "--out", str(out)]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "unknown agent 'nosuch'" in err and "oracle" in err and "Traceback" not in err
+    assert main(["evaluate", "--agent", "oracle", "--dataset", str(tmp_path / "x.json.gz"),
+                 "--scenes", str(scenes), "--out", str(out)]) == 2  # fmt: skip
+    assert "x.json.gz" in capsys.readouterr().err
+    assert main(["evaluate", "--agent", "oracle", "--split", "val", "--dataset", str(dataset),
+                 "--out", str(out)]) == 2  # fmt: skip
+    assert "not both" in capsys.readouterr().err
