@@ -2,8 +2,9 @@
 in two (spawned, each with its own renderer), next to a bare moderngl draw of the same
 triangles in the same run (the rate no renderer on this context can beat).
 
-    python benchmarks/render.py            # full run (~2 minutes on 2 cores)
-    python benchmarks/render.py --quick    # a few seconds
+    python benchmarks/render.py            # full run (~4 minutes on 2 cores)
+    python benchmarks/render.py --quick    # ~1.5 minutes
+    python benchmarks/render.py --baseline old_render.py --repeat 3   # A/B, medians
 
 Prints ONE JSON object. The scene is an 8-room apartment from
 `hybridnav.scenes.procedural.generate_scene` when that module exists, otherwise a
@@ -305,8 +306,30 @@ def _timed_loop(frame, poses: np.ndarray, seconds: float, barrier) -> float:
             return n / (time.perf_counter() - t0)
 
 
-def _renderer_rate(preset: str, seconds: float, threads: int | None, seed: int, barrier) -> float:
-    from hybridnav.sim.render import CameraSpec, Renderer
+def _load_renderer_module(path: str | None):
+    """hybridnav.sim.render, or a renderer module loaded from a file (--baseline: e.g. an
+    older render.py saved with `git show HEAD~1:src/hybridnav/sim/render.py > old.py`)."""
+    if path is None:
+        from hybridnav.sim import render
+
+        return render
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location("baseline_render", path)
+    if spec is None or spec.loader is None:
+        raise FileNotFoundError(f"--baseline {path!r}: not a Python file")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _renderer_rate(
+    preset: str, seconds: float, threads: int | None, seed: int, barrier, path: str | None = None
+) -> float:
+    mod = _load_renderer_module(path)
+    CameraSpec, Renderer = mod.CameraSpec, mod.Renderer  # noqa: N806 - classes
 
     scene, _ = bench_scene()
     cam = CameraSpec.preset(preset)
@@ -318,9 +341,14 @@ def _renderer_rate(preset: str, seconds: float, threads: int | None, seed: int, 
         )
 
 
-def _bare_rate(preset: str, seconds: float, threads: int | None, seed: int, barrier) -> float:
-    """One draw of all triangles with a position-only shader into one RGBA8 target, then a
-    read of the RGB image (without a read llvmpipe need not even finish the frame)."""
+def _bare_rate(
+    preset: str, seconds: float, threads: int | None, seed: int, barrier, path: str | None = None
+) -> float:
+    """One draw of all triangles with a position-only shader writing a constant colour
+    into one RGBA8 target, then a read of the image (without a read llvmpipe need not even
+    finish the frame). Read as RGBA, the driver's fast path, as the renderer reads its RGB
+    (glReadPixels to RGB is ~6x slower on llvmpipe: reading RGB here would flatter the
+    renderer)."""
     if threads is not None:
         os.environ["LP_NUM_THREADS"] = str(threads)
     import moderngl
@@ -345,27 +373,31 @@ def _bare_rate(preset: str, seconds: float, threads: int | None, seed: int, barr
     fbo.use()
     ctx.enable(moderngl.DEPTH_TEST)
     proj = projection_matrix(cam)
-    rgb = np.empty((cam.height, cam.width, 3), np.uint8)
+    rgba = np.empty((cam.height, cam.width, 4), np.uint8)
     u = prog["mvp"]
 
     def frame(p: np.ndarray) -> None:
         u.write((proj @ look_at_view(p[:3], p[3])).T.astype("f4").tobytes())
         fbo.clear(depth=1.0)
         vao.render()
-        fbo.read_into(rgb, components=3)
+        fbo.read_into(rgba, components=4)
 
     rate = _timed_loop(frame, poses, seconds, barrier)
     ctx.release()
     return rate
 
 
-def _worker(kind: str, preset: str, seconds: float, threads, seed: int, barrier, results) -> None:
+def _worker(
+    kind: str, preset: str, seconds: float, threads, seed: int, barrier, results, path
+) -> None:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # no BLAS threads spinning beside GL
-    fn = _renderer_rate if kind == "renderer" else _bare_rate
-    results.put(fn(preset, seconds, threads, seed, barrier))
+    fn = _bare_rate if kind == "bare" else _renderer_rate
+    results.put(fn(preset, seconds, threads, seed, barrier, path))
 
 
-def _in_subprocesses(kind: str, preset: str, seconds: float, threads: int | None, n: int) -> float:
+def _in_subprocesses(
+    kind: str, preset: str, seconds: float, threads: int | None, n: int, path: str | None = None
+) -> float:
     """Sum of the rates of `n` spawned processes rendering at the same time (fresh
     processes each time: LP_NUM_THREADS is read once per process)."""
     ctx = mp.get_context("spawn")
@@ -373,7 +405,8 @@ def _in_subprocesses(kind: str, preset: str, seconds: float, threads: int | None
     results = ctx.Queue()
     procs = [
         ctx.Process(
-            target=_worker, args=(kind, preset, seconds, threads, 100 + i, barrier, results)
+            target=_worker,
+            args=(kind, preset, seconds, threads, 100 + i, barrier, results, path),
         )
         for i in range(n)
     ]
@@ -385,16 +418,48 @@ def _in_subprocesses(kind: str, preset: str, seconds: float, threads: int | None
     return float(sum(rates))
 
 
+def _threads_arg(text: str) -> list[int | None]:
+    out: list[int | None] = []
+    for tok in text.split(","):
+        tok = tok.strip()
+        if tok == "default":
+            out.append(None)
+        elif tok.isdigit():
+            out.append(int(tok))
+        else:
+            raise argparse.ArgumentTypeError(
+                f"--threads takes a comma list of 'default' and non-negative integers, got {text!r}"
+            )
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short run (~1 s per measurement)")
     ap.add_argument("--seconds", type=float, default=None, help="seconds per measurement")
     ap.add_argument(
-        "--repeat", type=int, default=1, help="best of N runs per measurement (on a busy machine)"
+        "--repeat", type=int, default=1, help="median of N runs per measurement (busy machine)"
+    )
+    ap.add_argument(
+        "--threads",
+        type=_threads_arg,
+        default=[None, 0, 1],
+        help="LP_NUM_THREADS settings to try, e.g. 'default,0,1' (default: that); "
+        "default = Mesa's (one rasteriser thread per core), 0 = rasterise in the calling thread",
+    )
+    ap.add_argument("--presets", default="locobot,sim-eval", help="camera presets to measure")
+    ap.add_argument(
+        "--baseline",
+        default=None,
+        help="also measure the renderer in this render.py file (e.g. an older version), "
+        "interleaved with the current one, for an A/B in the same run",
     )
     args = ap.parse_args()
     if args.repeat < 1:
         ap.error(f"--repeat must be >= 1, got {args.repeat}")
+    if args.baseline is not None and not os.path.isfile(args.baseline):
+        ap.error(f"--baseline {args.baseline!r}: no such file")
+    presets = [p.strip() for p in args.presets.split(",") if p.strip()]
     secs = args.seconds if args.seconds is not None else (1.0 if args.quick else 4.0)
     scene, source = bench_scene()
     result: dict = {
@@ -403,34 +468,42 @@ def main() -> None:
         "outputs": list(OUTPUTS),
         "cpu_count": os.cpu_count(),
         "seconds_per_measurement": secs,
-        "best_of": args.repeat,
+        "median_of": args.repeat,
+        "baseline": args.baseline,
         "load_average_at_start": round(os.getloadavg()[0], 2),
     }
-
-    def measure(kind: str, preset: str, threads: int | None, n: int) -> float:
-        return max(_in_subprocesses(kind, preset, secs, threads, n) for _ in range(args.repeat))
+    kinds = ["renderer", "bare"] + (["baseline"] if args.baseline else [])
+    prefix = {"renderer": "fps", "bare": "bare_fps", "baseline": "baseline_fps"}
 
     # Each measurement runs in fresh spawned processes, so that LP_NUM_THREADS (read once per
-    # process) can differ between them and no process inherits another's GL state.
-    # threads: None = Mesa's default (one rasteriser thread per core), 0 = rasterise in the
-    # rendering thread itself.
-    for preset in ("locobot", "sim-eval"):
+    # process) can differ between them and no process inherits another's GL state. The kinds
+    # are interleaved within each repeat, so a load change on a shared machine hits them alike.
+    for preset in presets:
         r: dict = {}
-        for t in (None, 0):
+        for t in args.threads:
             tag = "default" if t is None else str(t)
-            r[f"fps_1proc_threads_{tag}"] = measure("renderer", preset, t, 1)
-            r[f"fps_2proc_threads_{tag}"] = measure("renderer", preset, t, 2)
-            r[f"bare_fps_1proc_threads_{tag}"] = measure("bare", preset, t, 1)
-            r[f"bare_fps_2proc_threads_{tag}"] = measure("bare", preset, t, 2)
-        best1 = max(("default", "0"), key=lambda k: r[f"fps_1proc_threads_{k}"])
-        best2 = max(("default", "0"), key=lambda k: r[f"fps_2proc_threads_{k}"])
-        r["fps_1proc"] = r[f"fps_1proc_threads_{best1}"]
-        r["fps_2proc"] = r[f"fps_2proc_threads_{best2}"]
-        r["best_threads_1proc"] = best1
-        r["best_threads_2proc"] = best2
+            for n in (1, 2):
+                samples: dict[str, list[float]] = {k: [] for k in kinds}
+                for _ in range(args.repeat):
+                    for kind in kinds:
+                        path = args.baseline if kind == "baseline" else None
+                        samples[kind].append(_in_subprocesses(kind, preset, secs, t, n, path))
+                for kind in kinds:
+                    r[f"{prefix[kind]}_{n}proc_threads_{tag}"] = float(np.median(samples[kind]))
+        tags = ["default" if t is None else str(t) for t in args.threads]
+        for n in (1, 2):
+            best = {
+                kind: max(tags, key=lambda k, kind=kind: r[f"{prefix[kind]}_{n}proc_threads_{k}"])
+                for kind in kinds
+            }
+            for kind in kinds:
+                r[f"{prefix[kind]}_{n}proc"] = r[f"{prefix[kind]}_{n}proc_threads_{best[kind]}"]
+            r[f"best_threads_{n}proc"] = best["renderer"]
+            # each at its best thread setting: the bare draw is not handicapped by ours
+            r[f"ratio_to_bare_{n}proc"] = r[f"fps_{n}proc"] / r[f"bare_fps_{n}proc"]
+            if args.baseline:
+                r[f"speedup_vs_baseline_{n}proc"] = r[f"fps_{n}proc"] / r[f"baseline_fps_{n}proc"]
         r["speedup_2proc"] = r["fps_2proc"] / r["fps_1proc"]
-        r["ratio_to_bare_1proc"] = r["fps_1proc"] / r[f"bare_fps_1proc_threads_{best1}"]
-        r["ratio_to_bare_2proc"] = r["fps_2proc"] / r[f"bare_fps_2proc_threads_{best2}"]
         result[preset] = {
             k: (round(v, 3 if "ratio" in k or "speedup" in k else 1) if isinstance(v, float) else v)
             for k, v in r.items()

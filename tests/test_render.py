@@ -477,3 +477,101 @@ def test_faces_sharing_every_vertex_still_get_their_own_ids() -> None:
         assert f.semantic[row, col] == cls
         assert f.material[row, col] == (Material.MATTE if cls == a else Material.DARK)
     assert np.abs(f.depth - 3.0).max() < 0.01
+
+
+# -- the speed-ups must not change what is drawn ---------------------------------------------
+def test_provoking_layout_gives_every_face_its_own_key_and_keeps_winding() -> None:
+    # A smooth-ish random mesh where neighbouring faces often differ in key, as a scan's
+    # faces do once light is baked per face: every face must still read its own key.
+    from hybridnav.sim.render import _provoking_layout
+
+    rng = np.random.default_rng(3)
+    n = 12
+    grid = np.arange(n * n).reshape(n, n)
+    a, b, c, d = grid[:-1, :-1], grid[:-1, 1:], grid[1:, :-1], grid[1:, 1:]
+    faces = np.concatenate(
+        [np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)]
+    )
+    keys = rng.integers(0, 4, len(faces))
+    out, src, vkeys = _provoking_layout(faces, keys, n * n)
+    assert out.shape == faces.shape
+    np.testing.assert_array_equal(vkeys[out[:, 2]], keys)  # the provoking vertex's key
+    # each output face is the input face rotated (same vertices, same winding)
+    orig = src[out]
+    ok = [
+        any(np.array_equal(np.roll(faces[i], k), orig[i]) for k in range(3))
+        for i in range(len(faces))
+    ]
+    assert all(ok)
+    assert len(src) < 2 * n * n  # copies only where needed, not a triangle soup
+
+
+def test_the_fast_view_projection_is_projection_times_look_at_view() -> None:
+    from hybridnav.geometry import look_at_view
+    from hybridnav.sim.render import _view_proj, projection_matrix
+
+    cam = CameraSpec.preset("sim-eval")
+    p = projection_matrix(cam, flip_y=True)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        eye = rng.uniform(-10, 10, 3)
+        yaw, pitch = rng.uniform(-4, 4), rng.uniform(-1.5, 1.5)
+        fast = np.array(_view_proj((p[0, 0], p[1, 1], p[2, 2], p[2, 3]), *eye, yaw, pitch))
+        np.testing.assert_allclose(fast.reshape(4, 4), p @ look_at_view(eye, yaw, pitch), atol=1e-9)
+
+
+def _checker(n: int, lo: int, hi: int) -> np.ndarray:
+    return (
+        (np.indices((n, n)).sum(axis=0) % 2 * (hi - lo) + lo)
+        .astype(np.uint8)[..., None]
+        .repeat(3, axis=2)
+    )
+
+
+def test_textures_of_different_sizes_look_as_they_would_alone() -> None:
+    # Textures share one array, smaller ones scaled up by repeating texels: a floor's 8x8
+    # checker must look the same whether or not a 32x32 texture is in the scene too.
+    def scene(with_big: bool) -> Scene:
+        b = box_room(size=(4.0, 4.0))
+        small = b.add_texture(_checker(8, 40, 220))
+        b.add_box((0.0, 0.0, 0.0), (4.0, 0.01, 4.0), SemanticClass.CARPET, texture=small)
+        if with_big:
+            big = b.add_texture(_checker(32, 90, 160))
+            b.add_quad(  # on the wall behind the camera: not in view
+                np.array([[0.5, 0.5, 3.95], [3.5, 0.5, 3.95], [3.5, 2.0, 3.95], [0.5, 2.0, 3.95]]),
+                SemanticClass.WALL,
+                texture=big,
+                uv=np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float),
+            )
+        return b.build(SceneMeta("tex"))
+
+    cam = CameraSpec.preset("locobot")
+    eye, pitch = np.array([2.0, 1.2, 3.5]), -0.7
+    frames = []
+    for with_big in (False, True):
+        with _make(cam, scene(with_big)) as r:
+            frames.append(r.render(eye, 0.0, pitch, outputs=("rgb", "semantic")))
+    floor = frames[0].semantic == SemanticClass.CARPET
+    assert floor.mean() > 0.3
+    np.testing.assert_array_equal(frames[0].rgb[floor], frames[1].rgb[floor])
+    assert frames[0].rgb[floor].std() > 20  # the checker is really there
+
+
+def test_per_vertex_colours_are_interpolated() -> None:
+    # Scans colour vertices, not faces: a quad red on the left, blue on the right must
+    # shade from one to the other, not take one corner's colour per triangle.
+    v = np.array([[-2, -2, -3], [2, -2, -3], [2, 2, -3], [-2, 2, -3]], float)
+    colors = np.array([[250, 0, 0], [0, 0, 250], [0, 0, 250], [250, 0, 0]], np.uint8)
+    scene = Scene(
+        v,
+        np.array([[0, 1, 2], [0, 2, 3]]),
+        np.full(2, SemanticClass.WALL, np.uint8),
+        np.full(2, Material.MATTE, np.uint8),
+        colors,
+        SceneMeta("gradient"),
+    )
+    with _make(CameraSpec(width=64, height=64, hfov_deg=60.0), scene) as r:
+        rgb = r.render(np.zeros(3), 0.0, outputs=("rgb",)).rgb.astype(float)
+    red = rgb[32, 4:60, 0]
+    assert np.all(np.diff(red) <= 0) and red[0] - red[-1] > 100  # a ramp, left to right
+    assert np.abs(rgb[5, :, 0] - rgb[58, :, 0]).max() <= 2  # same across both triangles

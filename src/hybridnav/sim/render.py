@@ -1,27 +1,34 @@
 """Headless RGB-D + semantic renderer: moderngl on an EGL context.
 
 The same code runs on a laptop CPU (Mesa llvmpipe) and on a GPU server (the NVIDIA
-driver), with no X server. A frame is two passes into one offscreen framebuffer with
-three render targets:
+driver), with no X server. A frame is two passes (opaque, then glass) into one offscreen
+framebuffer with up to three render targets, only those the outputs asked for need:
 
-* ``color`` RGBA8: flat-shaded albedo (vertex colour x texture), glass blended over it;
-* ``depth`` RG32F: R = ``-z_view`` of the first surface, glass included; G = the same,
-  written by the opaque pass only (the glass pass masks G off), i.e. what an IR depth
-  sensor sees through a pane. Exact linear depth, not a linearised depth buffer;
+* ``color`` RGBA8: albedo (vertex colour x texture) x the face's baked light, glass
+  blended over it;
+* ``depth`` R32F: ``-z_view`` of the first surface, glass included, from the rasteriser's
+  own 1/w (exact linear depth, not a linearised depth buffer). RG32F when depth_opaque is
+  asked for: G is the same written by the opaque pass only (the glass pass masks G off),
+  i.e. what an IR depth sensor sees through a pane;
 * ``ids`` RG8: semantic class and material id of the first surface's *face*.
 
-Per-face ids are a flat attribute of each face's provoking vertex (faces are rotated so
-that vertex carries their id; vertices are copied only where no vertex can). That keeps
-vertices shared; ``gl_PrimitiveID`` indexing a per-face buffer was measured ~1.5x slower
-on llvmpipe, whose draw module leaves its fast path when the fragment shader reads it.
-Normals come from the screen-space derivatives of the world position (no normals
-buffer; two-sided, since scans have mixed winding; no backface culling).
+Lighting is fixed in the world (ambient + two-sided Lambert from one directional light),
+so each face's shade is computed once per scene on the CPU. Per-face values (class,
+material, shade, texture layer, and the colour where every face has one) are flat
+attributes of each face's provoking vertex: faces are rotated so that it carries their
+values, vertices copied only where no vertex can (see `_provoking_layout`). The fragment
+shader is then a multiply, a texture lookup on textured faces, and three writes; it
+never writes gl_FragDepth, so hidden fragments are rejected before shading.
+``gl_PrimitiveID`` indexing a per-face buffer was measured ~1.5x slower on llvmpipe, whose
+draw module leaves its fast path when the fragment shader reads it.
 
-Faces are bucketed per (opaque/glass, texture) group and per spatial chunk; each frame
-draws only the chunks whose boxes meet the view frustum, nearest first, one multi-draw
-(glMultiDrawElementsIndirect) per group. Readback reads only the attachments asked for,
-straight into numpy arrays (or the caller's, with ``out=``), with no vertical flip: the
-projection renders upside down so GL's bottom-up rows come out top-down.
+Faces are bucketed per (opaque/glass, texture array) group and per spatial chunk; each
+frame draws only the chunks whose boxes meet the view frustum, nearest first, one
+multi-draw (glMultiDrawElementsIndirect) per group. All textures share as few texture
+arrays as possible (usually one), so all textured faces are one draw. Readback reads only
+the attachments asked for, straight into numpy arrays (or the caller's, with ``out=``),
+with no vertical flip: the projection renders upside down so GL's bottom-up rows come out
+top-down.
 
 Threads and processes: the GL context is made lazily, on the first `render`, in the
 process and thread that renders, and made current again whenever another renderer's
@@ -39,13 +46,13 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 
-from hybridnav.geometry import look_at_view
 from hybridnav.scenes.scene import Material, Scene
 
 __all__ = [
@@ -168,8 +175,8 @@ class Frame:
     rgb: (H, W, 3) uint8. depth: (H, W) float32 metres along the optical axis to the
     first surface, glass included; 0 where nothing was hit. depth_opaque: the same with
     glass ignored. semantic / material: (H, W) uint8 ids of the first surface's face
-    (`SemanticClass` / `Material`); 0 where nothing was hit. semantic and material may
-    be strided views of one (H, W, 2) buffer.
+    (`SemanticClass` / `Material`); 0 where nothing was hit. The arrays may be strided
+    views (rgb of an (H, W, 4) buffer; semantic and material of one (H, W, 2) buffer).
     """
 
     rgb: np.ndarray | None
@@ -179,32 +186,34 @@ class Frame:
     material: np.ndarray | None
 
 
-# -- shaders --------------------------------------------------------------------------------
-# Per-face ids are a flat attribute of each face's provoking (last) vertex; see
-# `_provoking_layout`. gl_PrimitiveID would do the same without touching the vertices, but
-# on llvmpipe it takes the draw module off its fast path (~1.5x the whole frame, measured).
+# -- shaders ----------------------------------------------------------------------------------
+# Everything per face (class, material id and the baked light) is a flat attribute of the
+# face's provoking (last) vertex; see `_provoking_layout`. gl_PrimitiveID would do the same
+# without touching the vertices, but on llvmpipe it takes the draw module off its fast path
+# (~1.5x the whole frame, measured). The light is fixed, so it is computed once per face on
+# the CPU: the fragment shader only multiplies (and samples the texture where there is one),
+# and writes no gl_FragDepth, so the depth test can reject hidden fragments before shading.
 _VERTEX_SHADER = """
 #version 330 core
 layout(std140) uniform Pose {   // one buffer write per frame, shared by both programs
     mat4 u_view_proj;
-    vec4 u_view_z;              // third row of the view matrix: z_view = dot(row, p)
-    vec4 u_eye;
 };
 in vec3 in_pos;
 in vec4 in_color;
-in vec4 in_ids;                 // (class, material, 0, 0) / 255
+in vec4 in_flat;                // (class, material, shade, layer) / 255 of the provoking face
 #ifdef TEXTURED
 in vec2 in_uv;
 out vec2 v_uv;
 #endif
-out vec3 v_world;
+#ifdef FLAT_COLOR
+flat
+#endif
 out vec3 v_color;
-flat out vec2 v_ids;
+flat out vec4 v_flat;
 void main() {
     gl_Position = u_view_proj * vec4(in_pos, 1.0);
-    v_world = in_pos;
     v_color = in_color.rgb;
-    v_ids = in_ids.xy;
+    v_flat = in_flat;
 #ifdef TEXTURED
     v_uv = in_uv;
 #endif
@@ -213,41 +222,29 @@ void main() {
 
 _FRAGMENT_SHADER = """
 #version 330 core
-layout(std140) uniform Pose {
-    mat4 u_view_proj;
-    vec4 u_view_z;
-    vec4 u_eye;
-};
-uniform vec3 u_light;           // unit vector towards the light
 uniform float u_alpha;          // 1 for opaque faces, the pane's opacity for glass
 #ifdef TEXTURED
-uniform sampler2D u_tex;
+uniform sampler2DArray u_tex;
 in vec2 v_uv;
 #endif
-in vec3 v_world;
+#ifdef FLAT_COLOR
+flat
+#endif
 in vec3 v_color;
-flat in vec2 v_ids;
+flat in vec4 v_flat;
 layout(location = 0) out vec4 f_color;
-layout(location = 1) out vec4 f_depth;   // RG32F: (depth, depth_opaque); G masked for glass
+layout(location = 1) out vec4 f_depth;   // R32F depth, or RG32F (depth, depth_opaque)
 layout(location = 2) out vec4 f_ids;     // RG8: (class, material) / 255
 void main() {
-    vec3 to_eye = u_eye.xyz - v_world;
-    float dist = length(to_eye);
-    // Flat shading from the screen-space derivatives of the position: no normals buffer,
-    // and two-sided (scans have mixed winding), so turn the normal towards the eye.
-    vec3 n = normalize(cross(dFdx(v_world), dFdy(v_world)));
-    float facing = dot(n, to_eye);
-    if (facing < 0.0) { n = -n; facing = -facing; }
-    float shade = (0.25 + 0.45 * max(dot(n, u_light), 0.0) + 0.30 * facing / dist)
-                  / (1.0 + 0.04 * dist);
-    vec3 albedo = v_color;
+    vec3 albedo = v_color * v_flat.z;
 #ifdef TEXTURED
-    albedo *= texture(u_tex, v_uv).rgb;
+    albedo *= texture(u_tex, vec3(v_uv, v_flat.w * 255.0)).rgb;
 #endif
-    float d = -dot(u_view_z, vec4(v_world, 1.0));
-    f_color = vec4(albedo * shade, u_alpha);
+    // 1 / w_clip is -z_view, interpolated exactly by the rasteriser: linear depth for free.
+    float d = 1.0 / gl_FragCoord.w;
+    f_color = vec4(albedo, u_alpha);
     f_depth = vec4(d, d, 0.0, 1.0);
-    f_ids = vec4(v_ids, 0.0, 1.0);
+    f_ids = vec4(v_flat.xy, 0.0, 1.0);
 }
 """
 
@@ -258,46 +255,168 @@ _context_pids: set[int] = set()
 # The context current in each thread (set when one is made current by a renderer).
 _current = threading.local()
 _LIGHT = np.array([0.45, 0.8, 0.3]) / np.linalg.norm([0.45, 0.8, 0.3])
+_AMBIENT = 0.35  # share of a face's albedo that it shows whatever way it faces
 _CMD = 5  # uint32 per DrawElementsIndirectCommand
-# Frustum planes are these combinations of the clip matrix's rows (Gribb & Hartmann):
-# w + x, w - x, w + y, w - y, w + z, w - z.
-_PLANE_ROWS = np.array(
-    [[1, 0, 0, 1], [-1, 0, 0, 1], [0, 1, 0, 1], [0, -1, 0, 1], [0, 0, 1, 1], [0, 0, -1, 1]],
-    dtype=np.float64,
-)
+
+
+def _face_shade(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Per-face brightness in (0, 1]: ambient plus two-sided Lambert from the fixed light.
+
+    Two-sided (|n . L|) because scans have mixed winding; with the light fixed in the world
+    this is all the lighting there is, so it is baked once per scene, not per pixel. Faces
+    of one box facing different ways get different shades, so RGB shows the geometry.
+    Degenerate faces (no normal) get the ambient term only.
+    """
+    tri = vertices[faces].astype(np.float64)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(n, axis=1)
+    cos = np.abs(n @ _LIGHT) / np.where(length > 0, length, 1.0)
+    return _AMBIENT + (1.0 - _AMBIENT) * cos
 
 
 def _provoking_layout(
-    faces: np.ndarray, face_ids: np.ndarray, n_vertices: int
+    faces: np.ndarray, face_keys: np.ndarray, n_vertices: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Make every face's last vertex carry that face's id, for flat (per-face) attributes.
+    """Give every face a last (provoking) vertex that carries that face's key, for flat
+    (per-face) attributes.
 
-    Faces are rotated (winding kept) so that their last vertex is one whose incident faces
-    all share the face's id; faces with no such vertex get a copy of one, one copy per
-    distinct (vertex, id). Returns (faces, source vertex of each output vertex, id of each
-    output vertex). Builder meshes need no copies; scans need a few at class boundaries.
+    A vertex's flat attribute is read only by the faces it is the provoking vertex of, so
+    a vertex can serve any number of faces with one key. Faces are rotated (winding kept)
+    onto a vertex claimed for their key, in a few vectorised greedy rounds; faces left over
+    get a copy of their vertex, one copy per distinct (vertex, key). Returns (faces, source
+    vertex of each output vertex, key of each output vertex). Builder meshes need few or
+    no copies; smooth scans need some where neighbouring faces differ in key.
     """
     f = faces.astype(np.int64)
-    flat = f.ravel()
-    rep = np.repeat(face_ids.astype(np.int64), 3)
-    lo = np.full(n_vertices, np.iinfo(np.int64).max)
-    hi = np.full(n_vertices, -1)
-    np.minimum.at(lo, flat, rep)
-    np.maximum.at(hi, flat, rep)
-    consistent = (lo == hi)[f]
-    k = np.where(consistent[:, 2], 2, np.where(consistent[:, 1], 1, 0))
-    rows = np.arange(len(f))
+    keys = face_keys.astype(np.int64)
+    nf = len(f)
+    vkey = np.full(n_vertices, -1, np.int64)  # the key a vertex carries, -1: not yet claimed
+    corner = np.full(nf, -1, np.int64)  # which corner of each face is its provoking vertex
+    for _ in range(2):
+        for c in (2, 1, 0):
+            todo = np.flatnonzero(corner < 0)
+            if not len(todo):
+                break
+            v = f[todo, c]
+            free = vkey[v] < 0
+            if free.any():  # the first face asking for a free vertex claims it
+                fv, first = np.unique(v[free], return_index=True)
+                vkey[fv] = keys[todo[free][first]]
+            for cc in (2, 1, 0):  # every face whose corner now carries its key takes it
+                todo = np.flatnonzero(corner < 0)
+                hit = vkey[f[todo, cc]] == keys[todo]
+                corner[todo[hit]] = cc
+    rows = np.arange(nf)
+    k = np.maximum(corner, 0)
     out = np.stack([f[rows, (k + 1) % 3], f[rows, (k + 2) % 3], f[rows, k]], axis=1)
-    vert_ids = np.where(hi >= 0, hi, 0)
     src = np.arange(n_vertices)
-    bad = ~consistent.any(axis=1)
+    vert_keys = np.maximum(vkey, 0)
+    bad = corner < 0
     if bad.any():
-        pairs = np.stack([out[bad, 2], face_ids[bad].astype(np.int64)], axis=1)
+        pairs = np.stack([out[bad, 2], keys[bad]], axis=1)
         uniq, inv = np.unique(pairs, axis=0, return_inverse=True)
         out[bad, 2] = n_vertices + inv.ravel()
         src = np.concatenate([src, uniq[:, 0]])
-        vert_ids = np.concatenate([vert_ids, uniq[:, 1]])
-    return out, src, vert_ids
+        vert_keys = np.concatenate([vert_keys, uniq[:, 1]])
+    return out, src, vert_keys
+
+
+def _texture_arrays(textures: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """Stack the scene's textures into as few (layers, H, W, 3) arrays as possible, so that
+    all textured faces draw with one texture bound (one draw call instead of one per image).
+
+    A texture whose size divides the largest one (by a factor of at most 8 each way) is
+    scaled up to it by repeating texels, which with nearest-texel sampling and box-filtered
+    mipmaps shows exactly the same colours; others go into an array of their own size. At
+    most 255 layers per array (the layer is an 8-bit attribute). Returns (arrays, array of
+    each texture, layer of each texture).
+    """
+    if not textures:  # index 0 is never used, it only keeps the lookups simple
+        return [], np.zeros(1, np.int64), np.zeros(1, np.int64)
+    th = max(t.shape[0] for t in textures)
+    tw = max(t.shape[1] for t in textures)
+    stacks: dict[tuple[int, int, int], list[np.ndarray]] = {}
+    place = []
+    for img in textures:
+        h, w = img.shape[:2]
+        fy, fx = th // h, tw // w
+        if th % h == 0 and tw % w == 0 and fy <= 8 and fx <= 8:
+            img, size = np.repeat(np.repeat(img, fy, axis=0), fx, axis=1), (th, tw)
+        else:
+            size = (h, w)
+        batch = 0
+        while len(stacks.get((*size, batch), ())) >= 255:
+            batch += 1
+        layers = stacks.setdefault((*size, batch), [])
+        place.append(((*size, batch), len(layers)))
+        layers.append(np.ascontiguousarray(img, dtype=np.uint8))
+    keys = list(stacks)
+    arrays = [np.stack(stacks[k]) for k in keys]
+    which = np.array([keys.index(k) for k, _ in place], np.int64)
+    layer = np.array([i for _, i in place], np.int64)
+    return arrays, which, layer
+
+
+_PACK_MAT4 = struct.Struct("16f").pack
+_WANTED: dict = {}
+
+
+def _wanted(outputs: Iterable[str]) -> frozenset[str]:
+    """The set of outputs asked for, checked (and remembered: callers ask the same each
+    frame)."""
+    try:
+        return _WANTED[outputs]
+    except (KeyError, TypeError):  # new, or unhashable (a list)
+        pass
+    wanted = frozenset((outputs,) if isinstance(outputs, str) else outputs)
+    bad = sorted(wanted - set(OUTPUTS))
+    if bad:
+        raise ValueError(f"unknown render outputs {bad}; choose from {list(OUTPUTS)}")
+    if isinstance(outputs, str | tuple | frozenset) and len(_WANTED) < 64:
+        _WANTED[outputs] = wanted
+    return wanted
+
+
+def _pose(eye: np.ndarray, yaw: float, pitch: float) -> tuple[float, float, float, float, float]:
+    """(x, y, z, yaw, pitch) as checked finite floats."""
+    try:
+        if isinstance(eye, np.ndarray) and eye.shape != (3,):
+            raise ValueError
+        x, y, z = eye
+        pose = (float(x), float(y), float(z), float(yaw), float(pitch))
+    except (TypeError, ValueError):
+        raise ValueError(f"eye must be a finite (x, y, z) position, got {eye!r}") from None
+    if not math.isfinite(sum(pose)):  # one test for the usual case; inf or nan make it fail
+        if not all(math.isfinite(v) for v in pose[:3]):
+            raise ValueError(f"eye must be a finite (x, y, z) position, got {eye!r}")
+        if not (math.isfinite(pose[3]) and math.isfinite(pose[4])):
+            raise ValueError(f"yaw and pitch must be finite, got yaw={yaw!r}, pitch={pitch!r}")
+    return pose
+
+
+def _view_proj(
+    proj: tuple[float, float, float, float], x: float, y: float, z: float, yaw: float, pitch: float
+) -> list[float]:
+    """projection @ look_at_view(eye, yaw, pitch), row-major, in plain floats.
+
+    `proj` holds the four non-trivial entries of `projection_matrix` (p00, p11, p22, p23).
+    The same matrix as the numpy product (a test checks), without its ~30 us per frame.
+    """
+    cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    # rows of the view rotation (camera axes in the world), then the translation
+    v0 = (cy, 0.0, -sy)
+    v1 = (sy * sp, cp, cy * sp)
+    v2 = (sy * cp, -sp, cy * cp)
+    t0 = -(v0[0] * x + v0[2] * z)
+    t1 = -(v1[0] * x + v1[1] * y + v1[2] * z)
+    t2 = -(v2[0] * x + v2[1] * y + v2[2] * z)
+    p00, p11, p22, p23 = proj
+    return [
+        p00 * v0[0], 0.0, p00 * v0[2], p00 * t0,
+        p11 * v1[0], p11 * v1[1], p11 * v1[2], p11 * t1,
+        p22 * v2[0], p22 * v2[1], p22 * v2[2], p22 * t2 + p23,
+        -v2[0], -v2[1], -v2[2], -t2,
+    ]  # fmt: skip
 
 
 @dataclass
@@ -305,7 +424,7 @@ class _Group:
     """Faces drawn with one program/texture state: a run of chunks in the index buffer."""
 
     glass: bool
-    texture: int  # index into the scene's textures, -1 for none
+    texture: int  # index into the texture arrays, -1 for none
     chunks: np.ndarray  # indices into the chunk arrays
 
 
@@ -318,7 +437,9 @@ class Renderer:
 
     Speed: faces are bucketed into spatial chunks; each frame draws only the chunks whose
     bounding boxes meet the view frustum, nearest first (so the depth test rejects hidden
-    fragments before shading), with one multi-draw per (opaque/glass, texture) group.
+    fragments before shading), with one multi-draw per (opaque/glass, texture array)
+    group, usually three in all. Light is baked per face, so a fragment costs a multiply
+    and, on textured faces, one texel lookup.
     """
 
     def __init__(self, camera: CameraSpec, threads: int | None = None) -> None:
@@ -339,7 +460,8 @@ class Renderer:
         self._pid: int | None = None
         self._thread: int | None = None
         self._last_pose: tuple | None = None
-        self._proj = projection_matrix(camera, flip_y=True)
+        proj = projection_matrix(camera, flip_y=True)
+        self._proj_coeffs = (proj[0, 0], proj[1, 1], proj[2, 2], proj[2, 3])
 
     # -- public --------------------------------------------------------------------------
     def set_scene(self, scene: Scene) -> None:
@@ -374,20 +496,17 @@ class Renderer:
         overwritten instead of allocating new ones (the caller copies what it keeps).
         By default every call returns fresh arrays.
         """
-        wanted = self._check_outputs(outputs)
-        eye = np.asarray(eye, dtype=np.float64)
-        if eye.shape != (3,) or not np.all(np.isfinite(eye)):
-            raise ValueError(f"eye must be a finite (x, y, z) position, got {eye!r}")
-        yaw, pitch = float(yaw), float(pitch)
-        if not (math.isfinite(yaw) and math.isfinite(pitch)):
-            raise ValueError(f"yaw and pitch must be finite, got yaw={yaw!r}, pitch={pitch!r}")
+        # Plain Python on the hot path: at 1,000+ frames/s each numpy call is a few percent.
+        wanted = _wanted(outputs)
+        pose = _pose(eye, yaw, pitch)
         self._ensure_context()
         if self._scene is None:
             raise RuntimeError("Renderer.render called before set_scene(scene)")
         if self._scene_dirty:
             self._upload_scene(self._scene)
-        self._draw(eye, yaw, pitch)
-        return self._read(wanted, out)
+        fbos = self._gl_fbos.get(wanted) or self._framebuffers(wanted)
+        self._draw(pose, fbos)
+        return self._read(wanted, out, fbos[0])
 
     def close(self) -> None:
         """Release the GL context (only in the process that made it)."""
@@ -467,39 +586,11 @@ class Renderer:
         self._thread = threading.get_ident()
         self._last_pose = None
         self._scene_dirty = self._scene is not None
-        cam = self.camera
-        size = (cam.width, cam.height)
-        color = ctx.renderbuffer(size, components=4, dtype="f1")
-        depth = ctx.renderbuffer(size, components=2, dtype="f4")
-        ids = ctx.renderbuffer(size, components=2, dtype="f1")
-        zbuf = ctx.depth_renderbuffer(size)
-        self._gl_fbo = ctx.framebuffer([color, depth, ids], zbuf)
-        # The glass pass writes the same targets except depth_opaque (the G channel).
-        self._gl_fbo_glass = ctx.framebuffer([color, depth, ids], zbuf)
-        self._gl_fbo_glass.color_mask = (
-            (True, True, True, True),
-            (True, False, False, False),
-            (True, True, True, True),
-        )
-        self._gl_attachments = [color, depth, ids, zbuf]
-        self._gl_progs = {}
-        for textured in (False, True):
-            defs = "#define TEXTURED\n" if textured else ""
-            vs = _VERTEX_SHADER.replace("core\n", "core\n" + defs, 1)
-            fs = _FRAGMENT_SHADER.replace("core\n", "core\n" + defs, 1)
-            prog = ctx.program(vertex_shader=vs, fragment_shader=fs)
-            if "u_light" in prog:
-                prog["u_light"].value = tuple(float(x) for x in _LIGHT)
-            if "u_tex" in prog:
-                prog["u_tex"].value = 0
-            if "Pose" in prog:
-                prog["Pose"].binding = 0
-            self._gl_progs[textured] = prog
-        self._gl_pose = ctx.buffer(reserve=96, dynamic=True)
+        self._gl_fbos: dict = {}
+        self._gl_targets: dict = {}
+        self._gl_all_progs: dict = {}
+        self._gl_pose = ctx.buffer(reserve=64, dynamic=True)
         self._gl_pose.bind_to_uniform_block(0)
-        self._pose_data = np.zeros(24, np.float32)
-        self._gl_u_alpha = {t: p["u_alpha"] for t, p in self._gl_progs.items()}
-        self._alpha = {t: -1.0 for t in self._gl_progs}
         self._gl_vaos: dict = {}
         self._gl_buffers: list = []
         self._gl_textures: list = []
@@ -510,18 +601,106 @@ class Renderer:
         self._blend_flag = moderngl.BLEND
         self._gl_nearest_mip = moderngl.NEAREST_MIPMAP_NEAREST
         self._gl_nearest = moderngl.NEAREST
-        self._gl_fbo.use()
+
+    def _programs(self, flat_color: bool) -> dict:
+        """{textured: program} for the scene's kind of colour (made once per context).
+
+        Untextured faces get a program without a sampler. `flat_color`: every face has one
+        colour (builder meshes), so colour is a flat attribute like the ids and nothing but
+        the texture coordinates is interpolated per pixel; scans with per-vertex colours
+        interpolate it."""
+        progs = {}
+        for textured in (False, True):
+            prog = self._gl_all_progs.get((textured, flat_color))
+            if prog is None:
+                defs = ("#define TEXTURED\n" if textured else "") + (
+                    "#define FLAT_COLOR\n" if flat_color else ""
+                )
+                vs = _VERTEX_SHADER.replace("core\n", "core\n" + defs, 1)
+                fs = _FRAGMENT_SHADER.replace("core\n", "core\n" + defs, 1)
+                prog = self._ctx.program(vertex_shader=vs, fragment_shader=fs)
+                if "u_tex" in prog:
+                    prog["u_tex"].value = 0
+                prog["Pose"].binding = 0
+                self._gl_all_progs[(textured, flat_color)] = prog
+            progs[textured] = prog
+        return progs
+
+    def _target(self, name: str):
+        """One render target, made on first use (the ones never asked for cost nothing)."""
+        t = self._gl_targets.get(name)
+        if t is None:
+            ctx, size = self._ctx, (self.camera.width, self.camera.height)
+            if name == "zbuf":
+                t = ctx.depth_renderbuffer(size)
+            else:
+                components, dtype = {
+                    "color": (4, "f1"),
+                    "depth": (1, "f4"),
+                    "depth2": (2, "f4"),
+                    "ids": (2, "f1"),
+                }[name]
+                t = ctx.renderbuffer(size, components=components, dtype=dtype)
+            self._gl_targets[name] = t
+        return t
+
+    def _framebuffers(self, wanted: frozenset[str]) -> tuple:
+        """(opaque pass, glass pass) framebuffers with only the targets `wanted` needs.
+
+        Every target written costs per pixel on llvmpipe, so depth is one R32F channel
+        unless depth_opaque is asked for (then RG32F, G masked off for the glass pass), and
+        the ids target is only there when ids are asked for. Targets keep the shader's
+        locations (0 colour, 1 depth, 2 ids), so ids need a depth target before them."""
+        ids = "semantic" in wanted or "material" in wanted
+        depth = "depth2" if "depth_opaque" in wanted else "depth"
+        if not ids and "depth" not in wanted and "depth_opaque" not in wanted:
+            depth = None
+        key = (depth, ids)
+        fbos = self._gl_fbos.get(key)
+        if fbos is None:
+            names = ["color"] + ([depth] if depth else []) + (["ids"] if ids else [])
+            targets = [self._target(n) for n in names]
+            fbo = self._ctx.framebuffer(targets, self._target("zbuf"))
+            glass = fbo
+            if depth == "depth2":  # the glass pass leaves depth_opaque (G) alone
+                glass = self._ctx.framebuffer(targets, self._target("zbuf"))
+                mask = [(True, True, True, True)] * len(targets)
+                mask[1] = (True, False, False, False)
+                glass.color_mask = tuple(mask)
+            fbos = self._gl_fbos[key] = (fbo, glass)
+        self._gl_fbos[wanted] = fbos  # the render loop's lookup
+        return fbos
 
     def _upload_scene(self, scene: Scene) -> None:
-        """Chunk and group the faces, lay out per-face ids, upload everything once."""
+        """Chunk and group the faces, bake their light, lay out the per-face attributes
+        (class, material, shade) on provoking vertices, upload everything once."""
         ctx = self._ctx
         for obj in [*self._gl_buffers, *self._gl_textures, *self._gl_vaos.values()]:
             obj.release()
-        ids = scene.face_class.astype(np.int64) | (scene.face_material.astype(np.int64) << 8)
-        faces, src, vert_ids = _provoking_layout(scene.faces, ids, len(scene.vertices))
+        arrays, tex_array, tex_layer = _texture_arrays(scene.textures)
+        textured = scene.face_texture >= 0
+        tex = np.where(textured, tex_array[np.maximum(scene.face_texture, 0)], -1)
+        layer = np.where(textured, tex_layer[np.maximum(scene.face_texture, 0)], 0)
+        shade = np.rint(_face_shade(scene.vertices, scene.faces) * 255).astype(np.int64)
+        keys = (
+            scene.face_class.astype(np.int64)
+            | (scene.face_material.astype(np.int64) << 8)
+            | (shade << 16)
+            | (layer << 24)
+        )
+        fc = scene.vertex_colors[scene.faces].astype(np.int64)  # (F, 3 corners, rgb)
+        flat_color = bool(np.all(fc == fc[:, :1]))
+        if flat_color:  # the colour is per face too: part of what the provoking vertex carries
+            keys |= (fc[:, 0, 0] << 32) | (fc[:, 0, 1] << 40) | (fc[:, 0, 2] << 48)
+        faces, src, vert_keys = _provoking_layout(scene.faces, keys, len(scene.vertices))
+        progs = self._programs(flat_color)
+        self._gl_u_alpha = {t: p["u_alpha"] for t, p in progs.items()}
+        self._alpha = {t: -1.0 for t in progs}
 
-        # Spatial chunks: a grid over x-z (y is up), sized for a few hundred cells; faces
-        # much larger than a cell (floors, long walls) get a chunk of their own per group.
+        # Spatial chunks: a grid over x-z (y is up), sized for a few hundred cells, each face
+        # in the cell of its box's centre. Large faces (floors, long walls) too: a chunk of
+        # all large faces was measured to cost ~15 % more shaded fragments (it is always
+        # near, so drawn first, its far walls unoccluded).
         tri = scene.vertices[scene.faces].astype(np.float64)
         tlo, thi = tri.min(axis=1), tri.max(axis=1)
         lo, hi = scene.bounds.astype(np.float64)
@@ -530,11 +709,8 @@ class Renderer:
         cx = np.floor(((tlo[:, 0] + thi[:, 0]) / 2 - lo[0]) / cell).astype(np.int64)
         cz = np.floor(((tlo[:, 2] + thi[:, 2]) / 2 - lo[2]) / cell).astype(np.int64)
         ncz = int(cz.max()) + 2
-        cell_id = cx * ncz + cz + 1
-        big = np.max((thi - tlo)[:, [0, 2]], axis=1) > 2.0 * cell
-        cell_id[big] = 0
+        cell_id = cx * ncz + cz
         glass = (scene.face_material == int(Material.GLASS)).astype(np.int64)
-        tex = scene.face_texture.astype(np.int64)
         order = np.lexsort((cell_id, tex, glass))
         keys = np.stack([glass[order], tex[order], cell_id[order]], axis=1)
         change = np.flatnonzero(np.any(np.diff(keys, axis=0) != 0, axis=1)) + 1
@@ -559,32 +735,45 @@ class Renderer:
         ]
         self._chunk_group = np.repeat(np.arange(len(self._groups)), np.diff(gb))
         self._chunk_glass = np.array([g.glass for g in self._groups], bool)[self._chunk_group]
-        self._chunk_center_h = np.column_stack([self._chunk_center, np.ones(len(starts))])
         # groups stay in order, chunks sort by distance within them (distances << 1e6 m)
-        # Draw order of the groups: opaque ones with the largest faces first (walls and
-        # floors, the big occluders, so the depth test rejects what they hide before it is
-        # shaded), glass last.
+        # Draw order of the groups: opaque untextured, then opaque textured (a texel
+        # lookup is the dearest part of a fragment, so textured fragments are the ones best
+        # left for the depth test to reject), each textured group with the largest faces
+        # first (the big occluders), glass last. Measured: ~3 % of a frame over the
+        # largest-faces-first order alone.
         area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
         area_sorted = area[order]
         mean_area = np.array(
             [area_sorted[starts[g.chunks[0]] : ends[g.chunks[-1]]].mean() for g in self._groups]
         )
         glass_group = np.array([g.glass for g in self._groups], bool)
-        self._group_by_rank = np.lexsort((-mean_area, glass_group))
+        textured_group = np.array([g.texture >= 0 for g in self._groups], bool)
+        self._group_by_rank = np.lexsort((-mean_area, textured_group, glass_group))
         rank = np.empty(len(self._groups), np.int64)
         rank[self._group_by_rank] = np.arange(len(self._groups))
         self._chunk_rank = rank[self._chunk_group]
         self._chunk_sort_base = self._chunk_rank * 1e6
+        self._chunk_sign = np.where(self._chunk_glass, -1.0, 1.0)
+        self._chunk_box = np.column_stack(
+            [self._chunk_center, np.ones(len(starts)), self._chunk_half]
+        )
+        self._cull_planes = np.zeros((7, 6))
+        self._ranks = np.arange(len(self._groups))
+        self._group_in_rank = [self._groups[g] for g in self._group_by_rank.tolist()]
 
         nv = len(src)
         vdata = np.zeros(
-            nv, dtype=[("pos", "f4", 3), ("col", "u1", 4), ("ids", "u1", 4), ("uv", "f4", 2)]
+            nv, dtype=[("pos", "f4", 3), ("col", "u1", 4), ("flat", "u1", 4), ("uv", "f4", 2)]
         )
         vdata["pos"] = scene.vertices[src]
-        vdata["col"][:, :3] = scene.vertex_colors[src]
+        if flat_color:
+            for i in range(3):
+                vdata["col"][:, i] = (vert_keys >> (32 + 8 * i)) & 255
+        else:
+            vdata["col"][:, :3] = scene.vertex_colors[src]
         vdata["col"][:, 3] = 255
-        vdata["ids"][:, 0] = vert_ids & 255
-        vdata["ids"][:, 1] = vert_ids >> 8
+        for i in range(4):  # class, material, shade, texture layer
+            vdata["flat"][:, i] = (vert_keys >> (8 * i)) & 255
         if scene.uv is not None:
             vdata["uv"] = scene.uv[src]
         vbo = ctx.buffer(vdata.tobytes())
@@ -592,19 +781,17 @@ class Renderer:
         self._gl_indirect = ctx.buffer(reserve=max(cmds.nbytes, 4), dynamic=True)
         self._gl_buffers = [vbo, ibo, self._gl_indirect]
         layouts = {
-            False: (vbo, "3f 4f1 4f1 8x", "in_pos", "in_color", "in_ids"),
-            True: (vbo, "3f 4f1 4f1 2f", "in_pos", "in_color", "in_ids", "in_uv"),
+            False: (vbo, "3f 4f1 4f1 8x", "in_pos", "in_color", "in_flat"),
+            True: (vbo, "3f 4f1 4f1 2f", "in_pos", "in_color", "in_flat", "in_uv"),
         }
         self._gl_vaos = {
-            t: ctx.vertex_array(
-                self._gl_progs[t], [layouts[t]], ibo, index_element_size=4, skip_errors=True
-            )
+            t: ctx.vertex_array(progs[t], [layouts[t]], ibo, index_element_size=4, skip_errors=True)
             for t in (False, True)
         }
         self._gl_textures = []
-        for img in scene.textures:
-            img = np.ascontiguousarray(img, dtype=np.uint8)
-            t = ctx.texture((img.shape[1], img.shape[0]), 3, data=img.tobytes(), alignment=1)
+        for stack in arrays:
+            n, h, w = stack.shape[:3]
+            t = ctx.texture_array((w, h, n), 3, data=stack.tobytes(), alignment=1)
             t.build_mipmaps()
             t.repeat_x = t.repeat_y = True
             # Mipmapped (no shimmer at a distance) but one texel per lookup: trilinear
@@ -615,26 +802,22 @@ class Renderer:
         self._last_pose = None
 
     # -- per frame -----------------------------------------------------------------------
-    def _draw(self, eye: np.ndarray, yaw: float, pitch: float) -> None:
-        pose = (float(eye[0]), float(eye[1]), float(eye[2]), yaw, pitch)
+    def _draw(self, pose: tuple[float, float, float, float, float], fbos: tuple) -> None:
         if pose != self._last_pose:
-            view = look_at_view(eye, yaw, pitch)
-            vp = self._proj @ view
-            data = self._pose_data
-            data[:16] = vp.T.ravel()  # column-major for GLSL
-            data[16:20] = view[2]
-            data[20:23] = eye
-            self._gl_pose.write(data)
-            self._cull(vp, eye)
+            vp = _view_proj(self._proj_coeffs, *pose)
+            self._gl_pose.write(_PACK_MAT4(*vp[0::4], *vp[1::4], *vp[2::4], *vp[3::4]))
+            self._cull(vp, pose[:3])
             self._last_pose = pose
         ctx = self._ctx
-        self._gl_fbo.use()
-        self._gl_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        fbo, fbo_glass = fbos
+        fbo.use()
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         glass_started = False
         for g, first, count in self._draw_list:
             if g.glass and not glass_started:
                 glass_started = True
-                self._gl_fbo_glass.use()
+                if fbo_glass is not fbo:
+                    fbo_glass.use()
                 ctx.enable(self._blend_flag)
             textured = g.texture >= 0
             alpha = GLASS_OPACITY if g.glass else 1.0
@@ -647,37 +830,47 @@ class Renderer:
         if glass_started:
             ctx.disable(self._blend_flag)
 
-    def _cull(self, vp: np.ndarray, eye: np.ndarray) -> None:
+    def _cull(self, vp: list[float], eye: tuple[float, float, float]) -> None:
         """Chunks whose boxes meet the frustum, per group nearest first (glass: farthest
         first, for blending), written as the frame's indirect draw commands."""
-        planes = _PLANE_ROWS @ vp  # (a, b, c, d) per frustum plane, inside >= 0
-        dist = self._chunk_center_h @ planes.T + self._chunk_half @ np.abs(planes[:, :3]).T
-        visible = np.flatnonzero((dist >= 0.0).all(axis=1))
-        gap = np.maximum(
-            np.maximum(self._chunk_lo[visible] - eye, eye - self._chunk_hi[visible]), 0
-        )
-        near = np.sqrt((gap * gap).sum(axis=1))
-        key = self._chunk_sort_base[visible] + np.where(self._chunk_glass[visible], -near, near)
+        r0, r1, r2, r3 = vp[0:4], vp[4:8], vp[8:12], vp[12:16]
+        # Frustum planes (Gribb & Hartmann: w +- x, w +- y, w +- z of the clip matrix's
+        # rows), then the same with |a|, |b|, |c|: a box is out when centre . plane +
+        # half . |plane| < 0 for any plane. One (chunks x 7) @ (7 x 6) product for all.
+        m = self._cull_planes
+        for j, (a, sign) in enumerate(((r0, 1), (r0, -1), (r1, 1), (r1, -1), (r2, 1), (r2, -1))):
+            for i in range(4):
+                m[i, j] = r3[i] + sign * a[i]
+        np.abs(m[:3], out=m[4:])
+        visible = np.flatnonzero((self._chunk_box @ m).min(axis=1) >= 0.0)
+        # nearest first by squared distance from the eye to the box (glass: farthest first)
+        gap = np.abs(self._chunk_center[visible] - eye)
+        gap -= self._chunk_half[visible]
+        np.maximum(gap, 0.0, out=gap)
+        key = np.einsum("ij,ij->i", gap, gap)
+        key *= self._chunk_sign[visible]
+        key += self._chunk_sort_base[visible]
         visible = visible[np.argsort(key, kind="stable")]
         self._gl_indirect.write(self._chunk_cmds[visible].tobytes())
-        ranks, first, count = np.unique(
-            self._chunk_rank[visible], return_index=True, return_counts=True
-        )
-        groups = self._group_by_rank[ranks]
+        # the chunks of each group are now one run of the command buffer, in group order
+        ends = np.searchsorted(self._chunk_rank[visible], self._ranks, side="right").tolist()
         self._draw_list = [
-            (self._groups[g], f, c)
-            for g, f, c in zip(groups.tolist(), first.tolist(), count.tolist(), strict=True)
+            (self._group_in_rank[k], a, b - a)
+            for k, (a, b) in enumerate(zip([0, *ends[:-1]], ends, strict=True))
+            if b > a
         ]
 
-    def _read(self, wanted: frozenset[str], out: Frame | None) -> Frame:
+    def _read(self, wanted: frozenset[str], out: Frame | None, fbo) -> Frame:
         h, w = self.camera.height, self.camera.width
-        fbo = self._gl_fbo
         if out is None:
             out = Frame(None, None, None, None, None)
         if "rgb" in wanted:
-            if out.rgb is None or out.rgb.shape != (h, w, 3):
-                out.rgb = np.empty((h, w, 3), np.uint8)
-            fbo.read_into(out.rgb, components=3, attachment=0, dtype="f1")
+            # RGBA comes out of the driver as a copy; RGB goes through a per-pixel
+            # conversion, 6x slower on llvmpipe (31 vs 5 us at 160x120). So read RGBA and
+            # hand out a view of its first three channels.
+            rgba = _base(out.rgb, (h, w, 4), np.uint8)
+            fbo.read_into(rgba, components=4, attachment=0, dtype="f1")
+            out.rgb = rgba[..., :3]
         else:
             out.rgb = None
         if "depth_opaque" in wanted:
@@ -702,19 +895,9 @@ class Renderer:
             out.semantic = out.material = None
         return out
 
-    @staticmethod
-    def _check_outputs(outputs: Iterable[str]) -> frozenset[str]:
-        if isinstance(outputs, str):
-            outputs = (outputs,)
-        wanted = frozenset(outputs)
-        bad = sorted(wanted - set(OUTPUTS))
-        if bad:
-            raise ValueError(f"unknown render outputs {bad}; choose from {list(OUTPUTS)}")
-        return wanted
-
 
 def _base(view: np.ndarray | None, shape: tuple[int, ...], dtype: type) -> np.ndarray:
-    """The (H, W, 2) buffer behind a channel view from an earlier frame, or a new one."""
+    """The (H, W, C) buffer behind a channel view from an earlier frame, or a new one."""
     base = None if view is None else view.base
     if isinstance(base, np.ndarray) and base.shape == shape and base.dtype == dtype:
         return base
