@@ -336,6 +336,36 @@ def test_sensors_do_not_change_the_dynamics(apartment):
     assert abs(wrap_angle(runs[0][0].yaw - noiseless_yaw)) > 0.01  # the noise did act
 
 
+def test_normalised_depth_is_the_depth_in_metres_normalised(apartment):
+    """The default dict's depth comes straight out of the noise model (normalised there);
+    with depth_metres on as well it is normalised afterwards: the same bits, step by step,
+    in scenes with glass and dark surfaces, and the sensor dict keeps the config's order."""
+    scene, _, eps = apartment
+    assert np.any(scene.face_material == Material.GLASS)
+    assert np.any(scene.face_material == Material.DARK)
+    lo, hi = 0.3, 6.0
+    common = dict(depth_noise="redwood+", min_depth=lo, max_depth=hi, glass_dropout=0.2)
+    fused = PointNavEnv(EnvConfig(**common), episodes=eps, scenes=[scene])
+    sensors = ("pointgoal_with_gps_compass", "depth", "rgb", "depth_metres")
+    both = PointNavEnv(EnvConfig(sensors=sensors, **common), episodes=eps, scenes=[scene])
+    pairs = [(fused.reset(seed=5)[0], both.reset(seed=5)[0])]
+    for a in (FWD, LEFT, LEFT, FWD, RIGHT, FWD, FWD, LEFT):
+        pairs.append((fused.step(a)[0], both.step(a)[0]))
+    fused.close()
+    both.close()
+    for f, b in pairs:
+        assert list(f) == list(EnvConfig().sensors) and list(b) == list(sensors)
+        metres = b["depth_metres"][..., 0]
+        want = np.minimum((np.clip(metres, np.float32(lo), np.float32(hi)) - np.float32(lo))
+                          * np.float32(1.0 / (hi - lo)), np.float32(1.0))  # fmt: skip
+        assert f["depth"].tobytes() == b["depth"].tobytes() == want[..., None].tobytes()
+        assert metres.max() <= hi  # Redwood+ truncates at T = max_depth
+        np.testing.assert_array_equal(f["rgb"], b["rgb"])
+        np.testing.assert_array_equal(f["pointgoal_with_gps_compass"],
+                                      b["pointgoal_with_gps_compass"])  # fmt: skip
+    assert np.mean([(b["depth_metres"] == 0).mean() for _, b in pairs]) > 0.001
+
+
 # -- episode sources and seeding -------------------------------------------------------------------
 
 

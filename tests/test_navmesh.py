@@ -401,3 +401,42 @@ def test_field_does_not_jump_a_narrow_gap_between_parts_of_one_island():
     d = g.geodesic_distance(a, b)
     # round the U: at least down the left arm, across the top and down the right arm
     assert d > 2.0 * (24 - 12) * g.cell, d
+
+
+def test_scalar_geodesic_fast_path_equals_the_general_path():
+    """The per-step query (one point as floats into the goal's cached field) must give the
+    very same number as the checked array path, near the goal, around the door, at the
+    grid's edge, a fraction of a cell off the area (snapped) and across islands."""
+    g = split_room(0.9)
+    walls = split_room(None)
+    rng = np.random.default_rng(5)
+    for grid in (g, walls):
+        goals = [grid.sample_navigable(rng) for _ in range(4)]
+        for goal in goals:
+            for i in range(400):
+                a = grid.sample_navigable(rng)
+                if i % 4 == 1:  # up to about a cell off: snapped, or off the area
+                    a = a + np.array([rng.normal(0, grid.cell), 0.0, rng.normal(0, grid.cell)])
+                elif i % 4 == 2:  # close to the goal (inside the start circle, or near it)
+                    a = goal + np.array([rng.uniform(-0.1, 0.1), 0.0, rng.uniform(-0.1, 0.1)])
+                for pa, pb in ((a, goal), (tuple(a.tolist()), list(goal)), (a[[0, 2]], goal)):
+                    try:
+                        fast = grid.geodesic_distance(pa, pb)
+                    except ValueError as e:
+                        with pytest.raises(ValueError, match="start point a"):
+                            grid._geodesic_arrays(pa, pb)
+                        assert "start point a" in str(e)
+                        continue
+                    ref = grid._geodesic_arrays(pa, pb)
+                    assert fast == ref or (math.isinf(fast) and math.isinf(ref)), (pa, pb)
+    assert math.isinf(walls.geodesic_distance((1.0, 0.0, 1.0), (5.0, 0.0, 2.0)))
+    # The remembered goal is per grid state, not shipped, and a new goal replaces it.
+    goal = g.sample_navigable(rng)
+    a = g.sample_navigable(rng)
+    first = g.geodesic_distance(a, goal)
+    clone = pickle.loads(pickle.dumps(g))
+    assert clone._last_goal is None and clone.geodesic_distance(a, goal) == first
+    other = g.sample_navigable(rng)
+    assert g.geodesic_distance(a, other) == g._geodesic_arrays(a, other)
+    with pytest.raises(ValueError, match="goal point b"):
+        g.geodesic_distance(a, (-5.0, 0.0, -5.0))

@@ -520,3 +520,86 @@ def test_material_input_errors(pane_and_dark_frame) -> None:
     bad[0, 0] = np.nan
     with pytest.raises(ValueError, match="depth_opaque image contains NaN"):
         apply_materials(f.depth, bad, f.material, rng)
+
+
+# -- fast paths: the same numbers as the plain calls -----------------------------------------
+def env_normalised(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """The env's depth sensor normalisation, written out."""
+    n = np.clip(x, np.float32(lo), np.float32(hi)) - np.float32(lo)
+    return np.minimum(n * np.float32(1.0 / (hi - lo)), np.float32(1.0))
+
+
+def scene_like_depth(shape: tuple[int, int], seed: int = 0) -> np.ndarray:
+    """Depths over the whole table range and beyond T, with holes (0)."""
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(0.2, 12.0, shape).astype(np.float32)
+    d[rng.random(shape) < 0.05] = 0.0
+    return d
+
+
+@pytest.mark.parametrize("name", DEPTH_NOISE_NAMES)
+@pytest.mark.parametrize("shape", [(120, 160), (7, 5)])
+def test_out_strided_input_and_normalise_to_give_the_plain_calls_numbers(name, shape) -> None:
+    model = make_depth_noise(name, multiplier=1.5)
+    depth = scene_like_depth(shape)
+    plain = model(depth, np.random.default_rng(4))
+    buf = np.full(shape, -1.0, np.float32)
+    got = model(depth, np.random.default_rng(4), out=buf)
+    assert got is buf and got.tobytes() == plain.tobytes()
+    two = np.zeros(shape + (2,), np.float32)  # the renderer's depth: a view of RG32F
+    two[..., 0] = depth
+    assert model(two[..., 0], np.random.default_rng(4)).tobytes() == plain.tobytes()
+    for lo, hi in ((0.0, 10.0), (0.0, 4.0), (0.5, 10.0)):
+        norm = model(depth, np.random.default_rng(4), normalise_to=(lo, hi))
+        assert norm.tobytes() == env_normalised(plain, lo, hi).tobytes(), (lo, hi)
+    assert 0.0 <= norm.min() and norm.max() <= 1.0
+    with pytest.raises(ValueError, match="out must be"):
+        model(depth, np.random.default_rng(0), out=np.empty(shape, np.float64))
+    with pytest.raises(ValueError, match="out must be"):
+        model(depth, np.random.default_rng(0), out=np.empty((shape[0] + 1, shape[1]), np.float32))
+    with pytest.raises(ValueError, match="overlap"):
+        model(buf, np.random.default_rng(0), out=buf)
+    with pytest.raises(ValueError, match="normalise_to"):
+        model(depth, np.random.default_rng(0), normalise_to=(5.0, 1.0))
+    with pytest.raises(ValueError, match="normalise_to"):
+        model(depth, np.random.default_rng(0), normalise_to="0-10")
+
+
+@pytest.mark.parametrize("n", [4, 8, 19200, 6, 19201])
+def test_fast_uint16_draws_are_numpys_and_leave_the_same_state(n) -> None:
+    from hybridnav.sim.noise import _uint16_draws
+
+    setups = {
+        "fresh": lambda r: None,
+        "after doubles": lambda r: r.random(3),
+        "half a 64-bit output buffered": lambda r: r.integers(0, 2**32, 1, dtype=np.uint32),
+    }
+    for label, setup in setups.items():
+        for make in (np.random.PCG64, np.random.MT19937, np.random.Philox):
+            a, b = np.random.Generator(make(11)), np.random.Generator(make(11))
+            setup(a)
+            setup(b)
+            want = a.integers(0, 2**16, n, dtype=np.uint16)
+            got = _uint16_draws(n, b)
+            assert got.dtype == np.uint16 and np.array_equal(got, want), (label, make)
+            # whatever comes next is the same too
+            assert np.array_equal(a.integers(0, 2**16, 7, dtype=np.uint16),
+                                  b.integers(0, 2**16, 7, dtype=np.uint16))  # fmt: skip
+            assert np.array_equal(a.random(5), b.random(5)), (label, make)
+
+
+def test_materials_without_glass_or_dark_pixels_need_no_copy_and_draw_nothing() -> None:
+    depth = scene_like_depth((24, 32))
+    material = np.full(depth.shape, int(Material.MATTE), np.uint8)
+    material[3:6, 4:9] = Material.TEXTURED_FLOOR
+    a, b = np.random.default_rng(2), np.random.default_rng(2)
+    same = apply_materials(depth, None, material, a, dark_dropout=0.5, copy=False)
+    assert same is depth
+    copied = apply_materials(depth, None, material, a, dark_dropout=0.5)
+    assert copied is not depth and np.array_equal(copied, depth)
+    assert a.random() == b.random()  # no draws without glass or dark pixels
+    material[10, 10] = Material.DARK
+    out = apply_materials(depth, None, material, a, dark_dropout=1.0, copy=False)
+    assert out is not depth and out[10, 10] == 0.0 and depth[10, 10] > 0.0
+    out[10, 10] = depth[10, 10]
+    assert np.array_equal(out, depth)

@@ -284,6 +284,7 @@ class NavGrid:
         self._island_cells = np.bincount(self.islands.ravel(), minlength=self.n_islands + 1)
         self._flat_by_island: dict[int | None, np.ndarray] = {}
         self._fields: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._last_goal: tuple | None = None  # see _geodesic_scalar
         # A query point may be this far from the nearest navigable cell centre (about one
         # cell off the navigable area) and is then snapped onto it.
         self.snap_tolerance = 1.5 * self.cell
@@ -293,6 +294,7 @@ class NavGrid:
         state = self.__dict__.copy()
         state["_fields"] = OrderedDict()
         state["_flat_by_island"] = {}
+        state["_last_goal"] = None
         return state
 
     # -- coordinates --------------------------------------------------------------------------
@@ -489,6 +491,14 @@ class NavGrid:
         """Walking distance from a to b in metres (field from b, bilinear at a); inf when they
         are on different islands. ValueError naming the point if a or b is off the navigable
         area by more than about a cell."""
+        axz, bxz = _scalar_xz(a), _scalar_xz(b)
+        if axz is not None and bxz is not None:
+            return self._geodesic_scalar(axz, bxz, a, b)
+        return self._geodesic_arrays(a, b)
+
+    def _geodesic_arrays(self, a: np.ndarray | list | tuple, b: np.ndarray | list | tuple) -> float:
+        """The general path (any input, checked through `_resolve`); the reference that
+        `_geodesic_scalar` equals."""
         axz, arc = self._resolve(a, "start point a")
         bxz, brc = self._resolve(b, "goal point b")
         if self.islands[arc] != self.islands[brc]:
@@ -498,6 +508,55 @@ class NavGrid:
             return straight  # inside the field's start circle, where it is the straight line
         value = self._interpolate(self.distance_field(bxz), axz)
         return float(max(value, straight))
+
+    def _geodesic_scalar(
+        self, axz: tuple[float, float], bxz: tuple[float, float], a: object, b: object
+    ) -> float:
+        """`geodesic_distance` for one pair of points in plain floats, the same numbers: what
+        a step of the env asks (~10 µs instead of ~100). The goal's resolution (snapped
+        position, island, field) is remembered for the next call with the same goal."""
+        goal = getattr(self, "_last_goal", None)  # absent on grids pickled before it existed
+        if goal is None or goal[0] != bxz:
+            gxz, grc = self._resolve(b, "goal point b")
+            goal = (bxz, (float(gxz[0]), float(gxz[1])), int(self.islands[grc]), [None])
+            self._last_goal = goal
+        _, (gx, gz), label, field_box = goal
+        ax, az = axz
+        nz, nx = self.shape
+        rc = _floor_cell(ax, az, self.origin, self.cell, nz, nx)
+        if rc is None or not self.navigable[rc]:  # off the area or outside: snap, or fail
+            resolved, rc = self._resolve(a, "start point a")
+            ax, az = float(resolved[0]), float(resolved[1])
+        if self.islands[rc] != label:
+            return math.inf
+        straight = math.hypot(ax - gx, az - gz)
+        if straight <= _GOAL_CIRCLE * self.cell:
+            return straight
+        field = field_box[0]
+        if field is None:
+            field = field_box[0] = self.distance_field(np.array([gx, gz]))
+        value = self._interpolate_scalar(field, ax, az)
+        return float(max(value, straight))
+
+    def _interpolate_scalar(self, field: np.ndarray, x: float, z: float) -> float:
+        """`_interpolate` on plain floats: one 2x2 read of the field, the same arithmetic."""
+        u = (x - self.origin[0]) / self.cell - 0.5
+        v = (z - self.origin[1]) / self.cell - 0.5
+        c0, r0 = math.floor(u), math.floor(v)
+        fu, fv = u - c0, v - r0
+        nz, nx = self.shape
+        if not (0 <= r0 < nz - 1 and 0 <= c0 < nx - 1):  # at the grid's edge
+            return self._interpolate(field, np.array([x, z]))
+        (f00, f01), (f10, f11) = field[r0 : r0 + 2, c0 : c0 + 2].tolist()
+        num = den = 0.0
+        for f, wgt in ((f00, (1 - fu) * (1 - fv)), (f01, fu * (1 - fv)),
+                       (f10, (1 - fu) * fv), (f11, fu * fv)):  # fmt: skip
+            if wgt > 0 and math.isfinite(f):
+                num += wgt * f
+                den += wgt
+        if den == 0.0:  # exactly on a finite cell centre whose neighbours carry all weight
+            return self._interpolate(field, np.array([x, z]))
+        return num / den
 
     def _interpolate(self, field: np.ndarray, xz: np.ndarray) -> float:
         """Bilinear interpolation between cell centres, over the finite neighbours only."""
@@ -517,6 +576,35 @@ class NavGrid:
             r, c = self.world_to_cell(xz)
             return float(field[r, c])
         return num / den
+
+
+def _scalar_xz(p: object) -> tuple[float, float] | None:
+    """(x, z) of one finite point as plain floats, or None for anything else (arrays of
+    points, bad input, non-finite values): those take the general, checking path."""
+    if isinstance(p, np.ndarray):
+        if p.shape not in ((3,), (2,)) or p.dtype.kind not in "fiu":
+            return None
+        vals = p.tolist()
+    elif isinstance(p, tuple | list) and len(p) in (2, 3):
+        try:
+            vals = [float(v) for v in p]
+        except (TypeError, ValueError):
+            return None
+    else:
+        return None
+    x, z = vals[0], vals[-1]
+    if not (math.isfinite(x) and math.isfinite(z)):
+        return None
+    return x, z
+
+
+def _floor_cell(
+    x: float, z: float, origin: tuple[float, float], cell: float, nz: int, nx: int
+) -> tuple[int, int] | None:
+    """`NavGrid.world_to_cell` of one point in plain floats (same arithmetic); None outside."""
+    c = math.floor((x - origin[0]) / cell)
+    r = math.floor((z - origin[1]) / cell)
+    return (r, c) if 0 <= r < nz and 0 <= c < nx else None
 
 
 def _fmt(point: np.ndarray | list | tuple) -> str:

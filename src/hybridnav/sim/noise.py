@@ -31,7 +31,9 @@ does in every noise setting, ``none`` included, while noiseless ground truth sta
 
 from __future__ import annotations
 
+import math
 import os
+import sys
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -55,6 +57,7 @@ __all__ = [
 ]
 
 DEPTH_NOISE_NAMES = ("none", "redwood", "redwood+")
+_GLASS, _DARK = int(Material.GLASS), int(Material.DARK)
 TABLE_ENV_VAR = "HYBRIDNAV_REDWOOD_TABLE"
 
 # Constants of the Redwood model (Habitat's values).
@@ -170,11 +173,22 @@ def load_distortion_table(path: str | os.PathLike[str]) -> np.ndarray:
 # -- depth noise models -----------------------------------------------------------------------
 @runtime_checkable
 class DepthNoise(Protocol):
-    """A depth noise model: float32 metres (H, W), 0 = no return, in; the same shape out."""
+    """A depth noise model: float32 metres (H, W), 0 = no return, in; the same shape out.
+
+    ``out=`` (a float32 (H, W) array, not the input) receives the result instead of a new
+    array; ``normalise_to=(lo, hi)`` returns ``min((clip(x, lo, hi) - lo) / (hi - lo), 1)``
+    instead of metres x, as the env's ``depth`` sensor reports it, without extra passes.
+    """
 
     name: str
 
-    def __call__(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray: ...
+    def __call__(
+        self,
+        depth: np.ndarray,
+        rng: np.random.Generator,
+        out: np.ndarray | None = None,
+        normalise_to: tuple[float, float] | None = None,
+    ) -> np.ndarray: ...
 
 
 def _check_depth(depth: np.ndarray, what: str = "depth") -> np.ndarray:
@@ -182,22 +196,89 @@ def _check_depth(depth: np.ndarray, what: str = "depth") -> np.ndarray:
     depth = np.asarray(depth)
     if depth.ndim != 2:
         raise ValueError(f"{what} image must be (H, W), got shape {depth.shape}")
-    if not np.issubdtype(depth.dtype, np.floating):
+    if depth.dtype.kind != "f":
         raise ValueError(
             f"{what} image must be float metres, got dtype {depth.dtype} "
             "(convert millimetre images with depth / 1000)"
         )
     if depth.size == 0:
         raise ValueError(f"{what} image is empty")
-    lowest = depth.min()
-    if np.isnan(lowest):
+    lowest = float(np.minimum.reduce(depth, axis=None))
+    if math.isnan(lowest):
         raise ValueError(
             f"{what} image contains NaN: the renderer or a previous stage produced invalid "
             "depth; use 0 for 'no return'"
         )
     if lowest < 0:
-        raise ValueError(f"{what} image contains negative depth ({float(lowest):g} m)")
-    return depth.astype(np.float32, copy=False)
+        raise ValueError(f"{what} image contains negative depth ({lowest:g} m)")
+    return depth if depth.dtype == np.float32 else depth.astype(np.float32)
+
+
+def _checked_contiguous(
+    depth: np.ndarray, what: str = "depth", copy: bool = False, buf: np.ndarray | None = None
+) -> tuple[np.ndarray, bool]:
+    """`_check_depth`, C-contiguous: (image, whether it is a copy). A strided image (the
+    renderer's depth is a view of a two-channel buffer) is copied first, into `buf` where
+    given: copying and checking the copy is twice as fast as checking the view, and every
+    later pass over it is faster too."""
+    a = np.asarray(depth)
+    if a.ndim == 2 and a.size and a.dtype.kind == "f" and (copy or not a.flags.c_contiguous):
+        if buf is not None and buf.shape == a.shape:
+            np.copyto(buf, a, casting="unsafe")
+            a = buf
+        else:
+            a = np.array(a, dtype=np.float32, order="C")
+        return _check_depth(a, what), True
+    return _check_depth(a, what), False
+
+
+def _check_out(out: np.ndarray | None, depth: np.ndarray) -> np.ndarray:
+    """The caller's output buffer, checked; a new array when None."""
+    if out is None:
+        return np.empty(depth.shape, np.float32)
+    if (
+        not isinstance(out, np.ndarray)
+        or out.dtype != np.float32
+        or out.shape != depth.shape
+        or not out.flags.c_contiguous
+        or not out.flags.writeable
+    ):
+        raise ValueError(
+            f"out must be a writeable C-contiguous float32 array of the depth's shape "
+            f"{depth.shape}, got {getattr(out, 'dtype', type(out).__name__)} "
+            f"{getattr(out, 'shape', '')}"
+        )
+    if np.may_share_memory(out, depth):
+        raise ValueError("out must not overlap the input depth image; pass another buffer")
+    return out
+
+
+def _check_range(normalise_to: tuple[float, float]) -> tuple[np.float32, np.float32, np.float32]:
+    """(lo, hi, 1 / (hi - lo)) as float32, the env's normalisation constants."""
+    try:
+        lo, hi = (float(v) for v in normalise_to)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"normalise_to must be a (min_depth, max_depth) pair, got {normalise_to!r}"
+        ) from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
+        raise ValueError(f"normalise_to needs finite min < max metres, got {normalise_to!r}")
+    return np.float32(lo), np.float32(hi), np.float32(1.0 / (hi - lo))
+
+
+def _normalise(x: np.ndarray, lo: np.float32, hi: np.float32, scale: np.float32,
+               clip_hi: bool = True) -> np.ndarray:  # fmt: skip
+    """In place: ``min((clip(x, lo, hi) - lo) * scale, 1)``. With lo = 0 and x >= 0 the clip
+    is a minimum and the subtraction a no-op (bit for bit), and `clip_hi` = False says x is
+    already <= hi (Redwood+ output with T = hi)."""
+    if lo == 0:
+        if clip_hi:
+            np.minimum(x, hi, out=x)
+    else:
+        np.clip(x, lo, hi, out=x)
+        np.subtract(x, lo, out=x)
+    np.multiply(x, scale, out=x)
+    return np.minimum(x, np.float32(1.0), out=x)
 
 
 class NoDepthNoise:
@@ -205,8 +286,18 @@ class NoDepthNoise:
 
     name = "none"
 
-    def __call__(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        return _check_depth(depth).copy()
+    def __call__(
+        self,
+        depth: np.ndarray,
+        rng: np.random.Generator,
+        out: np.ndarray | None = None,
+        normalise_to: tuple[float, float] | None = None,
+    ) -> np.ndarray:
+        depth = _check_depth(depth)
+        norm = None if normalise_to is None else _check_range(normalise_to)
+        res = _check_out(out, depth)
+        np.copyto(res, depth)
+        return res if norm is None else _normalise(res, *norm)
 
     def __repr__(self) -> str:
         return "NoDepthNoise()"
@@ -225,20 +316,26 @@ class _ShapeGrids:
         big_x = (xs / xmax * (_TABLE_IMAGE_W - 1) + 0.5).astype(np.intp)
         block_y = np.minimum(big_y // _BLOCK_H, _TABLE_ROWS - 1)
         block_x = np.minimum(big_x // _BLOCK_W, _TABLE_COLS - 1)
-        self.row_cell = block_y * (_TABLE_COLS * table_width)
-        self.col_cell = block_x * table_width
+        row_cell = block_y * (_TABLE_COLS * table_width)
+        col_cell = block_x * table_width
         # Snapped source pixel: flat row offset and column.
-        self.row_src = (ys - ys % 2) * w
-        self.col_src = xs - xs % 2
-        # Without jitter: source pixel and table cell of every pixel, flat.
-        self.src0 = (self.row_src[:, None] + self.col_src[None, :]).ravel()
-        self.cell0 = (self.row_cell[:, None] + self.col_cell[None, :]).ravel()
+        row_src = (ys - ys % 2) * w
+        col_src = xs - xs % 2
+        # Source index and cell packed into one int64 (src << 32 | cell), as sums of a row
+        # part and a column part: a jittered pixel changes one part, in one array.
+        self.row_packed = (row_src << 32) + row_cell
+        self.col_packed = (col_src << 32) + col_cell
+        self.packed0 = (self.row_packed[:, None] + self.col_packed[None, :]).ravel()
         n = h * w
+        self.image = np.empty((h, w), np.float32)  # a strided input, copied
+        self.packed = np.empty(n, np.int64)
         self.src = np.empty(n, np.intp)
         self.cell = np.empty(n, np.intp)
         self.k = np.empty(n, np.intp)
         self.d, self.t, self.a, self.lo, self.hi = np.empty((5, n), np.float32)
-        self.valid = np.empty(n, bool)
+        self.bad = np.empty(n, bool)
+        self.tmp = np.empty(n, bool)
+        self.u16 = np.empty(n, np.intp)  # normal-quantile draws as take() indices
 
 
 class _JitterSampler:
@@ -263,23 +360,28 @@ class _JitterSampler:
         self.cdf = np.cumsum(pk) / pk.sum()
 
     def sample(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """(positions, offsets) of the moved pixels among n."""
+        """(positions, offsets) of the moved pixels among n, positions increasing."""
         if self.p_move == 0.0:
             return np.empty(0, np.intp), np.empty(0, np.intp)
         if self.p_move >= 0.3:  # dense is cheaper than gaps
             pos = np.flatnonzero(rng.random(n, dtype=np.float32) < self.p_move)
         else:
             mean = n * self.p_move
-            parts, total = [], 0
-            while total < n:
-                gaps = rng.geometric(self.p_move, int(mean + 6.0 * np.sqrt(mean) + 16))
-                parts.append(gaps)
-                total += int(gaps.sum())
-            pos = np.cumsum(np.concatenate(parts)) - 1
-            pos = pos[pos < n]
+            size = int(mean + 6.0 * np.sqrt(mean) + 16)
+            pos = np.cumsum(rng.geometric(self.p_move, size))
+            while pos[-1] < n:  # almost never: 6 sigma of gaps were not enough
+                more = np.cumsum(rng.geometric(self.p_move, size))
+                more += pos[-1]
+                pos = np.concatenate([pos, more])
+            pos -= 1
+            pos = pos[: np.searchsorted(pos, n)]  # increasing: the moves among the n slots
         u = rng.random((2, pos.size))
-        mag = self.values[np.minimum(np.searchsorted(self.cdf, u[0]), self.values.size - 1)]
-        return pos, np.where(u[1] < 0.5, -mag, mag)
+        # values are 1..kmax, so the magnitude is the cdf bin + 1.
+        mag = np.searchsorted(self.cdf, u[0])
+        np.minimum(mag, self.values.size - 1, out=mag)
+        mag += 1
+        np.negative(mag, out=mag, where=u[1] < 0.5)
+        return pos, mag
 
 
 # Standard normal deviates as 2**16 equiprobable quantiles: drawing one is a uint16 and a
@@ -288,8 +390,20 @@ class _JitterSampler:
 _NORMAL_QUANTILES = ndtri((np.arange(2**16) + 0.5) / 2**16).astype(np.float32)
 
 
-def _fast_normal(n: int, rng: np.random.Generator) -> np.ndarray:
-    return np.take(_NORMAL_QUANTILES, rng.integers(0, 2**16, n, dtype=np.uint16))
+def _uint16_draws(n: int, rng: np.random.Generator) -> np.ndarray:
+    """``rng.integers(0, 2**16, n, dtype=np.uint16)``, bit for bit and leaving the generator
+    in the same state, at a third of the cost where that is sure: numpy draws full-range
+    uint16 from 32-bit halves of PCG64's 64-bit outputs, low half and low 16 bits first, i.e.
+    the little-endian uint16 view of the raw outputs, when no half output is buffered."""
+    bg = rng.bit_generator
+    if (
+        n % 4 == 0
+        and type(bg) is np.random.PCG64
+        and sys.byteorder == "little"
+        and not bg.state["has_uint32"]
+    ):
+        return bg.random_raw(n // 4).view(np.uint16)
+    return rng.integers(0, 2**16, n, dtype=np.uint16)
 
 
 class RedwoodNoise:
@@ -332,6 +446,15 @@ class RedwoodNoise:
         self._jitter = _JitterSampler(self.multiplier)
         self._disp_sigma = np.float32(_SUBPIXEL * _DISPARITY_SIGMA * self.multiplier)
         self._grids: dict[tuple[int, int], _ShapeGrids] = {}
+        self._derive()
+
+    def _derive(self) -> None:
+        """Tables derived from the padded table and the multiplier (not pickled)."""
+        # hi - lo of each bin pair, so a frame gathers twice, not three times (the same
+        # float32 subtraction per pixel would give the same bits).
+        self._delta = np.append(np.diff(self._padded), np.float32(0.0)).astype(np.float32)
+        # The quantiles times the noise scale, once (bit for bit what scaling per pixel gives).
+        self._scaled_normal = _NORMAL_QUANTILES * self._disp_sigma
 
     def __repr__(self) -> str:
         source = self.table_path or "built-in fit"
@@ -341,8 +464,15 @@ class RedwoodNoise:
         )
 
     def __getstate__(self) -> dict:
-        # The per-size grids are a cache (megabytes): rebuild them in the receiving process.
-        return {**self.__dict__, "_grids": {}}
+        # The per-size grids are a cache (megabytes) and the derived tables 400 KB: rebuild
+        # them in the receiving process.
+        state = {**self.__dict__, "_grids": {}}
+        del state["_delta"], state["_scaled_normal"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._derive()
 
     def _grids_for(self, h: int, w: int) -> _ShapeGrids:
         grids = self._grids.get((h, w))
@@ -350,48 +480,75 @@ class RedwoodNoise:
             grids = self._grids[(h, w)] = _ShapeGrids(h, w, self._width)
         return grids
 
-    def __call__(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        depth = _check_depth(depth)
+    def __call__(
+        self,
+        depth: np.ndarray,
+        rng: np.random.Generator,
+        out: np.ndarray | None = None,
+        normalise_to: tuple[float, float] | None = None,
+    ) -> np.ndarray:
+        shape = np.shape(depth)
+        g = self._grids_for(*shape) if len(shape) == 2 and 0 not in shape else None
+        depth, _ = _checked_contiguous(depth, buf=None if g is None else g.image)
+        norm = None if normalise_to is None else _check_range(normalise_to)
+        result = _check_out(out, depth)
+        res = result.reshape(-1)
         h, w = depth.shape
         n = h * w
-        g = self._grids_for(h, w)
         t_max = np.float32(self.max_depth)
         # Every intermediate goes into the per-size work buffers: fresh 256 KB arrays would
-        # cost a page fault per 4 KB and double the time of a frame.
+        # cost a page fault per 4 KB and double the time of a frame. Gathers use
+        # mode="wrap": the indices are in range by construction, and "raise" would buffer.
         src, cell, d, t, a, k = g.src, g.cell, g.d, g.t, g.a, g.k
-        lo, hi, valid = g.lo, g.hi, g.valid
+        lo, hi, bad, tmp = g.lo, g.hi, g.bad, g.tmp
 
         # 1-2. jitter, snap, and the table cell of the (unsnapped) jittered pixel. Source
         # index and cell are sums of a row part and a column part, so a pixel moved along
         # y gets its row part replaced and one moved along x its column part.
-        np.copyto(src, g.src0)
-        np.copyto(cell, g.cell0)
+        packed = g.packed
+        np.copyto(packed, g.packed0)
         pos, off = self._jitter.sample(2 * n, rng)  # slots [0, n): y, [n, 2n): x
+        split = np.searchsorted(pos, n)
+        py, px = pos[:split], pos[split:]
         if pos.size:
-            split = np.searchsorted(pos, n)
-            py, px = pos[:split], pos[split:] - n
-            y0, x0 = py // w, px % w
-            y1 = np.clip(y0 + off[:split], 0, h - 1)
-            x1 = np.clip(x0 + off[split:], 0, w - 1)
-            src[py] += g.row_src[y1] - g.row_src[y0]
-            cell[py] += g.row_cell[y1] - g.row_cell[y0]
-            src[px] += g.col_src[x1] - g.col_src[x0]
-            cell[px] += g.col_cell[x1] - g.col_cell[x0]
-        np.take(depth.reshape(-1), src, out=d)
+            px -= n
+            y0 = py // w
+            x0 = px % w
+            y1 = y0 + off[:split]
+            np.clip(y1, 0, h - 1, out=y1)
+            x1 = x0 + off[split:]
+            np.clip(x1, 0, w - 1, out=x1)
+            rows, cols = g.row_packed, g.col_packed
+            packed[py] += rows[y1] - rows[y0]
+            packed[px] += cols[x1] - cols[x0]
+        np.bitwise_and(packed, 0xFFFFFFFF, out=cell)
+        flat = depth.reshape(-1)
+        if h % 2 == 0 and w % 2 == 0:
+            # Unmoved pixels read their snapped pixel: a broadcast copy of the even rows and
+            # columns, then the moved ones gather from their (packed) source index.
+            d2, even = d.reshape(h, w), depth[::2, ::2]
+            d2[::2, ::2] = even
+            d2[::2, 1::2] = even
+            d2[1::2] = d2[::2]
+            for moved in (py, px):
+                if moved.size:
+                    d[moved] = flat.take(packed[moved] >> 32, mode="wrap")
+        else:
+            np.right_shift(packed, 32, out=src)
+            np.take(flat, src, out=d, mode="wrap")
 
         # 4. distortion factor f, interpolated between the bins around d: with
         # t = (d + 1) / 2, Habitat's bins are entries floor(t), floor(t) + 1 of the padded
-        # cell and the weight is frac(t).
+        # cell and the weight is frac(t) (t > 0, so the integer cast is the floor).
         np.multiply(d, np.float32(0.5), out=t)
         np.add(t, np.float32(0.5), out=t)
         np.minimum(t, np.float32(5.0), out=t)
         np.floor(t, out=a)
-        np.add(cell, a, out=k, casting="unsafe")
+        np.copyto(k, a, casting="unsafe")
+        k += cell
         np.subtract(t, a, out=a)
-        np.take(self._padded, k, out=lo)
-        k += 1
-        np.take(self._padded, k, out=hi)
-        np.subtract(hi, lo, out=hi)
+        np.take(self._padded, k, out=lo, mode="wrap")
+        np.take(self._delta, k, out=hi, mode="wrap")
         np.multiply(hi, a, out=hi)
         f = np.add(hi, lo, out=lo)
 
@@ -401,21 +558,28 @@ class RedwoodNoise:
             np.multiply(f, np.float32(_SUBPIXEL * _DISPARITY_BASELINE), out=disp)
             np.divide(disp, d, out=disp)
         if self.multiplier > 0:
-            np.take(_NORMAL_QUANTILES, rng.integers(0, 2**16, n, dtype=np.uint16), out=hi)
-            np.multiply(hi, self._disp_sigma, out=hi)
+            np.copyto(g.u16, _uint16_draws(n, rng))
+            np.take(self._scaled_normal, g.u16, out=hi, mode="wrap")
             np.add(disp, hi, out=disp)
         q = np.rint(disp, out=disp)
-        # 3. no return at or beyond T, where the table has no data, or where q <= 0. A
-        # 0 (no return) on input gives q = inf and so 0 by itself.
-        np.less(d, t_max, out=valid)
-        valid &= f >= np.float32(1e-5)
-        valid &= q > np.float32(0.5)
-        np.copyto(q, np.float32(np.inf), where=~valid)
-        out = np.divide(np.float32(_SUBPIXEL * _DISPARITY_BASELINE), q)
+        # 3. no return where the table has no data or q <= 0 (NaN q, from 0/0, only occurs
+        # where f = 0), and at or beyond T, unless Redwood+ truncates. A 0 (no return) on
+        # input gives q = inf and so 0 by itself.
+        np.less(f, np.float32(1e-5), out=bad)
+        np.less_equal(q, np.float32(0.5), out=tmp)
+        bad |= tmp
+        np.greater_equal(d, t_max, out=tmp)  # far
+        if not self.truncate:
+            bad |= tmp
+        np.copyto(q, np.float32(np.inf), where=bad)
+        np.divide(np.float32(_SUBPIXEL * _DISPARITY_BASELINE), q, out=res)
         if self.truncate:
-            np.minimum(out, t_max, out=out)
-            np.copyto(out, t_max, where=d >= t_max)
-        return out.reshape(h, w)
+            np.minimum(res, t_max, out=res)
+            np.copyto(res, t_max, where=tmp)
+        if norm is not None:
+            # Redwood+ output is <= T: with T = hi the normalisation's clip at hi is a no-op.
+            _normalise(res, *norm, clip_hi=not (self.truncate and t_max <= norm[1]))
+        return result
 
 
 def make_depth_noise(
@@ -448,16 +612,19 @@ def apply_materials(
     rng: np.random.Generator,
     dark_dropout: float = 0.5,
     glass_dropout: float = 0.0,
+    copy: bool = True,
 ) -> np.ndarray:
     """What an IR depth sensor sees of the materials, before any noise model.
 
     Glass pixels return the depth of what lies behind the pane (`depth_opaque`), or 0
     ("nothing", e.g. a reflection lost) with probability `glass_dropout`; dark pixels drop
     out to 0 with probability `dark_dropout`. Other pixels are unchanged. Returns a new
-    float32 array; the inputs (the ground truth) are left alone. Apply it before the noise
-    model, ``noise(apply_materials(...), rng)``, in every setting, ``none`` included.
+    float32 array; the inputs (the ground truth) are left alone. With ``copy=False`` a frame
+    with no glass or dark pixel returns `depth` itself (checked, as float32), which saves a
+    copy when the result only feeds a noise model. Apply it before the noise model,
+    ``noise(apply_materials(...), rng)``, in every setting, ``none`` included.
     """
-    depth = _check_depth(depth)
+    depth, copied = _checked_contiguous(depth)
     material = np.asarray(material)
     if material.shape != depth.shape:
         raise ValueError(
@@ -466,25 +633,29 @@ def apply_materials(
     for label, p in (("dark_dropout", dark_dropout), ("glass_dropout", glass_dropout)):
         if not 0.0 <= p <= 1.0:
             raise ValueError(f"{label} is a probability in [0, 1], got {p}")
-    out = depth.copy()
-    glass = np.flatnonzero(material == Material.GLASS)
+    # The renderer's material image is a strided view: comparing a contiguous copy of it
+    # is faster than comparing the view twice.
+    material = np.ascontiguousarray(material)
+    glass = np.flatnonzero(material == _GLASS)
+    dark = np.flatnonzero(material == _DARK) if dark_dropout > 0 else glass[:0]
+    if not glass.size and not dark.size:  # nothing to do, and no random draws
+        return depth.copy() if copy and not copied else depth
+    out = depth if copied else depth.copy()
+    flat = out.reshape(-1)
     if glass.size:
         if depth_opaque is None:
             raise ValueError(
                 "the material image has glass but depth_opaque is None; render with "
                 "outputs including 'depth_opaque'"
             )
-        opaque = _check_depth(depth_opaque, "depth_opaque")
+        opaque, _ = _checked_contiguous(depth_opaque, "depth_opaque")
         if opaque.shape != depth.shape:
             raise ValueError(
                 f"depth_opaque shape {opaque.shape} differs from depth shape {depth.shape}"
             )
-        flat = out.reshape(-1)
         flat[glass] = opaque.reshape(-1)[glass]
         if glass_dropout > 0:
             flat[glass[rng.random(glass.size) < glass_dropout]] = 0.0
-    if dark_dropout > 0:
-        dark = np.flatnonzero(material == Material.DARK)
-        if dark.size:
-            out.reshape(-1)[dark[rng.random(dark.size) < dark_dropout]] = 0.0
+    if dark.size:
+        flat[dark[rng.random(dark.size) < dark_dropout]] = 0.0
     return out
