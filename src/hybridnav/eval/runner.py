@@ -41,6 +41,7 @@ import numpy as np
 
 from hybridnav.eval.metrics import MetricSummary, aggregate
 from hybridnav.planners.base import Planner, run_episode
+from hybridnav.planners.classical import CLASSICAL_SENSORS, ClassicalPlanner
 from hybridnav.planners.oracle import OraclePlanner
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 from hybridnav.sim.episodes import SPLIT_EPISODES, Episode, ensure_split, read_dataset
@@ -73,6 +74,7 @@ class AgentEntry:
 
 AGENTS: dict[str, AgentEntry] = {
     "oracle": AgentEntry(OraclePlanner, ("pointgoal_with_gps_compass",)),
+    "classical": AgentEntry(ClassicalPlanner.for_env, CLASSICAL_SENSORS),
 }
 
 

@@ -1,0 +1,83 @@
+"""Per-step time of the classical planner (map update + planning) on val episodes.
+
+    python benchmarks/classical.py               # 8 val episodes per camera (~2 min)
+    python benchmarks/classical.py --episodes 3  # quicker
+
+Prints ONE JSON object: for the "locobot" (160x120) and "sim-eval" (256x256) cameras, the
+median and 99th percentile of the wall time of `ClassicalPlanner.act` (Egomap update from
+depth and odometry, field reuse or FMM, action choice), over every step of evenly spread
+val episodes, rendering excluded; plus how often the FMM field was recomputed and the
+episodes' Success / SPL. Targets (issue 4): median <= 3 ms, p99 <= 30 ms on one core.
+Thread pools are pinned to one thread before numpy loads.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from hybridnav.planners.classical import CLASSICAL_SENSORS, ClassicalPlanner  # noqa: E402
+from hybridnav.sim.env import EnvConfig, PointNavEnv  # noqa: E402
+
+
+def run(camera: str, n_episodes: int, data_dir: str | None) -> dict:
+    config = EnvConfig(camera=camera, sensors=CLASSICAL_SENSORS, render_threads=1)
+    env = PointNavEnv.from_split("val", config, data_dir=data_dir)
+    episodes = env.episodes
+    picks = np.linspace(0, len(episodes) - 1, n_episodes).round().astype(int)
+    planner = ClassicalPlanner.for_env(env)
+    times: list[float] = []
+    success, spl, steps = [], [], 0
+    env.reset(seed=0)
+    for i in picks:
+        obs, info = env.reset(options={"episode": episodes[int(i)]})
+        planner.reset(env.episode)
+        done = False
+        while not done:
+            t0 = time.perf_counter()
+            action = planner.act(obs)
+            times.append(time.perf_counter() - t0)
+            obs, _r, term, trunc, info = env.step(action)
+            planner.observe(action)
+            done = term or trunc
+        success.append(info["success"])
+        spl.append(info["spl"])
+        steps += info["steps"]
+    env.close()
+    ms = np.array(times) * 1e3
+    stats = {k: planner.stats[k] for k in ("fmm", "reused", "path_reused")}
+    return {
+        "resolution": f"{env.camera.width}x{env.camera.height}",
+        "episodes": int(len(picks)),
+        "steps": int(steps),
+        "median_ms": round(float(np.median(ms)), 3),
+        "p99_ms": round(float(np.percentile(ms, 99)), 3),
+        "max_ms": round(float(ms.max()), 3),
+        "fmm_recomputed_share": round(stats["fmm"] / max(sum(stats.values()), 1), 3),
+        "fallbacks": int(planner.stats["fallback"]),
+        "success": round(float(np.mean(success)), 3),
+        "spl": round(float(np.mean(spl)), 3),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=8, help="val episodes per camera")
+    ap.add_argument("--data-dir", default=None, help="where the val split is cached")
+    args = ap.parse_args()
+    out = {"target": {"median_ms": 3.0, "p99_ms": 30.0}}
+    for camera in ("locobot", "sim-eval"):
+        out[camera] = run(camera, args.episodes, args.data_dir)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
