@@ -234,18 +234,23 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
 
 
 # -- extras ---------------------------------------------------------------------------------
-def _threads_default_rate(preset: str, secs: float, seed: int) -> float:
-    """One env with Mesa's default rasteriser threads (one per core), in a fresh process."""
-    env = PointNavEnv(_config(preset, None), scenes=[_scene()])
-    env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
-    acts = rng.choice(MOVES, size=1_000_000)
+def _random_stepper(env: PointNavEnv, seed: int):
+    """A callable stepping `env` with seeded random moves, resetting at episode ends."""
+    acts = np.random.default_rng(seed).choice(MOVES, size=1_000_000)
 
     def one(n: int) -> None:
         _, _, term, trunc, _ = env.step(int(acts[n]))
         if term or trunc:
             env.reset()
 
+    return one
+
+
+def _threads_default_rate(preset: str, secs: float, seed: int) -> float:
+    """One env with Mesa's default rasteriser threads (one per core), in a fresh process."""
+    env = PointNavEnv(_config(preset, None), scenes=[_scene()])
+    env.reset(seed=seed)
+    one = _random_stepper(env, seed)
     _timed(one, 0.3)
     n, dt = _timed(one, secs)
     env.close()
@@ -256,14 +261,7 @@ def _profile(preset: str, seconds: float, seed: int) -> list[dict]:
     """Top functions (own time) of in-process env steps, in ms per step and share."""
     env = PointNavEnv(_config(preset, 0), scenes=[_scene()])
     env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
-    acts = rng.choice(MOVES, size=1_000_000)
-
-    def one(n: int) -> None:
-        _, _, term, trunc, _ = env.step(int(acts[n]))
-        if term or trunc:
-            env.reset()
-
+    one = _random_stepper(env, seed)
     _timed(one, 0.3)
     prof = cProfile.Profile()
     prof.enable()
