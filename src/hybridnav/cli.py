@@ -197,6 +197,28 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_neural(args: argparse.Namespace) -> int:
+    from hybridnav.rl.config import load_train_config
+    from hybridnav.rl.trainer import NeuralTrainer
+
+    config = load_train_config(
+        args.config, args.set, out_dir=args.out, seed=args.seed, total_steps=args.total_steps,
+        workers=args.workers,
+    )  # fmt: skip
+    trainer = NeuralTrainer(config, resume=args.resume, progress=not args.quiet)
+    res = trainer.train()
+    if trainer.dist.is_main:
+        succ = "-" if res.get("success") is None else f"{res['success']:.3f}"
+        spl = "-" if res.get("spl") is None else f"{res['spl']:.3f}"
+        print(
+            f"trained {res.get('env_steps', 0)} env steps ({res.get('update', 0)} updates, "
+            f"{res.get('world_size', 1)} process(es)); last {res.get('phase', '-')} window: "
+            f"success {succ}, SPL {spl}; weights in {Path(config.out_dir) / 'weights.pt'}"
+        )
+    trainer.dist.close()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hybridnav",
@@ -255,6 +277,22 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_cmd_evaluate)
 
+    t = sub.add_parser("train", help="train the neural planner (PPO, DD-PPO under torchrun)")
+    tsub = t.add_subparsers(dest="train_command", required=True)
+    tn = tsub.add_parser("neural", help="recurrent PPO (+ optional DAgger warm start)")
+    tn.add_argument("--config", default="configs/neural_cpu.yaml", help="YAML config file")
+    tn.add_argument("--out", default=None, help="run folder (default: the config's out_dir)")
+    tn.add_argument("--seed", type=int, default=None)
+    tn.add_argument("--total-steps", type=int, default=None, help="env steps, all processes")
+    tn.add_argument("--workers", type=int, default=None, help="env worker processes")
+    tn.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="override a config key, e.g. --set ppo.lr=1e-4 (repeatable)",
+    )  # fmt: skip
+    tn.add_argument("--resume", action="store_true", help="continue the run in --out")
+    tn.add_argument("--quiet", action="store_true", help="no progress bar")
+    tn.set_defaults(func=_cmd_train_neural)
+
     d = sub.add_parser("demo", help="the main job (for now: a tour of the simulator)")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--scenes", type=int, default=2, help="number of val scenes")
@@ -269,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as exc:
         if os.environ.get("HYBRIDNAV_DEBUG"):
             raise
         print(f"hybridnav: error: {exc}", file=sys.stderr)

@@ -97,7 +97,9 @@ class EnvConfig:
     success_radius: Habitat's task success distance, used for every episode (an episode's
     own ``goals[0].radius`` is kept in the dataset but, as in Habitat, not used for success).
     render_threads: llvmpipe rasteriser threads (None: Mesa's default; 0 with one env
-    per core). scene_cache: loaded scenes (+ grids) kept per env.
+    per core). scene_cache: loaded scenes (+ grids) kept per env. episodes_per_goal: for
+    episodes sampled on the fly (training), how many share one goal and so one geodesic
+    field (1: Habitat's sampling; 8 makes a reset several times cheaper).
     """
 
     camera: str | CameraSpec = "locobot"
@@ -121,6 +123,7 @@ class EnvConfig:
     odometry: str = "true"
     render_threads: int | None = None
     scene_cache: int = 4
+    episodes_per_goal: int = 1
 
     def __post_init__(self) -> None:
         def bad(name: str, what: str) -> ValueError:
@@ -163,7 +166,7 @@ class EnvConfig:
             v = getattr(self, name)
             if not (_number(v) and 0.0 <= v <= 1.0):
                 raise bad(name, "is a probability and must lie in [0, 1]")
-        for name in ("max_steps", "scene_cache"):
+        for name in ("max_steps", "scene_cache", "episodes_per_goal"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
                 raise bad(name, "must be an integer >= 1")
@@ -277,6 +280,7 @@ class PointNavEnv(gym.Env):
         self._order: np.ndarray | None = None
         self._cursor = 0
         self._sampled = 0
+        self._pending: list[Episode] = []  # sampled on the fly, not yet run
 
         self.action_space = spaces.Discrete(len(Action))
         self.observation_space = self._make_observation_space()
@@ -420,12 +424,16 @@ class PointNavEnv(gym.Env):
     def _next_episode(self) -> tuple[Episode, _Loaded]:
         rng = self.np_random
         if self._episodes is None:
-            keys = list(self._sources)
-            key = keys[int(rng.integers(len(keys)))]
-            loaded = self._load(key)
-            (ep,) = sample_episodes(key, loaded.grid, 1, rng, first_id=self._sampled)
-            self._sampled += 1
-            return ep, loaded
+            if not self._pending:
+                keys = list(self._sources)
+                key = keys[int(rng.integers(len(keys)))]
+                k = self.config.episodes_per_goal
+                self._pending = sample_episodes(
+                    key, self._load(key).grid, k, rng, first_id=self._sampled, per_target=k
+                )
+                self._sampled += k
+            ep = self._pending.pop(0)
+            return ep, self._load(ep.scene_id)
         n = len(self._episodes)
         if self._order is None or self._cursor >= n:
             self._order = rng.permutation(n) if self._shuffle else np.arange(n)
@@ -484,6 +492,7 @@ class PointNavEnv(gym.Env):
         super().reset(seed=seed)
         if seed is not None:
             self._order, self._cursor, self._sampled = None, 0, 0
+            self._pending = []
         options = dict(options or {})
         ep = options.pop("episode", None)
         if options:

@@ -441,13 +441,20 @@ def sample_episodes(
     retries_per_target: int = RETRIES_PER_TARGET,
     max_targets: int | None = None,
     first_id: int = 0,
+    per_target: int = 1,
 ) -> list[Episode]:
     """`n` PointNav episodes on the largest island of `grid`, drawn from `rng`, Habitat's way.
 
     `scene` gives the episodes' scene id: a string is used as is, a Scene becomes
     ``NAME.glb`` (the file `save_scene`/`ensure_split` write). Ids are ``str(first_id + k)``.
     At most `max_targets` goals are tried (default 100 * n + 100); if fewer than `n`
-    episodes pass by then, ValueError says which scene and what was rejected why."""
+    episodes pass by then, ValueError says which scene and what was rejected why.
+
+    per_target: episodes kept per goal (Habitat: 1). More than one shares each goal's
+    geodesic field among that many episodes, which makes on-the-fly training episodes
+    several times cheaper (the field is most of a sample's cost); the starts of one goal
+    are then drawn from `retries_per_target * per_target` tries. With 1 the draws are
+    exactly Habitat's (and the default datasets')."""
     scene_id = _scene_id_of(scene)
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
         raise ValueError(f"n must be a non-negative integer, got {n!r}")
@@ -461,6 +468,8 @@ def sample_episodes(
         raise ValueError(f"goal_radius must be > 0 m, got {goal_radius}")
     if retries_per_target < 1:
         raise ValueError(f"retries_per_target must be >= 1, got {retries_per_target}")
+    if isinstance(per_target, bool) or not isinstance(per_target, int) or per_target < 1:
+        raise ValueError(f"per_target must be an integer >= 1, got {per_target!r}")
     max_targets = 100 * int(n) + 100 if max_targets is None else int(max_targets)
     if n == 0:
         return []
@@ -479,7 +488,10 @@ def sample_episodes(
     while len(episodes) < n and targets < max_targets:
         targets += 1
         goal = grid.sample_navigable(rng, island)
-        for _retry in range(retries_per_target):
+        kept = 0
+        for _retry in range(retries_per_target * per_target):
+            if kept == per_target or len(episodes) == n:
+                break
             start = grid.sample_navigable(rng, island)
             euclid = float(np.linalg.norm(start - goal))
             if abs(start[1] - goal[1]) > SAME_FLOOR_HEIGHT:
@@ -519,7 +531,7 @@ def sample_episodes(
                     goal_radius=float(goal_radius),
                 )
             )
-            break
+            kept += 1
     if len(episodes) < n:
         why = ", ".join(f"{k} {v}" for k, v in rejected.items())
         raise ValueError(

@@ -1,0 +1,50 @@
+# The neural planner sized to learn on 2 CPU cores in a few hours: the same ResNet18 + GRU
+# code, base width 8, images area-averaged from the 160x120 LoCoBot camera to 80x60, a GRU
+# of 256, and a DAgger warm start from the oracle before PPO (the shipped checkpoint is
+# trained with PPO after it). `hybridnav train neural --config configs/neural_cpu.yaml`
+seed: 0
+total_steps: 3000000
+num_envs: 8
+workers: 2
+split: train
+out_dir: runs/neural_cpu
+checkpoint_every: 10
+device: cpu
+torch_threads: 1          # 2 threads fight the env workers for the 2 cores: 8x slower measured
+env:
+  camera: locobot
+  sensors: [rgb, depth, pointgoal_with_gps_compass]
+  max_depth: 10.0
+  depth_noise: none
+  render_threads: 0
+  episodes_per_goal: 4
+policy:
+  rgb: true
+  depth: true
+  input_size: [60, 80]
+  base_width: 8
+  blocks: [2, 2, 2, 2]
+  compressed_size: 768
+  visual_size: 256
+  hidden_size: 256
+  num_layers: 2
+  embed_size: 32
+  head_hidden: 128
+ppo:
+  rollout_steps: 64
+  epochs: 2
+  num_minibatches: 2
+  lr: 2.5e-4
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip: 0.2
+  value_coef: 0.5
+  entropy_coef: 0.01
+  max_grad_norm: 0.5
+imitation:
+  steps: 600000
+  beta_start: 1.0
+  beta_end: 0.0
+  lr: 1.0e-3
+  bc_coef: 1.0
+  epochs: 2

@@ -1,0 +1,121 @@
+"""NeuralPlanner: the trained ActorCritic behind the Planner protocol (reset / act / observe).
+
+`act(obs)` advances the recurrent state with the current observation and the previous
+*executed* action, and samples (or, if deterministic, takes the most likely) action;
+`observe(a)` records the action really executed, which becomes the next step's a_{t-1}. In
+the hybrid agent that is often the classical planner's action: the state then follows the
+path really walked, exactly as if the network had chosen it.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from hybridnav.planners.base import Observation
+from hybridnav.planners.neural.policy import START_TOKEN, ActorCritic
+from hybridnav.planners.neural.weights import load_weights
+from hybridnav.sim.episodes import Episode
+
+if TYPE_CHECKING:
+    from hybridnav.sim.env import PointNavEnv
+
+__all__ = ["NeuralPlanner"]
+
+
+class NeuralPlanner:
+    """A Planner around an ActorCritic (one env, batch of one).
+
+    deterministic: take argmax actions instead of sampling (sampling is what it was trained
+    with and is the default). seed: the sampling stream, re-derived per episode from
+    (seed, episode id) so an episode's actions do not depend on what ran before it.
+    """
+
+    def __init__(
+        self,
+        model: ActorCritic,
+        *,
+        deterministic: bool = False,
+        seed: int = 0,
+        info: dict[str, Any] | None = None,
+    ) -> None:
+        self.model = model.eval()
+        self.deterministic = bool(deterministic)
+        self.seed = int(seed)
+        self.info = info or {}
+        self._device = next(model.parameters()).device
+        self._generator = torch.Generator(device=self._device)
+        self.reset()
+
+    @classmethod
+    def from_weights(cls, path: str | Path, **kwargs: Any) -> NeuralPlanner:
+        model, info = load_weights(path)
+        return cls(model, info=info, **kwargs)
+
+    @classmethod
+    def for_env(cls, env: PointNavEnv, weights: str | Path, **kwargs: Any) -> NeuralPlanner:
+        """The planner for `env`, refusing a camera or depth range other than the one the
+        network was trained with (a silent domain shift would give wrong numbers)."""
+        planner = cls.from_weights(weights, **kwargs)
+        cam, trained = env.camera, planner.info.get("camera", {})
+        if trained and not math.isclose(float(trained["hfov_deg"]), cam.hfov_deg, abs_tol=0.5):
+            raise ValueError(
+                f"weights {weights} were trained with a {trained['hfov_deg']}° camera but the "
+                f"env's camera has {cam.hfov_deg}°; evaluate with the training camera "
+                f"(--camera) or retrain"
+            )
+        max_depth = planner.info.get("env", {}).get("max_depth")
+        if max_depth is not None and not math.isclose(max_depth, env.config.max_depth):
+            raise ValueError(
+                f"weights {weights} saw depth normalised over 0–{max_depth} m but the env's "
+                f"max_depth is {env.config.max_depth} m; use the same max_depth"
+            )
+        return planner
+
+    # -- Planner protocol ---------------------------------------------------------------------
+    def reset(self, episode: Episode | None = None) -> None:
+        self.hidden = self.model.initial_hidden(1, self._device)
+        self._prev_token = START_TOKEN
+        self._mask = 0.0
+        self._pending = False
+        key = zlib.crc32(str(getattr(episode, "episode_id", "")).encode())
+        ss = np.random.SeedSequence(entropy=self.seed, spawn_key=(key,))
+        self._generator.manual_seed(int(ss.generate_state(1, np.uint32)[0]))
+        self.last_probs: np.ndarray | None = None
+        self.last_value: float | None = None
+
+    def act(self, obs: Observation) -> int:
+        if self._pending:
+            raise RuntimeError("NeuralPlanner.act called twice without observe(executed_action)")
+        batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+        image, goal = self.model.prepare(batch)
+        with torch.no_grad():
+            logits, values, self.hidden = self.model(
+                image,
+                goal,
+                torch.tensor([[self._prev_token]], device=self._device),
+                torch.tensor([[self._mask]], device=self._device),
+                self.hidden,
+            )
+            probs = torch.softmax(logits[0, 0], dim=-1)
+            if self.deterministic:
+                action = int(probs.argmax())
+            else:
+                action = int(torch.multinomial(probs, 1, generator=self._generator))
+        self.last_probs = probs.cpu().numpy()
+        self.last_value = float(values[0, 0])
+        self._pending = True
+        return action
+
+    def observe(self, executed_action: int) -> None:
+        a = int(executed_action)
+        if not 0 <= a < self.model.num_actions:
+            raise ValueError(f"executed_action must be an action id 0..3, got {executed_action!r}")
+        self._prev_token = a + 1
+        self._mask = 1.0
+        self._pending = False

@@ -1,0 +1,266 @@
+"""The neural planner's network: h_t = GRU(h_{t-1}, [v(o_t), e(a_{t-1})]), p(a_t) = π(h_t, G_t).
+
+This is the paper's formulation: the recurrent state integrates what was seen and what was
+*done* (the executed previous action, whoever proposed it), and the action distribution and
+the value read the state together with the goal vector G_t = (rho, cos phi, sin phi).
+Because a_{t-1} enters only as an input, the hybrid agent can feed π^n the classical
+planner's actions and keep its state consistent with the path really walked.
+
+Shapes: images (B, C, h, w) float in [0, 1] (RGB / 255 then depth, already resized by
+`prepare`); previous-action tokens (B,) long, 0 = start of episode, a + 1 otherwise;
+masks (B,) float, 0 where an episode starts (the hidden state is zeroed there);
+hidden (num_layers, B, hidden_size). Sequences for PPO are (T, N) in time-major order.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.distributions import Categorical
+
+from hybridnav.planners.neural.encoders import ResNetEncoder
+
+__all__ = ["ActorCritic", "PolicyConfig", "START_TOKEN", "prepare_observations"]
+
+NUM_ACTIONS = 4
+START_TOKEN = 0  # previous-action token at the start of an episode; action a is a + 1
+GOAL_KEY = "pointgoal_with_gps_compass"
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """The network's shape. `input_size` (h, w): images are area-resized to it first (None:
+    the camera's size); the paper's preset uses 128×128 from the 256×256 sim-eval camera,
+    as habitat-baselines halves its input."""
+
+    rgb: bool = True
+    depth: bool = True
+    input_size: tuple[int, int] | None = (128, 128)
+    base_width: int = 32
+    blocks: tuple[int, ...] = (2, 2, 2, 2)
+    compressed_size: int = 2048
+    visual_size: int = 512
+    hidden_size: int = 512
+    num_layers: int = 2
+    embed_size: int = 32
+    head_hidden: int = 128
+
+    def __post_init__(self) -> None:
+        if not (self.rgb or self.depth):
+            raise ValueError("PolicyConfig needs rgb or depth (or both) as input")
+        if self.input_size is not None:
+            size = tuple(int(v) for v in self.input_size)
+            if len(size) != 2 or min(size) < 1:
+                raise ValueError(
+                    f"PolicyConfig.input_size must be (height, width) >= 1, got {self.input_size}"
+                )
+            object.__setattr__(self, "input_size", size)
+        object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
+        for name in (
+            "base_width", "compressed_size", "visual_size", "hidden_size", "num_layers",
+            "embed_size",
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"PolicyConfig.{name} must be an integer >= 1, got {v!r}")
+        if isinstance(self.head_hidden, bool) or not isinstance(self.head_hidden, int) or (
+            self.head_hidden < 0
+        ):
+            raise ValueError("PolicyConfig.head_hidden must be an integer >= 0 (0: linear heads)")
+
+    @property
+    def channels(self) -> int:
+        return 3 * self.rgb + self.depth
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["blocks"] = list(self.blocks)
+        d["input_size"] = None if self.input_size is None else list(self.input_size)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> PolicyConfig:
+        known = {f.name for f in fields(cls)}
+        extra = sorted(set(d) - known)
+        if extra:
+            raise ValueError(f"unknown policy config keys {extra}; known keys: {sorted(known)}")
+        d = dict(d)
+        for k in ("blocks", "input_size"):
+            if d.get(k) is not None:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+
+def prepare_observations(
+    obs: Mapping[str, Any], config: PolicyConfig, device: torch.device | str = "cpu"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Batched env observations -> (images (B, C, h, w) float32, goal (B, 3) float32).
+
+    `obs` holds numpy arrays or tensors with a leading batch axis: ``rgb`` (B, H, W, 3) uint8,
+    ``depth`` (B, H, W, 1) normalised to [0, 1], ``pointgoal_with_gps_compass`` (B, 2).
+    Images are area-averaged to `config.input_size` (an exact mean when the size divides).
+    """
+    parts = []
+    if config.rgb:
+        if "rgb" not in obs:
+            raise KeyError("the policy needs the 'rgb' sensor; add it to the env's sensors")
+        rgb = torch.as_tensor(np.asarray(obs["rgb"]), device=device)
+        parts.append(rgb.permute(0, 3, 1, 2).float().div_(255.0))
+    if config.depth:
+        if "depth" not in obs:
+            raise KeyError("the policy needs the 'depth' sensor; add it to the env's sensors")
+        depth = torch.as_tensor(np.asarray(obs["depth"]), device=device, dtype=torch.float32)
+        if depth.ndim == 3:
+            depth = depth[..., None]
+        parts.append(depth.permute(0, 3, 1, 2))
+    image = parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
+    if not torch.isfinite(image).all():
+        raise ValueError("observation images contain NaN or inf; check the depth sensor")
+    if config.input_size is not None and tuple(image.shape[-2:]) != config.input_size:
+        image = F.interpolate(image, size=config.input_size, mode="area")
+    if GOAL_KEY not in obs:
+        raise KeyError(f"the policy needs the {GOAL_KEY!r} sensor; add it to the env's sensors")
+    g = torch.as_tensor(np.asarray(obs[GOAL_KEY]), device=device, dtype=torch.float32)
+    goal = torch.stack([g[:, 0], torch.cos(g[:, 1]), torch.sin(g[:, 1])], dim=1)
+    return image.contiguous(), goal
+
+
+def _head(in_size: int, hidden: int, out: int, gain: float) -> nn.Module:
+    last = nn.Linear(hidden if hidden else in_size, out)
+    nn.init.orthogonal_(last.weight, gain=gain)
+    nn.init.zeros_(last.bias)
+    if not hidden:
+        return last
+    first = nn.Linear(in_size, hidden)
+    nn.init.orthogonal_(first.weight, gain=math.sqrt(2))
+    nn.init.zeros_(first.bias)
+    return nn.Sequential(first, nn.ReLU(), last)
+
+
+class ActorCritic(nn.Module):
+    """v (ResNet) -> GRU over [v, e(a_{t-1})] -> actor and critic heads on [h_t, e(G_t)]."""
+
+    def __init__(
+        self, config: PolicyConfig, camera_hw: tuple[int, int], num_actions: int = NUM_ACTIONS
+    ) -> None:
+        super().__init__()
+        self.config = config
+        self.num_actions = num_actions
+        self.camera_hw = (int(camera_hw[0]), int(camera_hw[1]))
+        h, w = config.input_size or self.camera_hw
+        self.visual = ResNetEncoder(
+            (config.channels, h, w),
+            base_width=config.base_width,
+            blocks=config.blocks,
+            compressed_size=config.compressed_size,
+            output_size=config.visual_size,
+        )
+        self.action_embedding = nn.Embedding(num_actions + 1, config.embed_size)
+        self.goal_embedding = nn.Linear(3, config.embed_size)
+        self.rnn = nn.GRU(config.visual_size + config.embed_size, config.hidden_size,
+                          num_layers=config.num_layers)
+        for name, p in self.rnn.named_parameters():
+            if "weight" in name:
+                nn.init.orthogonal_(p)
+            else:
+                nn.init.zeros_(p)
+        head_in = config.hidden_size + config.embed_size
+        self.actor = _head(head_in, config.head_hidden, num_actions, gain=0.01)
+        self.critic = _head(head_in, config.head_hidden, 1, gain=1.0)
+
+    # -- pieces ---------------------------------------------------------------------------------
+    def initial_hidden(self, batch: int, device: torch.device | str = "cpu") -> torch.Tensor:
+        return torch.zeros(self.config.num_layers, batch, self.config.hidden_size, device=device)
+
+    def prepare(self, obs: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        return prepare_observations(obs, self.config, next(self.parameters()).device)
+
+    def _recurrent(
+        self,
+        x: torch.Tensor,  # (T, N, D)
+        masks: torch.Tensor,  # (T, N)
+        hidden: torch.Tensor,  # (L, N, H)
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Run the GRU over a (T, N) sequence, zeroing each env's state where its mask is 0.
+
+        The sequence is cut at the steps where any env starts an episode, so that cuDNN /
+        MKL run whole chunks; the outputs equal a step-by-step loop."""
+        t_len = x.shape[0]
+        starts = (masks[1:] == 0).any(dim=1).nonzero().flatten().add(1).tolist()
+        bounds = [0, *starts, t_len]
+        outs = []
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+            hidden = hidden * masks[a].view(1, -1, 1)
+            out, hidden = self.rnn(x[a:b], hidden)
+            outs.append(out)
+        return torch.cat(outs, dim=0), hidden
+
+    def _heads(self, h: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z = torch.cat([h, self.goal_embedding(goal)], dim=-1)
+        return self.actor(z), self.critic(z).squeeze(-1)
+
+    # -- the two ways PPO calls it --------------------------------------------------------------
+    def forward(
+        self,
+        image: torch.Tensor,  # (T*N, C, h, w)
+        goal: torch.Tensor,  # (T*N, 3)
+        prev_tokens: torch.Tensor,  # (T, N)
+        masks: torch.Tensor,  # (T, N)
+        hidden: torch.Tensor,  # (L, N, H)
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Logits (T, N, A), values (T, N) and the final hidden state for a sequence."""
+        t_len, n = prev_tokens.shape
+        v = self.visual(image).view(t_len, n, -1)
+        x = torch.cat([v, self.action_embedding(prev_tokens)], dim=-1)
+        h, hidden = self._recurrent(x, masks, hidden)
+        logits, values = self._heads(h, goal.view(t_len, n, 3))
+        return logits, values, hidden
+
+    @torch.no_grad()
+    def act(
+        self,
+        image: torch.Tensor,
+        goal: torch.Tensor,
+        prev_tokens: torch.Tensor,  # (N,)
+        masks: torch.Tensor,  # (N,)
+        hidden: torch.Tensor,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One step for N envs: (actions (N,), log-probs (N,), values (N,), new hidden)."""
+        logits, values, hidden = self(image, goal, prev_tokens[None], masks[None], hidden)
+        logits, values = logits[0], values[0]
+        if deterministic:
+            actions = logits.argmax(dim=-1)
+        else:
+            probs = torch.softmax(logits, dim=-1)
+            actions = torch.multinomial(probs, 1, generator=generator).squeeze(-1)
+        logp = torch.log_softmax(logits, dim=-1).gather(-1, actions[:, None]).squeeze(-1)
+        return actions, logp, values, hidden
+
+    def evaluate_actions(
+        self,
+        image: torch.Tensor,
+        goal: torch.Tensor,
+        prev_tokens: torch.Tensor,
+        masks: torch.Tensor,
+        hidden: torch.Tensor,
+        actions: torch.Tensor,  # (T, N)
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(log-probs (T, N), values (T, N), entropy (T, N), logits (T, N, A)) of `actions`."""
+        logits, values, _ = self(image, goal, prev_tokens, masks, hidden)
+        dist = Categorical(logits=logits)
+        return dist.log_prob(actions), values, dist.entropy(), logits
+
+
+def count_parameters(module: nn.Module, names: Sequence[str] | None = None) -> int:
+    """Number of parameters of `module` (or of its named children)."""
+    mods = [module] if names is None else [getattr(module, n) for n in names]
+    return sum(p.numel() for m in mods for p in m.parameters())

@@ -1,0 +1,105 @@
+"""The neural planner's weights file: the network's config, the camera it was trained with
+and its parameters, loadable without the trainer.
+
+A weights file (``.pt``) is a plain dict that ``torch.load(weights_only=True)`` reads:
+``format``, ``version``, ``policy`` (PolicyConfig as a dict), ``camera`` (width, height,
+hfov_deg the network was trained with), ``env`` (the depth range and sensors it saw),
+``state_dict`` and ``meta`` (free-form: command, steps, ...). Parameters may be stored as
+float16 to ship small; they are loaded back as float32.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from hybridnav.planners.neural.policy import ActorCritic, PolicyConfig
+
+__all__ = ["WeightsError", "load_weights", "save_weights"]
+
+FORMAT = "hybridnav-neural"
+VERSION = 1
+
+
+class WeightsError(ValueError):
+    """A weights file that is missing, corrupt or not a hybridnav neural planner's."""
+
+
+def atomic_torch_save(obj: Any, path: str | Path) -> Path:
+    """torch.save to a temporary file beside `path`, fsync, then rename: a kill never
+    leaves a half-written file under the real name."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def save_weights(
+    model: ActorCritic,
+    path: str | Path,
+    *,
+    camera: Mapping[str, Any],
+    env: Mapping[str, Any],
+    meta: Mapping[str, Any] | None = None,
+    half: bool = False,
+) -> Path:
+    """Write `model` as a weights file (float16 parameters if `half`)."""
+    state = {
+        k: (v.detach().cpu().half() if half and v.is_floating_point() else v.detach().cpu())
+        for k, v in model.state_dict().items()
+    }
+    obj = {
+        "format": FORMAT,
+        "version": VERSION,
+        "policy": model.config.to_dict(),
+        "camera": dict(camera),
+        "env": dict(env),
+        "state_dict": state,
+        "meta": dict(meta or {}),
+    }
+    return atomic_torch_save(obj, path)
+
+
+def load_weights(path: str | Path, device: str | torch.device = "cpu") -> tuple[ActorCritic, dict]:
+    """(model in eval mode, the file's dict without the state_dict) from a weights file or a
+    training checkpoint (which holds the same keys)."""
+    path = Path(path)
+    if not path.is_file():
+        raise WeightsError(f"weights file {path} not found; train one with `hybridnav train "
+                           "neural` or use the shipped weights/neural_cpu.pt")
+    try:
+        obj = torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure means a bad file
+        raise WeightsError(f"weights file {path} could not be read ({exc}); is it a "
+                           "hybridnav weights file, fully written?") from None
+    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+        raise WeightsError(f"{path} is not a hybridnav neural planner weights file")
+    if int(obj.get("version", -1)) > VERSION:
+        raise WeightsError(f"{path} has format version {obj.get('version')}; this hybridnav "
+                           f"reads up to {VERSION}: upgrade hybridnav")
+    try:
+        config = PolicyConfig.from_dict(obj["policy"])
+        cam = obj["camera"]
+        model = ActorCritic(config, (int(cam["height"]), int(cam["width"])))
+        state = {k: v.float() if v.is_floating_point() else v for k, v in obj["state_dict"].items()}
+        model.load_state_dict(state)
+    except (KeyError, ValueError, RuntimeError, TypeError) as exc:
+        raise WeightsError(f"weights file {path} does not match this hybridnav's network "
+                           f"({exc})") from None
+    model.to(device).eval()
+    info = {k: v for k, v in obj.items() if k != "state_dict"}
+    return model, info

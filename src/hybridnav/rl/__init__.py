@@ -1,0 +1,1 @@
+"""How the planners learn: recurrent PPO with GAE, DD-PPO across processes, imitation warm start."""

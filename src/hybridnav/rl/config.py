@@ -1,0 +1,199 @@
+"""The training job's config: one YAML file whose keys map one-to-one onto these dataclasses.
+
+Top-level keys are `TrainConfig` fields; the sections ``env``, ``policy``, ``ppo`` and
+``imitation`` are `EnvConfig`, `PolicyConfig`, `PPOConfig` and `ImitationConfig`. Unknown
+keys are an error naming them. ``--set section.key=value`` on the command line overrides any
+key (the value is read as YAML: numbers, booleans, lists).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from hybridnav.planners.neural.policy import PolicyConfig
+from hybridnav.rl.ppo import PPOConfig, _from_dict
+from hybridnav.sim.env import EnvConfig
+
+__all__ = ["ConfigError", "ImitationConfig", "TrainConfig", "load_train_config"]
+
+SECTIONS = ("env", "policy", "ppo", "imitation")
+
+
+class ConfigError(ValueError):
+    """A config file or override that cannot be used, with the file and key named."""
+
+
+@dataclass(frozen=True)
+class ImitationConfig:
+    """DAgger warm start from the oracle, before PPO. steps: env steps (all processes
+    together) of imitation, 0 for none. The executed action is the teacher's with
+    probability beta, decaying linearly from beta_start to beta_end over those steps, else
+    the learner's own sample — so the labels cover the states the learner drives into."""
+
+    steps: int = 0
+    beta_start: float = 1.0
+    beta_end: float = 0.0
+    lr: float = 1e-3
+    bc_coef: float = 1.0
+    epochs: int = 2
+
+    def __post_init__(self) -> None:
+        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 0:
+            raise ValueError(f"imitation.steps must be an integer >= 0, got {self.steps!r}")
+        for name in ("beta_start", "beta_end"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or not 0 <= v <= 1:
+                raise ValueError(f"imitation.{name} is a probability in [0, 1], got {v!r}")
+        if not (isinstance(self.lr, int | float) and self.lr > 0):
+            raise ValueError(f"imitation.lr must be > 0, got {self.lr!r}")
+        if not (isinstance(self.bc_coef, int | float) and self.bc_coef > 0):
+            raise ValueError(f"imitation.bc_coef must be > 0, got {self.bc_coef!r}")
+        if isinstance(self.epochs, bool) or not isinstance(self.epochs, int) or self.epochs < 1:
+            raise ValueError(f"imitation.epochs must be an integer >= 1, got {self.epochs!r}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run. Episodes: the default `split` (train: sampled on the fly over its
+    scenes), or `dataset` (a Habitat json.gz) with its `scenes` root. num_envs: envs per
+    trainer process, in `workers` env processes (0: in the trainer's process).
+    total_steps: env steps over all processes. checkpoint_every: updates between
+    checkpoints; every env restarts its episode there (seeded from the run seed and the
+    update), which is what makes a resumed run identical to an uninterrupted one."""
+
+    seed: int = 0
+    total_steps: int = 1_000_000
+    num_envs: int = 8
+    workers: int = 2
+    split: str | None = "train"
+    dataset: str | None = None
+    scenes: str | None = None
+    data_dir: str | None = None
+    out_dir: str = "runs/train_neural"
+    checkpoint_every: int = 25
+    device: str = "auto"
+    torch_threads: int | None = None
+    half_weights: bool = True
+    env: EnvConfig = field(default_factory=EnvConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    imitation: ImitationConfig = field(default_factory=ImitationConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("total_steps", "num_envs", "checkpoint_every"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or not (
+            0 <= self.workers <= self.num_envs
+        ):
+            raise ValueError(f"workers must be an integer in 0..num_envs, got {self.workers!r}")
+        if self.dataset is None and self.split is None:
+            raise ValueError("give a split (e.g. train) or a dataset with its scenes root")
+        if self.dataset is not None and self.scenes is None:
+            raise ValueError("a dataset needs its scenes root: set scenes: DIR")
+        if self.device not in ("auto", "cpu", "cuda") and not str(self.device).startswith("cuda:"):
+            raise ValueError(f"device must be auto, cpu or cuda[:N], got {self.device!r}")
+        if self.ppo.num_minibatches > self.num_envs:
+            raise ValueError(
+                f"ppo.num_minibatches ({self.ppo.num_minibatches}) must not exceed num_envs "
+                f"({self.num_envs}): a minibatch is whole env sequences"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in SECTIONS}
+        env = dataclasses.asdict(self.env)
+        env["sensors"] = list(self.env.sensors)
+        if not isinstance(self.env.camera, str):
+            raise ConfigError("only camera preset names can be saved in a config file")
+        d.update(env=env, policy=self.policy.to_dict(), ppo=self.ppo.to_dict(),
+                 imitation=dataclasses.asdict(self.imitation))  # fmt: skip
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> TrainConfig:
+        d = dict(d)
+        known = {f.name for f in fields(cls)}
+        extra = sorted(set(d) - known)
+        if extra:
+            raise ValueError(f"unknown config keys {extra}; known keys: {sorted(known)}")
+        sec: dict[str, Any] = {}
+        if "env" in d:
+            env = dict(d.pop("env") or {})
+            if "sensors" in env:
+                env["sensors"] = tuple(env["sensors"])
+            sec["env"] = EnvConfig.from_dict(env)
+        if "policy" in d:
+            sec["policy"] = PolicyConfig.from_dict(d.pop("policy") or {})
+        if "ppo" in d:
+            sec["ppo"] = PPOConfig.from_dict(d.pop("ppo") or {})
+        if "imitation" in d:
+            sec["imitation"] = _from_dict(ImitationConfig, d.pop("imitation") or {}, "imitation")
+        return cls(**d, **sec)
+
+
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
+def _numbers(v: Any) -> Any:
+    """YAML 1.1 reads 1e-4 (no dot) as a string; every user means the number."""
+    if isinstance(v, str) and _NUMBER.fullmatch(v.strip()):
+        return float(v)
+    if isinstance(v, dict):
+        return {k: _numbers(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_numbers(x) for x in v]
+    return v
+
+
+def _apply_override(d: dict[str, Any], assignment: str) -> None:
+    if "=" not in assignment:
+        raise ConfigError(f"override {assignment!r} must look like key=value or section.key=value")
+    key, raw = assignment.split("=", 1)
+    parts = key.strip().split(".")
+    if len(parts) > 2 or (len(parts) == 2 and parts[0] not in SECTIONS):
+        raise ConfigError(f"override key {key!r}: use a top-level key or one of "
+                          f"{', '.join(s + '.KEY' for s in SECTIONS)}")  # fmt: skip
+    value = yaml.safe_load(raw)
+    if len(parts) == 1:
+        d[parts[0]] = value
+    else:
+        d.setdefault(parts[0], {})
+        d[parts[0]] = dict(d[parts[0]] or {})
+        d[parts[0]][parts[1]] = value
+
+
+def load_train_config(
+    path: str | Path | None, overrides: Sequence[str] = (), **fields_: Any
+) -> TrainConfig:
+    """The TrainConfig of a YAML file (None: the defaults), then `overrides`
+    ("section.key=value") and `fields_` (top-level keys; None values are ignored)."""
+    d: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"config file {p} not found (see configs/ for the presets)")
+        try:
+            d = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"config file {p} is not valid YAML: {exc}") from None
+        if not isinstance(d, dict):
+            raise ConfigError(f"config file {p} must be a mapping of keys to values")
+    for a in overrides:
+        _apply_override(d, a)
+    d.update({k: v for k, v in fields_.items() if v is not None})
+    d = _numbers(d)
+    try:
+        return TrainConfig.from_dict(d)
+    except (TypeError, ValueError) as exc:
+        where = f"config file {path}" if path is not None else "config"
+        raise ConfigError(f"{where}: {exc}") from None

@@ -1,0 +1,405 @@
+"""`NeuralTrainer`: recurrent PPO (with an optional DAgger warm start) for the neural planner.
+
+The loop reads top to bottom: collect a rollout of `ppo.rollout_steps` from `num_envs`
+vectorised envs, compute GAE, update, log, checkpoint. With torchrun it is DD-PPO: each
+process runs this loop on its own envs and the gradients are averaged (`rl.ddppo`).
+
+Out directory: ``config.yaml`` (the resolved config), ``checkpoint.pt`` (model, optimiser,
+update counter; written atomically every `checkpoint_every` updates and at the end; it is
+also a weights file), ``metrics.jsonl`` (one line per update), ``tb/`` (TensorBoard), and
+``weights.pt`` (the final weights, float16 if `half_weights`).
+
+Resume. Every `checkpoint_every` updates, right where a checkpoint is taken, every env
+restarts with a seed derived from (run seed, rank, update) and the recurrent states are
+cleared; all randomness of an update (action sampling, DAgger mixing, minibatch order)
+comes from a generator seeded from (run seed, rank, update). A resumed run therefore
+replays exactly what the uninterrupted run did from that checkpoint on, and ends with the
+same weights (on CPU; GPU kernels may not be bitwise deterministic). The price is that
+episodes in flight at a checkpoint are cut short (their returns are still bootstrapped
+correctly: the cut comes after the rollout's GAE).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+
+from hybridnav.planners.neural.policy import START_TOKEN, ActorCritic
+from hybridnav.planners.neural.weights import FORMAT, VERSION, atomic_torch_save, save_weights
+from hybridnav.rl.config import TrainConfig
+from hybridnav.rl.ddppo import DistContext, init_distributed
+from hybridnav.rl.ppo import ppo_update
+from hybridnav.rl.rollouts import RolloutStorage
+from hybridnav.rl.teacher import TeacherInfo
+from hybridnav.sim.env import PointNavEnv
+from hybridnav.sim.episodes import ensure_split, read_dataset
+from hybridnav.sim.vector import VectorEnv
+
+__all__ = ["NeuralTrainer", "make_train_env"]
+
+CHECKPOINT = "checkpoint.pt"
+WEIGHTS = "weights.pt"
+METRICS = "metrics.jsonl"
+_WINDOW = 10  # updates in the running means that are logged
+
+
+def _seed(*parts: int) -> int:
+    ss = np.random.SeedSequence(entropy=[int(p) for p in parts])
+    return int(ss.generate_state(1, np.uint32)[0])
+
+
+def make_train_env(
+    env_config: dict[str, Any],
+    scenes: list[str] | None = None,
+    dataset: str | None = None,
+    scenes_root: str | None = None,
+    teacher: bool = True,
+) -> TeacherInfo:
+    """One training env (module-level so that spawned workers can build it)."""
+    from hybridnav.rl.config import TrainConfig  # the EnvConfig round trip through a dict
+
+    cfg = TrainConfig.from_dict({"env": env_config}).env
+    if dataset is not None:
+        env = PointNavEnv(cfg, episodes=read_dataset(dataset), scenes_root=scenes_root,
+                          shuffle=True)  # fmt: skip
+    else:
+        env = PointNavEnv(cfg, scenes=scenes)
+    return TeacherInfo(env, enabled=teacher)
+
+
+class NeuralTrainer:
+    """Build with a TrainConfig, then `train()`; `resume=True` continues from the out dir."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        *,
+        resume: bool = False,
+        progress: bool = True,
+        on_update: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.resume = resume
+        self.progress = progress
+        self.on_update = on_update
+        self.out = Path(config.out_dir)
+        if config.device == "auto":
+            dev = "cuda" if torch.cuda.is_available() else "cpu"
+        else:
+            dev = config.device
+        self.dist: DistContext = init_distributed(torch.device(dev))
+        if dev == "cuda" and self.dist.enabled:
+            dev = f"cuda:{self.dist.local_rank}"
+        self.device = torch.device(dev)
+        if config.torch_threads is not None:
+            torch.set_num_threads(config.torch_threads)
+        cam = config.env.camera_spec
+        self.camera = {"width": cam.width, "height": cam.height, "hfov_deg": cam.hfov_deg}
+        torch.manual_seed(_seed(config.seed, 0))  # the same initial weights on every rank
+        self.model = ActorCritic(config.policy, (cam.height, cam.width)).to(self.device)
+        self.dist.broadcast_parameters(self.model)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.ppo.lr,
+                                          eps=config.ppo.eps)  # fmt: skip
+        self.update = 0
+        self.wall_s = 0.0
+        self.episodes_done = 0
+        if resume:
+            self._load_checkpoint()
+        elif (self.out / CHECKPOINT).exists():
+            raise FileExistsError(
+                f"{self.out / CHECKPOINT} exists: pass --resume to continue that run, or choose "
+                f"another --out"
+            )
+
+    # -- sizes ----------------------------------------------------------------------------------
+    @property
+    def steps_per_update(self) -> int:
+        c = self.config
+        return c.ppo.rollout_steps * c.num_envs * self.dist.world_size
+
+    @property
+    def num_updates(self) -> int:
+        return math.ceil(self.config.total_steps / self.steps_per_update)
+
+    def _imitating(self, update: int) -> bool:
+        return update * self.steps_per_update < self.config.imitation.steps
+
+    def _beta(self, update: int) -> float:
+        im = self.config.imitation
+        frac = min(1.0, update * self.steps_per_update / max(1, im.steps))
+        return im.beta_start + (im.beta_end - im.beta_start) * frac
+
+    # -- envs -----------------------------------------------------------------------------------
+    def _env_kwargs(self) -> list[dict[str, Any]]:
+        c = self.config
+        env = c.to_dict()["env"]
+        teacher = c.imitation.steps > 0
+        n, rank, world = c.num_envs, self.dist.rank, self.dist.world_size
+        if c.dataset is not None:
+            return [dict(env_config=env, dataset=c.dataset, scenes_root=c.scenes,
+                         teacher=teacher) for _ in range(n)]  # fmt: skip
+        data = ensure_split(c.split, c.data_dir, 0)
+        if data.dataset_path is not None:
+            return [dict(env_config=env, dataset=str(data.dataset_path),
+                         scenes_root=str(data.scenes_dir), teacher=teacher)
+                    for _ in range(n)]  # fmt: skip
+        scenes = [str(p) for p in data.scene_paths]
+        total = n * world
+        out = []
+        for i in range(n):
+            g = rank * n + i  # each env of the whole job samples from its own share of scenes
+            share = scenes[g::total] if total <= len(scenes) else [scenes[g % len(scenes)]]
+            env_i = dict(env, scene_cache=max(int(env.get("scene_cache", 4)), len(share)))
+            out.append(dict(env_config=env_i, scenes=share, teacher=teacher))
+        return out
+
+    def _make_envs(self) -> VectorEnv:
+        kwargs = self._env_kwargs()
+        return VectorEnv((make_train_env, kwargs), num_workers=self.config.workers or 0,
+                         in_process=self.config.workers == 0)  # fmt: skip
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    def _checkpoint_obj(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "policy": self.config.policy.to_dict(),
+            "camera": self.camera,
+            "env": self.config.to_dict()["env"],
+            "state_dict": self.model.state_dict(),
+            "meta": self._meta(),
+            "optimizer": self.optimizer.state_dict(),
+            "update": self.update,
+            "wall_s": self.wall_s,
+            "episodes_done": self.episodes_done,
+            "config": self.config.to_dict(),
+        }
+
+    def _meta(self) -> dict[str, Any]:
+        return {
+            "seed": self.config.seed,
+            "updates": self.update,
+            "env_steps": self.update * self.steps_per_update,
+            "imitation_steps": min(self.config.imitation.steps,
+                                   self.update * self.steps_per_update),  # fmt: skip
+            "wall_s": round(self.wall_s, 1),
+            "world_size": self.dist.world_size,
+        }
+
+    def _save_checkpoint(self) -> None:
+        if self.dist.is_main:
+            atomic_torch_save(self._checkpoint_obj(), self.out / CHECKPOINT)
+        self.dist.barrier()
+
+    def _load_checkpoint(self) -> None:
+        path = self.out / CHECKPOINT
+        if not path.exists():
+            raise FileNotFoundError(f"--resume: no checkpoint at {path}; start without --resume")
+        obj = torch.load(path, map_location=self.device, weights_only=True)
+        saved = obj.get("config", {})
+        now = self.config.to_dict()
+        keep = ("total_steps", "out_dir", "workers", "device", "torch_threads", "data_dir")
+        diff = sorted(k for k in now if k not in keep and saved.get(k) != now[k])
+        if diff:
+            raise ValueError(
+                f"--resume: the config differs from the checkpoint's in {diff}; resume with the "
+                f"same config (only {', '.join(keep)} may change)"
+            )
+        self.model.load_state_dict(obj["state_dict"])
+        self.optimizer.load_state_dict(obj["optimizer"])
+        self.update = int(obj["update"])
+        self.wall_s = float(obj.get("wall_s", 0.0))
+        self.episodes_done = int(obj.get("episodes_done", 0))
+
+    def _truncate_metrics(self) -> None:
+        """Drop metrics lines past the checkpoint (an update logged after it, then killed)."""
+        path = self.out / METRICS
+        if not path.exists():
+            return
+        keep = []
+        for line in path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                break  # a line cut by the kill
+            if rec.get("update", 0) <= self.update:
+                keep.append(line)
+        path.write_text("".join(k + "\n" for k in keep))
+
+    # -- the loop -------------------------------------------------------------------------------
+    def train(self) -> dict[str, Any]:
+        c = self.config
+        if self.dist.is_main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "config.yaml").write_text(yaml.safe_dump(c.to_dict(), sort_keys=False))
+            self._truncate_metrics()
+        writer = self._writer()
+        image_shape = (c.policy.channels, *(c.policy.input_size or (
+            self.camera["height"], self.camera["width"])))  # fmt: skip
+        n = c.num_envs
+        storage = RolloutStorage(c.ppo.rollout_steps, n, image_shape,
+                                 (c.policy.num_layers, c.policy.hidden_size), self.device)
+        window: deque[np.ndarray] = deque(maxlen=_WINDOW)
+        bar = None
+        if self.progress and self.dist.is_main:
+            from tqdm import tqdm
+
+            bar = tqdm(total=self.num_updates * self.steps_per_update, unit="step",
+                       initial=self.update * self.steps_per_update, dynamic_ncols=True,
+                       desc="train neural")  # fmt: skip
+        last: dict[str, Any] = {}
+        envs = self._make_envs()
+        try:
+            teacher_on = c.imitation.steps > 0
+            obs = tokens = masks = hidden = teacher = None
+            while self.update < self.num_updates:
+                u = self.update
+                t0 = time.perf_counter()
+                gen = torch.Generator().manual_seed(_seed(c.seed, self.dist.rank, u))
+                if teacher_on and not self._imitating(u):
+                    envs.call("set_teacher", False)
+                    teacher_on = False
+                if u % c.checkpoint_every == 0 or obs is None:
+                    obs, infos = envs.reset(seed=_seed(c.seed, self.dist.rank, u, 1))
+                    tokens = torch.full((n,), START_TOKEN, dtype=torch.long)
+                    masks = torch.zeros(n)
+                    hidden = self.model.initial_hidden(n, self.device)
+                    teacher = self._teacher(infos)
+                imitating = self._imitating(u)
+                beta = self._beta(u) if imitating else 0.0
+                storage.step = 0
+                storage.hidden0.copy_(hidden)
+                stats = np.zeros(5)  # episodes, successes, spl, return, length
+                self.model.eval()
+                for _ in range(c.ppo.rollout_steps):
+                    image, goal = self.model.prepare(obs)
+                    d_tokens, d_masks = tokens.to(self.device), masks.to(self.device)
+                    actions, logp, values, hidden = self.model.act(
+                        image, goal, d_tokens, d_masks, hidden, generator=None
+                        if self.device.type != "cpu" else gen)  # fmt: skip
+                    actions = actions.cpu()
+                    if imitating:
+                        mix = (torch.rand(n, generator=gen) < beta) & (teacher >= 0)
+                        actions = torch.where(mix, teacher, actions)
+                    obs, rewards, term, trunc, infos = envs.step(actions.numpy())
+                    done = torch.as_tensor(term | trunc)
+                    storage.insert(image, goal, d_tokens, d_masks, actions.to(self.device),
+                                   logp, values, torch.as_tensor(rewards, dtype=torch.float32,
+                                   device=self.device), done.float().to(self.device),
+                                   teacher.to(self.device) if imitating else None)  # fmt: skip
+                    teacher = self._teacher(infos)
+                    tokens = torch.where(done, torch.full_like(actions, START_TOKEN), actions + 1)
+                    masks = (~done).float()
+                    for i in np.flatnonzero(done.numpy()):
+                        fin, ep = infos[i]["final_info"], infos[i]["episode"]
+                        stats += (1, float(fin["success"]), float(fin["spl"]), ep["r"], ep["l"])
+                with torch.no_grad():
+                    image, goal = self.model.prepare(obs)
+                    _, _, last_values, _ = self.model.act(
+                        image, goal, tokens.to(self.device), masks.to(self.device), hidden,
+                        deterministic=True)  # fmt: skip
+                storage.compute_returns(last_values, c.ppo.gamma, c.ppo.gae_lambda)
+                t_collect = time.perf_counter() - t0
+                self.model.train()
+                lr = self._set_lr(u, imitating)
+                losses = ppo_update(
+                    self.model, self.optimizer, storage, c.ppo,
+                    policy_coef=0.0 if imitating else 1.0,
+                    bc_coef=c.imitation.bc_coef if imitating else 0.0,
+                    generator=gen, reduce_grads=self.dist.reduce_grads,
+                    epochs=c.imitation.epochs if imitating else None,
+                )  # fmt: skip
+                stats = np.asarray(self.dist.sum(stats.tolist()))
+                window.append(stats)
+                self.episodes_done += int(stats[0])
+                self.update += 1
+                dt = time.perf_counter() - t0
+                self.wall_s += dt
+                w = np.sum(window, axis=0)
+                last = {
+                    "update": self.update,
+                    "env_steps": self.update * self.steps_per_update,
+                    "phase": "imitation" if imitating else "ppo",
+                    "beta": round(beta, 4),
+                    "lr": lr,
+                    "episodes": self.episodes_done,
+                    "success": float(w[1] / w[0]) if w[0] else None,
+                    "spl": float(w[2] / w[0]) if w[0] else None,
+                    "episode_return": float(w[3] / w[0]) if w[0] else None,
+                    "episode_length": float(w[4] / w[0]) if w[0] else None,
+                    "steps_per_s": self.steps_per_update / dt,
+                    "collect_s": t_collect,
+                    "update_s": dt - t_collect,
+                    "wall_s": self.wall_s,
+                    **losses,
+                }
+                if self.dist.is_main:
+                    with open(self.out / METRICS, "a") as f:
+                        f.write(json.dumps(last) + "\n")
+                    self._log_tb(writer, last)
+                    if bar is not None:
+                        bar.update(self.steps_per_update)
+                        bar.set_postfix(
+                            phase=last["phase"][:3],
+                            succ=f"{last['success']:.2f}" if last["success"] is not None else "-",
+                            spl=f"{last['spl']:.2f}" if last["spl"] is not None else "-",
+                            sps=f"{last['steps_per_s']:.0f}",
+                        )
+                if self.on_update is not None:
+                    self.on_update(last)
+                if self.update % c.checkpoint_every == 0 or self.update == self.num_updates:
+                    self._save_checkpoint()
+        finally:
+            envs.close()
+            if bar is not None:
+                bar.close()
+            if writer is not None:
+                writer.close()
+        in_sync = self.dist.check_in_sync(self.model)
+        if not in_sync:
+            raise RuntimeError("DD-PPO processes ended with different weights")
+        if self.dist.is_main:
+            save_weights(self.model, self.out / WEIGHTS, camera=self.camera,
+                         env=self.config.to_dict()["env"],
+                         meta={**self._meta(), "in_sync": in_sync},
+                         half=c.half_weights)  # fmt: skip
+        return {**last, "in_sync": in_sync, "world_size": self.dist.world_size}
+
+    def _teacher(self, infos: list[dict[str, Any]]) -> torch.Tensor:
+        return torch.tensor([int(i.get("teacher_action", -1)) for i in infos], dtype=torch.long)
+
+    def _set_lr(self, update: int, imitating: bool) -> float:
+        c = self.config
+        lr = c.imitation.lr if imitating else c.ppo.lr
+        if c.ppo.linear_lr_decay and not imitating:
+            lr *= max(0.0, 1.0 - update / self.num_updates)
+        for g in self.optimizer.param_groups:
+            g["lr"] = lr
+        return lr
+
+    def _writer(self) -> Any:
+        if not self.dist.is_main:
+            return None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:  # TensorBoard is optional for the library; metrics.jsonl is not
+            return None
+        return SummaryWriter(str(self.out / "tb"), purge_step=self.update + 1)
+
+    def _log_tb(self, writer: Any, rec: dict[str, Any]) -> None:
+        if writer is None:
+            return
+        step = rec["env_steps"]
+        for k, v in rec.items():
+            if isinstance(v, int | float) and not isinstance(v, bool) and k != "env_steps":
+                writer.add_scalar(f"train/{k}", v, step)
+        writer.flush()

@@ -1,0 +1,176 @@
+"""The neural planner's network, its weights file and its Planner wrapper."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from hybridnav.planners.neural import (
+    ActorCritic,
+    NeuralPlanner,
+    PolicyConfig,
+    WeightsError,
+    load_weights,
+    prepare_observations,
+    save_weights,
+)
+from hybridnav.planners.neural.encoders import ResNetEncoder
+from hybridnav.planners.neural.policy import START_TOKEN, count_parameters
+from hybridnav.rl.config import load_train_config
+
+TINY = PolicyConfig(input_size=(16, 16), base_width=4, blocks=(1, 1, 1, 1), compressed_size=64,
+                    visual_size=32, hidden_size=32, embed_size=8, head_hidden=16)  # fmt: skip
+
+
+def test_resnet18_trunk_has_torchvisions_parameter_count():
+    # torchvision's resnet18 has 11,689,512 parameters, of which fc holds 512*1000 + 1000;
+    # GroupNorm has BatchNorm's two per channel.
+    enc = ResNetEncoder((3, 224, 224), base_width=64)
+    assert count_parameters(enc.trunk) == 11_689_512 - 513_000
+
+
+def test_paper_preset_shapes_and_sizes():
+    cfg = load_train_config("configs/neural_paper.yaml")
+    assert cfg.env.camera == "sim-eval" and cfg.policy.hidden_size == 512
+    model = ActorCritic(cfg.policy, (256, 256))
+    assert model.rnn.num_layers == 2 and model.rnn.hidden_size == 512
+    assert model.rnn.input_size == 512 + 32
+    assert model.action_embedding.num_embeddings == 5  # 4 actions + the start token
+    # 128x128 input -> 4x4 trunk output -> 128 channels of compression (2048 numbers)
+    assert model.visual.feature_shape == (128, 4, 4)
+    assert 7.0e6 < count_parameters(model) < 8.0e6
+    obs = {
+        "rgb": np.zeros((3, 256, 256, 3), np.uint8),
+        "depth": np.zeros((3, 256, 256, 1), np.float32),
+        "pointgoal_with_gps_compass": np.zeros((3, 2), np.float32),
+    }
+    image, goal = model.prepare(obs)
+    assert image.shape == (3, 4, 128, 128) and goal.shape == (3, 3)
+    logits, values, hidden = model(
+        image, goal, torch.zeros(1, 3, dtype=torch.long), torch.zeros(1, 3),
+        model.initial_hidden(3),
+    )  # fmt: skip
+    assert logits.shape == (1, 3, 4) and values.shape == (1, 3) and hidden.shape == (2, 3, 512)
+
+
+def test_prepare_area_averages_and_encodes_the_goal():
+    cfg = PolicyConfig(rgb=True, depth=True, input_size=(2, 2))
+    depth = np.arange(16, dtype=np.float32).reshape(1, 4, 4, 1) / 16
+    rgb = np.full((1, 4, 4, 3), 255, np.uint8)
+    goal = np.array([[2.0, np.pi / 2]], np.float32)
+    image, g = prepare_observations({"rgb": rgb, "depth": depth,
+                                     "pointgoal_with_gps_compass": goal}, cfg)  # fmt: skip
+    assert torch.allclose(image[0, :3], torch.ones(3, 2, 2))
+    expect = depth[0, :, :, 0].reshape(2, 2, 2, 2).mean(axis=(1, 3))
+    assert np.allclose(image[0, 3].numpy(), expect)
+    assert np.allclose(g.numpy(), [[2.0, 0.0, 1.0]], atol=1e-6)
+    bad = depth.copy()
+    bad[0, 0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        prepare_observations({"rgb": rgb, "depth": bad, "pointgoal_with_gps_compass": goal}, cfg)
+    with pytest.raises(KeyError, match="rgb"):
+        prepare_observations({"depth": depth, "pointgoal_with_gps_compass": goal}, cfg)
+
+
+def _loop_reference(model: ActorCritic, x, masks, hidden):
+    """The GRU stepped one step at a time, zeroing the state by hand at episode starts."""
+    outs = []
+    for t in range(x.shape[0]):
+        hidden = hidden * masks[t].view(1, -1, 1)
+        out, hidden = model.rnn(x[t : t + 1], hidden)
+        outs.append(out)
+    return torch.cat(outs), hidden
+
+
+def test_recurrent_masking_matches_a_step_loop_and_resets_state():
+    torch.manual_seed(0)
+    model = ActorCritic(TINY, (16, 16))
+    t_len, n = 7, 3
+    x = torch.randn(t_len, n, 32 + 8)
+    masks = torch.ones(t_len, n)
+    masks[0, :] = 0
+    masks[3, 1] = 0
+    masks[5, 0] = 0
+    h0 = torch.randn(2, n, 32)
+    out, h = model._recurrent(x, masks, h0)
+    ref_out, ref_h = _loop_reference(model, x, masks, h0)
+    assert torch.allclose(out, ref_out, atol=1e-6) and torch.allclose(h, ref_h, atol=1e-6)
+    # After env 1's reset at t=3 its outputs equal a fresh sequence started at t=3.
+    fresh, _ = model.rnn(x[3:, 1:2], torch.zeros(2, 1, 32))
+    assert torch.allclose(out[3:, 1:2], fresh, atol=1e-6)
+    # ... and differ from what the unmasked state would have given.
+    unmasked, _ = model.rnn(x[:, 1:2], h0[:, 1:2] * 0)
+    assert not torch.allclose(out[3:, 1:2], unmasked[3:], atol=1e-4)
+
+
+def _obs(rng: np.random.Generator) -> dict[str, np.ndarray]:
+    return {
+        "rgb": rng.integers(0, 255, (16, 16, 3), dtype=np.uint8),
+        "depth": rng.random((16, 16, 1), dtype=np.float32),
+        "pointgoal_with_gps_compass": rng.random(2, dtype=np.float32),
+    }
+
+
+def test_planner_hidden_state_after_foreign_action_equals_feeding_it_directly():
+    torch.manual_seed(1)
+    model = ActorCritic(TINY, (16, 16))
+    rng = np.random.default_rng(0)
+    frames = [_obs(rng) for _ in range(5)]
+    foreign = [3, 1, 1, 2, 1]
+    p = NeuralPlanner(model, seed=0)
+    p.reset()
+    for o, a in zip(frames, foreign, strict=True):
+        p.act(o)  # whatever it proposes, the executed action is `a`
+        p.observe(a)
+    # The same sequence fed straight through the network with the executed actions.
+    batch = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
+    image, goal = model.prepare(batch)
+    tokens = torch.tensor([[START_TOKEN] + [a + 1 for a in foreign[:-1]]]).T
+    masks = torch.tensor([[0.0] + [1.0] * 4]).T
+    with torch.no_grad():
+        _, _, h = model(image, goal, tokens, masks, model.initial_hidden(1))
+    assert torch.allclose(p.hidden, h, atol=1e-6)
+    # A different executed history gives a different state (the test can fail).
+    q = NeuralPlanner(model, seed=0)
+    for o, a in zip(frames, [1, 1, 1, 1, 1], strict=True):
+        q.act(o)
+        q.observe(a)
+    assert not torch.allclose(q.hidden, h, atol=1e-4)
+    with pytest.raises(RuntimeError, match="observe"):
+        q.act(frames[0])
+        q.act(frames[0])
+
+
+def test_weights_round_trip_half_and_errors(tmp_path):
+    torch.manual_seed(2)
+    model = ActorCritic(TINY, (16, 16))
+    cam = {"width": 16, "height": 16, "hfov_deg": 56.0}
+    path = save_weights(model, tmp_path / "w.pt", camera=cam, env={"max_depth": 10.0},
+                        meta={"steps": 5}, half=True)  # fmt: skip
+    loaded, info = load_weights(path)
+    assert info["meta"]["steps"] == 5 and info["camera"] == cam
+    rng = np.random.default_rng(0)
+    batch = {k: v[None] for k, v in _obs(rng).items()}
+    args = (torch.zeros(1, 1, dtype=torch.long), torch.zeros(1, 1))
+    with torch.no_grad():
+        a = model(*model.prepare(batch), *args, model.initial_hidden(1))[0]
+        b = loaded(*loaded.prepare(batch), *args, loaded.initial_hidden(1))[0]
+    assert torch.allclose(a, b, atol=2e-3)
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(WeightsError, match="could not be read"):
+        load_weights(tmp_path / "junk.pt")
+    with pytest.raises(WeightsError, match="not found"):
+        load_weights(tmp_path / "missing.pt")
+    torch.save({"format": "something-else"}, tmp_path / "other.pt")
+    with pytest.raises(WeightsError, match="not a hybridnav"):
+        load_weights(tmp_path / "other.pt")
+
+
+def test_policy_config_rejects_impossible_values():
+    with pytest.raises(ValueError, match="rgb or depth"):
+        PolicyConfig(rgb=False, depth=False)
+    with pytest.raises(ValueError, match="hidden_size"):
+        PolicyConfig(hidden_size=0)
+    with pytest.raises(ValueError, match="unknown policy config keys"):
+        PolicyConfig.from_dict({"hiden_size": 3})

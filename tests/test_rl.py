@@ -1,0 +1,195 @@
+"""The trainer: GAE, rollout minibatches, a PPO run that learns, resume, DD-PPO, configs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from hybridnav.planners.base import run_episode
+from hybridnav.planners.neural import NeuralPlanner, load_weights
+from hybridnav.rl.config import ConfigError, load_train_config
+from hybridnav.rl.rollouts import RolloutStorage, compute_gae
+from hybridnav.rl.trainer import NeuralTrainer
+from hybridnav.sim.env import EnvConfig, PointNavEnv
+from hybridnav.sim.episodes import read_dataset
+
+sys.path.insert(0, str(Path(__file__).parent))
+from rl_scenes import TINY_POLICY, write_trivial_task  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def trivial(tmp_path_factory):
+    return write_trivial_task(tmp_path_factory.mktemp("trivial"))
+
+
+def _config(trivial, out, total_steps, *extra, **fields):
+    dataset, scenes = trivial
+    fields = {"seed": 0, "total_steps": total_steps, "num_envs": 4, "workers": 0,
+              "split": None, "dataset": str(dataset), "scenes": str(scenes),
+              "out_dir": str(out), "checkpoint_every": 5, "torch_threads": 1,
+              **fields}  # fmt: skip
+    return load_train_config(None, [*TINY_POLICY, *extra], **fields)
+
+
+def test_gae_matches_a_hand_computed_case():
+    # 3 steps of one env, the episode ends at step 1; gamma 0.5, lambda 0.5.
+    r = torch.tensor([[1.0], [2.0], [3.0]])
+    v = torch.tensor([[0.5], [1.0], [2.0]])
+    done = torch.tensor([[0.0], [1.0], [0.0]])
+    last = torch.tensor([4.0])
+    adv, ret = compute_gae(r, v, done, last, gamma=0.5, lam=0.5)
+    d2 = 3 + 0.5 * 4 - 2  # 3.0
+    d1 = 2 - 1.0  # done: no bootstrap -> 1.0
+    d0 = 1 + 0.5 * 1.0 - 0.5  # 1.0
+    a2, a1 = d2, d1  # the done at step 1 cuts the trace from step 2
+    a0 = d0 + 0.25 * a1
+    assert torch.allclose(adv[:, 0], torch.tensor([a0, a1, a2]))
+    assert torch.allclose(ret, adv + v)
+
+
+def test_minibatches_are_whole_env_sequences():
+    s = RolloutStorage(5, 4, (1, 2, 2), (2, 3))
+    for t in range(5):
+        s.insert(torch.full((4, 1, 2, 2), float(t)), torch.zeros(4, 3), torch.zeros(4).long(),
+                 torch.ones(4), torch.arange(4), torch.zeros(4), torch.zeros(4), torch.zeros(4),
+                 torch.zeros(4))  # fmt: skip
+    s.hidden0 = torch.arange(4.0).view(1, 4, 1).expand(2, 4, 3).clone()
+    s.compute_returns(torch.zeros(4), 0.99, 0.95)
+    seen = []
+    for mb in s.minibatches(2, torch.Generator().manual_seed(0)):
+        assert mb.actions.shape == (5, 2)
+        envs = mb.actions[0].tolist()
+        assert (mb.actions == mb.actions[0]).all()  # every step of the same envs
+        assert mb.hidden0[0, :, 0].tolist() == envs  # their own initial states
+        assert mb.image.shape == (10, 1, 2, 2)
+        assert mb.image.view(5, 2, 4)[:, 0, 0].tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
+        seen += envs
+    assert sorted(seen) == [0, 1, 2, 3]
+    with pytest.raises(ValueError, match="num_minibatches"):
+        next(s.minibatches(5))
+
+
+def _success_rate(weights: Path, trivial) -> float:
+    dataset, scenes = trivial
+    env = PointNavEnv(EnvConfig(sensors=("depth", "pointgoal_with_gps_compass")),
+                      episodes=read_dataset(dataset), scenes_root=scenes)  # fmt: skip
+    planner = NeuralPlanner.from_weights(weights, deterministic=True)
+    wins = [run_episode(env, planner, episode=ep, seed=0)["success"] for ep in env.episodes]
+    env.close()
+    return float(np.mean(wins))
+
+
+def test_tiny_ppo_run_learns_the_trivial_task(trivial, tmp_path):
+    cfg = _config(trivial, tmp_path / "run", 2560, "ppo.rollout_steps=32", "ppo.lr=0.001",
+                  checkpoint_every=100)  # fmt: skip
+    NeuralTrainer(cfg, progress=False).train()
+    metrics = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").open()]
+    assert len(metrics) == 20 and metrics[-1]["env_steps"] == 2560
+    assert metrics[-1]["entropy"] < metrics[0]["entropy"] - 0.3
+    torch.manual_seed(0)
+    untrained = NeuralTrainer(_config(trivial, tmp_path / "u", 128), progress=False)
+    from hybridnav.planners.neural.weights import save_weights
+
+    cam = untrained.camera
+    save_weights(untrained.model, tmp_path / "u.pt", camera=cam, env={"max_depth": 10.0})
+    before = _success_rate(tmp_path / "u.pt", trivial)
+    after = _success_rate(tmp_path / "run" / "weights.pt", trivial)
+    assert before <= 0.2 and after >= 0.6, (before, after)
+
+
+def test_resumed_run_ends_with_the_same_weights(trivial, tmp_path):
+    extra = ("ppo.rollout_steps=16", "imitation.steps=128")  # imitation, then PPO
+    full = NeuralTrainer(_config(trivial, tmp_path / "a", 512, *extra, checkpoint_every=2),
+                         progress=False)  # fmt: skip
+    full.train()
+    part = _config(trivial, tmp_path / "b", 192, *extra, checkpoint_every=2)
+    NeuralTrainer(part, progress=False).train()  # "killed" after update 3 (checkpoint at 2)
+    ckpt = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)
+    assert ckpt["update"] == 3
+    # a kill between checkpoints: roll the checkpoint back to update 2 by re-running to it
+    NeuralTrainer(_config(trivial, tmp_path / "c", 128, *extra, checkpoint_every=2),
+                  progress=False).train()  # fmt: skip
+    with open(tmp_path / "c" / "metrics.jsonl", "a") as f:
+        f.write('{"update": 3, "partial": tr')  # a line cut by the kill
+    resumed = NeuralTrainer(_config(trivial, tmp_path / "c", 512, *extra, checkpoint_every=2),
+                            resume=True, progress=False)  # fmt: skip
+    assert resumed.update == 2
+    resumed.train()
+    a, b = full.model.state_dict(), resumed.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    lines = [json.loads(x) for x in (tmp_path / "c" / "metrics.jsonl").read_text().splitlines()]
+    assert [x["update"] for x in lines] == list(range(1, 9))
+    assert [x["phase"] for x in lines][:2] == ["imitation", "imitation"]
+    assert lines[-1]["phase"] == "ppo"
+    # A different seed gives different weights (so the equality above is not vacuous).
+    other = NeuralTrainer(_config(trivial, tmp_path / "d", 512, *extra, checkpoint_every=2,
+                                  seed=1), progress=False)  # fmt: skip
+    other.train()
+    assert not all(torch.equal(a[k], other.model.state_dict()[k]) for k in a)
+
+
+def test_resume_refuses_a_changed_config_and_fresh_run_refuses_an_existing_dir(trivial, tmp_path):
+    NeuralTrainer(_config(trivial, tmp_path / "r", 64, "ppo.rollout_steps=16"),
+                  progress=False).train()  # fmt: skip
+    with pytest.raises(FileExistsError, match="--resume"):
+        NeuralTrainer(_config(trivial, tmp_path / "r", 64, "ppo.rollout_steps=16"))
+    with pytest.raises(ValueError, match="ppo"):
+        NeuralTrainer(_config(trivial, tmp_path / "r", 64, "ppo.rollout_steps=16", "ppo.lr=0.1"),
+                      resume=True)  # fmt: skip
+
+
+def test_imitation_labels_are_the_oracles_and_learned_fast(trivial, tmp_path):
+    cfg = _config(trivial, tmp_path / "bc", 2048, "ppo.rollout_steps=32", "imitation.steps=2048",
+                  "imitation.lr=0.003", "imitation.epochs=4", checkpoint_every=100)  # fmt: skip
+    NeuralTrainer(cfg, progress=False).train()
+    metrics = [json.loads(line) for line in (tmp_path / "bc" / "metrics.jsonl").open()]
+    assert all(m["phase"] == "imitation" for m in metrics)
+    assert metrics[0]["success"] > 0.9  # beta ~ 1: the oracle drives
+    assert metrics[-1]["bc_loss"] < 0.3 * metrics[0]["bc_loss"]
+    _, info = load_weights(tmp_path / "bc" / "weights.pt")
+    assert info["meta"]["imitation_steps"] == 2048
+    assert _success_rate(tmp_path / "bc" / "weights.pt", trivial) >= 0.8
+
+
+def test_ddppo_two_processes_stay_in_sync(trivial, tmp_path):
+    dataset, scenes = trivial
+    cfg = _config(trivial, tmp_path / "dd", 256, "ppo.rollout_steps=16").to_dict()
+    cfg["num_envs"] = 2
+    cfg["ppo"]["num_minibatches"] = 1
+    (tmp_path / "dd.yaml").write_text(yaml.safe_dump(cfg))
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+         "-m", "hybridnav", "train", "neural", "--config", str(tmp_path / "dd.yaml"), "--quiet"],
+        capture_output=True, text=True, timeout=300, env=env,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-6000:]
+    assert "2 process(es)" in proc.stdout
+    metrics = [json.loads(line) for line in (tmp_path / "dd" / "metrics.jsonl").open()]
+    assert [m["env_steps"] for m in metrics] == [64, 128, 192, 256]  # 16 steps x 2 envs x 2
+    _, info = load_weights(tmp_path / "dd" / "weights.pt")
+    assert info["meta"]["world_size"] == 2 and info["meta"]["in_sync"] is True
+
+
+def test_config_errors_name_the_key(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_train_config(tmp_path / "nope.yaml")
+    (tmp_path / "bad.yaml").write_text("ppo:\n  lrr: 1\n")
+    with pytest.raises(ConfigError, match="lrr"):
+        load_train_config(tmp_path / "bad.yaml")
+    with pytest.raises(ConfigError, match="num_minibatches"):
+        load_train_config(None, ["ppo.num_minibatches=9"], num_envs=4)
+    with pytest.raises(ConfigError, match="key=value"):
+        load_train_config(None, ["ppo.lr"])
+    with pytest.raises(ConfigError, match="depth_noise"):
+        load_train_config(None, ["env.depth_noise=redwod"])
+    cfg = load_train_config("configs/neural_cpu.yaml", ["ppo.lr=1e-4"], seed=7)
+    assert cfg.ppo.lr == 1e-4 and cfg.seed == 7 and cfg.policy.base_width == 8
