@@ -10,7 +10,8 @@ split: train
 out_dir: runs/neural_cpu
 checkpoint_every: 10
 device: cpu
-torch_threads: 1          # 2 threads fight the env workers for the 2 cores: 8x slower measured
+torch_threads: 1          # while env workers step: 2 threads fight them for the cores (8x slower measured)
+update_threads: 2         # while updating (the workers are idle)
 env:
   camera: locobot
   sensors: [rgb, depth, pointgoal_with_gps_compass]

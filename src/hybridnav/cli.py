@@ -199,13 +199,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 def _cmd_train_neural(args: argparse.Namespace) -> int:
     from hybridnav.rl.config import load_train_config
+    from hybridnav.rl.hybrid import HybridTrainer
     from hybridnav.rl.trainer import NeuralTrainer
 
+    hybrid = args.train_command == "hybrid"
     config = load_train_config(
         args.config, args.set, out_dir=args.out, seed=args.seed, total_steps=args.total_steps,
-        workers=args.workers,
+        workers=args.workers, neural_weights=getattr(args, "neural", None),
     )  # fmt: skip
-    trainer = NeuralTrainer(config, resume=args.resume, progress=not args.quiet)
+    cls = HybridTrainer if hybrid else NeuralTrainer
+    trainer = cls(config, resume=args.resume, progress=not args.quiet)
     res = trainer.train()
     if trainer.dist.is_main:
         succ = "-" if res.get("success") is None else f"{res['success']:.3f}"
@@ -277,21 +280,27 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_cmd_evaluate)
 
-    t = sub.add_parser("train", help="train the neural planner (PPO, DD-PPO under torchrun)")
+    t = sub.add_parser("train", help="train π^n or the switch π^h (PPO; DD-PPO under torchrun)")
     tsub = t.add_subparsers(dest="train_command", required=True)
-    tn = tsub.add_parser("neural", help="recurrent PPO (+ optional DAgger warm start)")
-    tn.add_argument("--config", default="configs/neural_cpu.yaml", help="YAML config file")
-    tn.add_argument("--out", default=None, help="run folder (default: the config's out_dir)")
-    tn.add_argument("--seed", type=int, default=None)
-    tn.add_argument("--total-steps", type=int, default=None, help="env steps, all processes")
-    tn.add_argument("--workers", type=int, default=None, help="env worker processes")
-    tn.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE",
-        help="override a config key, e.g. --set ppo.lr=1e-4 (repeatable)",
-    )  # fmt: skip
-    tn.add_argument("--resume", action="store_true", help="continue the run in --out")
-    tn.add_argument("--quiet", action="store_true", help="no progress bar")
-    tn.set_defaults(func=_cmd_train_neural)
+    for name, what, config in (
+        ("neural", "π^n: recurrent PPO (+ optional DAgger warm start)", "neural_cpu"),
+        ("hybrid", "π^h, the switch: PPO with π^n frozen (on the custom split)", "hybrid_cpu"),
+    ):
+        tn = tsub.add_parser(name, help=what)
+        tn.add_argument("--config", default=f"configs/{config}.yaml", help="YAML config file")
+        tn.add_argument("--out", default=None, help="run folder (default: the config's out_dir)")
+        tn.add_argument("--seed", type=int, default=None)
+        tn.add_argument("--total-steps", type=int, default=None, help="env steps, all processes")
+        tn.add_argument("--workers", type=int, default=None, help="env worker processes")
+        if name == "hybrid":
+            tn.add_argument("--neural", default=None, help="π^n's weights (neural_weights)")
+        tn.add_argument(
+            "--set", action="append", default=[], metavar="KEY=VALUE",
+            help="override a config key, e.g. --set ppo.lr=1e-4 (repeatable)",
+        )  # fmt: skip
+        tn.add_argument("--resume", action="store_true", help="continue the run in --out")
+        tn.add_argument("--quiet", action="store_true", help="no progress bar")
+        tn.set_defaults(func=_cmd_train_neural)
 
     d = sub.add_parser("demo", help="the main job (for now: a tour of the simulator)")
     d.add_argument("--out", default="out/demo")

@@ -64,7 +64,11 @@ class TrainConfig:
     """One training run. Episodes: the default `split` (train: sampled on the fly over its
     scenes), or `dataset` (a Habitat json.gz) with its `scenes` root. num_envs: envs per
     trainer process, in `workers` env processes (0: in the trainer's process).
-    total_steps: env steps over all processes. checkpoint_every: updates between
+    total_steps: env steps over all processes. torch_threads: PyTorch threads while the
+    env workers step (1 on a 2-core machine: more fight the workers for the cores);
+    update_threads: while updating, when the workers are idle (None: torch_threads).
+    neural_weights: π^n's weights, for training the hybrid's switch (π^n stays frozen).
+    checkpoint_every: updates between
     checkpoints; every env restarts its episode there (seeded from the run seed and the
     update), which is what makes a resumed run identical to an uninterrupted one."""
 
@@ -80,7 +84,9 @@ class TrainConfig:
     checkpoint_every: int = 25
     device: str = "auto"
     torch_threads: int | None = None
+    update_threads: int | None = None
     half_weights: bool = True
+    neural_weights: str | None = None
     env: EnvConfig = field(default_factory=EnvConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)

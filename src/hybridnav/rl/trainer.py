@@ -29,6 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 import yaml
@@ -63,8 +64,10 @@ def make_train_env(
     dataset: str | None = None,
     scenes_root: str | None = None,
     teacher: bool = True,
-) -> TeacherInfo:
-    """One training env (module-level so that spawned workers can build it)."""
+    classical: bool = False,
+) -> gym.Env:
+    """One training env (module-level so that spawned workers can build it): with the
+    oracle's labels (`teacher`), or with the classical planner's proposals (`classical`)."""
     from hybridnav.rl.config import TrainConfig  # the EnvConfig round trip through a dict
 
     cfg = TrainConfig.from_dict({"env": env_config}).env
@@ -73,6 +76,10 @@ def make_train_env(
                           shuffle=True)  # fmt: skip
     else:
         env = PointNavEnv(cfg, scenes=scenes)
+    if classical:
+        from hybridnav.rl.proposals import ClassicalProposals
+
+        return ClassicalProposals(env)
     return TeacherInfo(env, enabled=teacher)
 
 
@@ -105,7 +112,7 @@ class NeuralTrainer:
         cam = config.env.camera_spec
         self.camera = {"width": cam.width, "height": cam.height, "hfov_deg": cam.hfov_deg}
         torch.manual_seed(_seed(config.seed, 0))  # the same initial weights on every rank
-        self.model = ActorCritic(config.policy, (cam.height, cam.width)).to(self.device)
+        self.model = self._build_model((cam.height, cam.width)).to(self.device)
         self.dist.broadcast_parameters(self.model)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.ppo.lr,
                                           eps=config.ppo.eps)  # fmt: skip
@@ -138,19 +145,40 @@ class NeuralTrainer:
         frac = min(1.0, update * self.steps_per_update / max(1, im.steps))
         return im.beta_start + (im.beta_end - im.beta_start) * frac
 
+    # -- what a subclass (the hybrid's trainer) changes ----------------------------------------
+    def _build_model(self, camera_hw: tuple[int, int]) -> ActorCritic:
+        return ActorCritic(self.config.policy, camera_hw)
+
+    def _wrapper(self) -> dict[str, Any]:
+        """How `make_train_env` wraps each env (here: the oracle's labels for DAgger)."""
+        return {"teacher": self.config.imitation.steps > 0}
+
+    def _start_episodes(self, n: int) -> None:
+        """Every env starts a new episode (at a checkpoint boundary)."""
+
+    def _env_actions(
+        self, actions: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
+        gen: torch.Generator,
+    ) -> torch.Tensor:  # fmt: skip
+        """The env actions for the policy's outputs (here they are the same)."""
+        return actions
+
+    def _after_step(self, env_actions: torch.Tensor, done: torch.Tensor) -> None:
+        """After every env step, with what was executed and which episodes ended."""
+
     # -- envs -----------------------------------------------------------------------------------
     def _env_kwargs(self) -> list[dict[str, Any]]:
         c = self.config
         env = c.to_dict()["env"]
-        teacher = c.imitation.steps > 0
+        wrap = self._wrapper()
         n, rank, world = c.num_envs, self.dist.rank, self.dist.world_size
         if c.dataset is not None:
-            return [dict(env_config=env, dataset=c.dataset, scenes_root=c.scenes,
-                         teacher=teacher) for _ in range(n)]  # fmt: skip
+            return [dict(env_config=env, dataset=c.dataset, scenes_root=c.scenes, **wrap)
+                    for _ in range(n)]  # fmt: skip
         data = ensure_split(c.split, c.data_dir, 0)
         if data.dataset_path is not None:
             return [dict(env_config=env, dataset=str(data.dataset_path),
-                         scenes_root=str(data.scenes_dir), teacher=teacher)
+                         scenes_root=str(data.scenes_dir), **wrap)
                     for _ in range(n)]  # fmt: skip
         scenes = [str(p) for p in data.scene_paths]
         total = n * world
@@ -159,7 +187,7 @@ class NeuralTrainer:
             g = rank * n + i  # each env of the whole job samples from its own share of scenes
             share = scenes[g::total] if total <= len(scenes) else [scenes[g % len(scenes)]]
             env_i = dict(env, scene_cache=max(int(env.get("scene_cache", 4)), len(share)))
-            out.append(dict(env_config=env_i, scenes=share, teacher=teacher))
+            out.append(dict(env_config=env_i, scenes=share, **wrap))
         return out
 
     def _make_envs(self) -> VectorEnv:
@@ -173,6 +201,7 @@ class NeuralTrainer:
             "format": FORMAT,
             "version": VERSION,
             "policy": self.config.policy.to_dict(),
+            "num_actions": self.model.num_actions,
             "camera": self.camera,
             "env": self.config.to_dict()["env"],
             "state_dict": self.model.state_dict(),
@@ -207,7 +236,8 @@ class NeuralTrainer:
         obj = torch.load(path, map_location=self.device, weights_only=True)
         saved = obj.get("config", {})
         now = self.config.to_dict()
-        keep = ("total_steps", "out_dir", "workers", "device", "torch_threads", "data_dir")
+        keep = ("total_steps", "out_dir", "workers", "device", "torch_threads", "update_threads",
+                "data_dir")  # fmt: skip
         diff = sorted(k for k in now if k not in keep and saved.get(k) != now[k])
         if diff:
             raise ValueError(
@@ -265,7 +295,7 @@ class NeuralTrainer:
                 u = self.update
                 t0 = time.perf_counter()
                 gen = torch.Generator().manual_seed(_seed(c.seed, self.dist.rank, u))
-                if teacher_on and not self._imitating(u):
+                if teacher_on and not self._imitating(u) and self._wrapper().get("teacher"):
                     envs.call("set_teacher", False)
                     teacher_on = False
                 if u % c.checkpoint_every == 0 or obs is None:
@@ -274,6 +304,7 @@ class NeuralTrainer:
                     masks = torch.zeros(n)
                     hidden = self.model.initial_hidden(n, self.device)
                     teacher = self._teacher(infos)
+                    self._start_episodes(n)
                 imitating = self._imitating(u)
                 beta = self._beta(u) if imitating else 0.0
                 storage.step = 0
@@ -290,8 +321,10 @@ class NeuralTrainer:
                     if imitating:
                         mix = (torch.rand(n, generator=gen) < beta) & (teacher >= 0)
                         actions = torch.where(mix, teacher, actions)
-                    obs, rewards, term, trunc, infos = envs.step(actions.numpy())
+                    env_actions = self._env_actions(actions, obs, infos, gen)
+                    obs, rewards, term, trunc, infos = envs.step(env_actions.numpy())
                     done = torch.as_tensor(term | trunc)
+                    self._after_step(env_actions, done)
                     storage.insert(image, goal, d_tokens, d_masks, actions.to(self.device),
                                    logp, values, torch.as_tensor(rewards, dtype=torch.float32,
                                    device=self.device), done.float().to(self.device),
@@ -310,6 +343,8 @@ class NeuralTrainer:
                 storage.compute_returns(last_values, c.ppo.gamma, c.ppo.gae_lambda)
                 t_collect = time.perf_counter() - t0
                 self.model.train()
+                if c.update_threads is not None:
+                    torch.set_num_threads(c.update_threads)
                 lr = self._set_lr(u, imitating)
                 losses = ppo_update(
                     self.model, self.optimizer, storage, c.ppo,
@@ -318,6 +353,8 @@ class NeuralTrainer:
                     generator=gen, reduce_grads=self.dist.reduce_grads,
                     epochs=c.imitation.epochs if imitating else None,
                 )  # fmt: skip
+                if c.update_threads is not None:
+                    torch.set_num_threads(c.torch_threads or c.update_threads)
                 stats = np.asarray(self.dist.sum(stats.tolist()))
                 window.append(stats)
                 self.episodes_done += int(stats[0])

@@ -2,7 +2,8 @@
 and its parameters, loadable without the trainer.
 
 A weights file (``.pt``) is a plain dict that ``torch.load(weights_only=True)`` reads:
-``format``, ``version``, ``policy`` (PolicyConfig as a dict), ``camera`` (width, height,
+``format``, ``version``, ``policy`` (PolicyConfig as a dict), ``num_actions`` (4 for a
+planner, 2 for a switch), ``camera`` (width, height,
 hfov_deg the network was trained with), ``env`` (the depth range and sensors it saw),
 ``state_dict`` and ``meta`` (free-form: command, steps, ...). Parameters may be stored as
 float16 to ship small; they are loaded back as float32.
@@ -66,6 +67,7 @@ def save_weights(
         "format": FORMAT,
         "version": VERSION,
         "policy": model.config.to_dict(),
+        "num_actions": model.num_actions,
         "camera": dict(camera),
         "env": dict(env),
         "state_dict": state,
@@ -94,7 +96,8 @@ def load_weights(path: str | Path, device: str | torch.device = "cpu") -> tuple[
     try:
         config = PolicyConfig.from_dict(obj["policy"])
         cam = obj["camera"]
-        model = ActorCritic(config, (int(cam["height"]), int(cam["width"])))
+        model = ActorCritic(config, (int(cam["height"]), int(cam["width"])),
+                            num_actions=int(obj.get("num_actions", 4)))  # fmt: skip
         state = {k: v.float() if v.is_floating_point() else v for k, v in obj["state_dict"].items()}
         model.load_state_dict(state)
     except (KeyError, ValueError, RuntimeError, TypeError) as exc:

@@ -1,0 +1,107 @@
+"""End-to-end PPO training speed of the CPU preset, and the paper preset's inference time.
+
+    python benchmarks/train.py              # 6 updates of configs/neural_cpu.yaml (~1-2 min)
+    python benchmarks/train.py --updates 3  # quicker
+
+Prints ONE JSON object:
+* "cpu_preset": env steps per second of `NeuralTrainer` with configs/neural_cpu.yaml on the
+  train split (8 envs in 2 worker processes, PPO phase, no imitation labels), the median
+  over updates after the first two (which load scenes), and the split of an update's time
+  between collecting the rollout and the PPO update. Target (issue 5): >= 500 on 2 cores.
+* "paper_preset": milliseconds of one ActorCritic step (batch 1: prepare 256x256 RGB-D,
+  ResNet18 width 32, 2-layer GRU-512, heads) on the CPU, median of 50, with 1 and with all
+  threads, and its parameter count.
+The machine is shared: read the medians, and compare figures from the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+from hybridnav.planners.neural.policy import ActorCritic, count_parameters
+from hybridnav.rl.config import load_train_config
+from hybridnav.rl.trainer import NeuralTrainer
+
+
+def cpu_preset(updates: int) -> dict:
+    out = tempfile.mkdtemp(prefix="hybridnav-bench-train-")
+    rates, collect, update = [], [], []
+
+    def note(rec: dict) -> None:
+        rates.append(rec["steps_per_s"])
+        collect.append(rec["collect_s"])
+        update.append(rec["update_s"])
+
+    cfg = load_train_config(
+        "configs/neural_cpu.yaml", ["imitation.steps=0", "checkpoint_every=1000"],
+        out_dir=out,
+    )  # fmt: skip
+    steps = cfg.ppo.rollout_steps * cfg.num_envs
+    cfg = load_train_config(
+        "configs/neural_cpu.yaml", ["imitation.steps=0", "checkpoint_every=1000"],
+        out_dir=out, total_steps=steps * (updates + 2),
+    )  # fmt: skip
+    try:
+        NeuralTrainer(cfg, progress=False, on_update=note).train()
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    steady = slice(2, None)
+    return {
+        "config": "configs/neural_cpu.yaml",
+        "num_envs": cfg.num_envs,
+        "workers": cfg.workers,
+        "steps_per_update": steps,
+        "steps_per_s_median": round(statistics.median(rates[steady]), 1),
+        "steps_per_s_all": [round(r, 1) for r in rates],
+        "collect_s_median": round(statistics.median(collect[steady]), 3),
+        "update_s_median": round(statistics.median(update[steady]), 3),
+        "target_steps_per_s": 500,
+    }
+
+
+def paper_preset() -> dict:
+    cfg = load_train_config("configs/neural_paper.yaml")
+    model = ActorCritic(cfg.policy, (256, 256)).eval()
+    rng = np.random.default_rng(0)
+    obs = {
+        "rgb": rng.integers(0, 255, (1, 256, 256, 3), dtype=np.uint8),
+        "depth": rng.random((1, 256, 256, 1), dtype=np.float32),
+        "pointgoal_with_gps_compass": np.array([[3.0, 0.5]], np.float32),
+    }
+    res = {"parameters": count_parameters(model)}
+    for threads in sorted({1, os.cpu_count() or 1}):
+        torch.set_num_threads(threads)
+        hidden = model.initial_hidden(1)
+        times = []
+        with torch.no_grad():
+            for i in range(55):
+                t0 = time.perf_counter()
+                image, goal = model.prepare(obs)
+                _, _, hidden = model(image, goal, torch.ones(1, 1, dtype=torch.long),
+                                     torch.ones(1, 1), hidden)  # fmt: skip
+                if i >= 5:
+                    times.append(time.perf_counter() - t0)
+        res[f"step_ms_median_{threads}_threads"] = round(1e3 * statistics.median(times), 2)
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--updates", type=int, default=6, help="measured updates (after 2 warm-up)")
+    args = ap.parse_args()
+    res = {"cpu_preset": cpu_preset(args.updates), "paper_preset": paper_preset(),
+           "cpus": os.cpu_count(), "load_average_1min": round(os.getloadavg()[0], 2)}  # fmt: skip
+    print(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()

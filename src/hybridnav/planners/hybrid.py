@@ -1,0 +1,240 @@
+"""The hybrid agent: two low-level planners and a switch that picks whom to trust each step.
+
+Every step both planners see the observation and propose an action, a^c_t (classical) and
+a^n_t (neural); the switch gives d_t ∈ {0, 1} and the agent executes
+a_t = d_t·a^n_t + (1 − d_t)·a^c_t. Both planners are then told a_t (`observe`): the neural
+planner's GRU takes a_t as its previous action, the classical planner's map moves by the
+odometry of a_t — each stays consistent with the path really walked, whoever chose it.
+
+Switches (the `Switch` protocol: reset, decide(obs, a_c, a_n) -> d, observe(d)):
+* `LearnedSwitch`: π^h, an ActorCritic with two actions (its GRU takes the previous
+  *decision*), trained with PPO by `hybridnav.rl.hybrid`;
+* `RandomSwitch`: d_t ~ Bernoulli(p), the paper's random baseline;
+* `OracleSwitch` (not in the paper): whichever proposal the true geodesic field prefers —
+  the headroom any learned switch could reach.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+from hybridnav.planners.base import Observation, Planner
+from hybridnav.planners.neural.planner import NeuralPlanner
+from hybridnav.planners.neural.policy import ActorCritic
+from hybridnav.planners.oracle import OracleController
+from hybridnav.sim.agent import Action
+from hybridnav.sim.episodes import Episode
+
+if TYPE_CHECKING:
+    from hybridnav.sim.env import PointNavEnv
+
+__all__ = [
+    "CLASSICAL",
+    "NEURAL",
+    "HybridAgent",
+    "LearnedSwitch",
+    "OracleSwitch",
+    "RandomSwitch",
+    "Switch",
+    "load_hybrid",
+    "switch_model_from",
+]
+
+CLASSICAL, NEURAL = 0, 1  # d_t
+
+
+class Switch(Protocol):
+    def reset(self, episode: Episode | None = None) -> None: ...
+
+    def decide(self, obs: Observation, classical_action: int, neural_action: int) -> int: ...
+
+    def observe(self, decision: int) -> None: ...
+
+
+def _episode_seed(seed: int, episode: Episode | None) -> int:
+    key = zlib.crc32(str(getattr(episode, "episode_id", "")).encode())
+    return int(np.random.SeedSequence(entropy=int(seed), spawn_key=(key,)).generate_state(1)[0])
+
+
+class RandomSwitch:
+    """d_t ~ Bernoulli(p): each planner's share without any judgement (seeded per episode)."""
+
+    def __init__(self, p: float = 0.5, seed: int = 0) -> None:
+        if not 0.0 <= p <= 1.0:
+            raise ValueError(f"RandomSwitch p is a probability in [0, 1], got {p!r}")
+        self.p, self.seed = float(p), int(seed)
+        self.reset()
+
+    def reset(self, episode: Episode | None = None) -> None:
+        self._rng = np.random.default_rng(_episode_seed(self.seed, episode))
+
+    def decide(self, obs: Observation, classical_action: int, neural_action: int) -> int:
+        return NEURAL if self._rng.random() < self.p else CLASSICAL
+
+    def observe(self, decision: int) -> None:
+        pass
+
+
+class LearnedSwitch:
+    """π^h behind the Switch protocol: a two-action ActorCritic in a NeuralPlanner (whose
+    previous-action input is then the previous decision)."""
+
+    def __init__(self, model: ActorCritic, *, deterministic: bool = False, seed: int = 0,
+                 info: dict[str, Any] | None = None) -> None:  # fmt: skip
+        if model.num_actions != 2:
+            raise ValueError(f"a switch model has 2 actions (classical, neural), not "
+                             f"{model.num_actions}")  # fmt: skip
+        self.planner = NeuralPlanner(model, deterministic=deterministic, seed=seed, info=info)
+
+    def reset(self, episode: Episode | None = None) -> None:
+        self.planner.reset(episode)
+
+    def decide(self, obs: Observation, classical_action: int, neural_action: int) -> int:
+        return self.planner.act(obs)
+
+    def observe(self, decision: int) -> None:
+        self.planner.observe(decision)
+
+
+class OracleSwitch:
+    """Executes whichever proposal leads closer to the goal on the true geodesic field.
+
+    A forward step is scored by the distance where it ends (a collision costs extra); a
+    turn by the best distance reachable by turning that way and stepping; STOP by 0 inside
+    the success radius and +inf outside. Equal proposals keep the last decision."""
+
+    def __init__(self, env: PointNavEnv, turn_cost: float = 0.01) -> None:
+        cfg = env.config
+        self.env = env
+        self.controller = OracleController(cfg.agent_config, success_radius=cfg.success_radius)
+        self.turn_cost = float(turn_cost)
+        self._last = NEURAL
+
+    def reset(self, episode: Episode | None = None) -> None:
+        self._last = NEURAL
+
+    def _score(self, action: int, d: float, ahead: dict) -> float:
+        pen = self.controller.collision_penalty
+        if action == Action.STOP:
+            return 0.0 if d <= self.env.config.success_radius else math.inf
+        if action == Action.MOVE_FORWARD:
+            v, collided, _ = ahead[0]
+            return v + (pen if collided else 0.0)
+        side = 1 if action == Action.TURN_LEFT else -1
+        best = math.inf
+        for k, (v, collided, _) in ahead.items():
+            if k * side > 0:
+                best = min(best, v + (pen if collided else 0.0) + self.turn_cost * abs(k))
+        return best
+
+    def decide(self, obs: Observation, classical_action: int, neural_action: int) -> int:
+        if classical_action == neural_action:
+            return self._last
+        env = self.env
+        d, ahead = self.controller.lookahead(env.grid, env.agent.pose, env.goal)
+        sc = self._score(int(classical_action), d, ahead)
+        sn = self._score(int(neural_action), d, ahead)
+        if sc == sn:
+            return self._last
+        return NEURAL if sn < sc else CLASSICAL
+
+    def observe(self, decision: int) -> None:
+        self._last = int(decision)
+
+
+class HybridAgent:
+    """A Planner that runs both low-level planners every step and executes the switch's pick.
+
+    After an episode, `episode_stats()` gives the share of steps given to each planner, the
+    number of switches and how often the two proposals agreed."""
+
+    def __init__(self, classical: Planner, neural: Planner, switch: Switch) -> None:
+        self.classical, self.neural, self.switch = classical, neural, switch
+        self.decisions: list[int] = []
+        self.agreed = 0
+        self._pending: tuple[int, int, int] | None = None
+
+    def reset(self, episode: Episode | None = None) -> None:
+        self.classical.reset(episode)
+        self.neural.reset(episode)
+        self.switch.reset(episode)
+        self.decisions, self.agreed, self._pending = [], 0, None
+
+    def act(self, obs: Observation) -> int:
+        a_c = int(self.classical.act(obs))
+        a_n = int(self.neural.act(obs))
+        d = int(self.switch.decide(obs, a_c, a_n))
+        if d not in (CLASSICAL, NEURAL):
+            raise ValueError(f"switch decision must be 0 (classical) or 1 (neural), got {d!r}")
+        self._pending = (a_c, a_n, d)
+        return a_n if d == NEURAL else a_c
+
+    @property
+    def last_proposals(self) -> tuple[int, int, int] | None:
+        """(a^c_t, a^n_t, d_t) of the last `act`."""
+        return self._pending
+
+    def observe(self, executed_action: int) -> None:
+        a = int(executed_action)
+        self.classical.observe(a)
+        self.neural.observe(a)
+        if self._pending is not None:
+            a_c, a_n, d = self._pending
+            self.switch.observe(d)
+            self.decisions.append(d)
+            self.agreed += int(a_c == a_n)
+        self._pending = None
+
+    def episode_stats(self) -> dict[str, Any]:
+        n = len(self.decisions)
+        dec = np.asarray(self.decisions, dtype=int)
+        return {
+            "neural_share": float(dec.mean()) if n else 0.0,
+            "classical_share": float(1 - dec.mean()) if n else 0.0,
+            "switches": int(np.count_nonzero(np.diff(dec))) if n > 1 else 0,
+            "agreement": self.agreed / n if n else 0.0,
+            "decisions": "".join(str(x) for x in dec),
+        }
+
+
+def switch_model_from(neural: ActorCritic, config: Any | None = None) -> ActorCritic:
+    """π^h with the architecture of π^n (or `config`) and two actions, its visual encoder
+    initialised from π^n's trained one (the paper's v' ← v, then fine-tuned)."""
+    cfg = neural.config if config is None else config
+    model = ActorCritic(cfg, neural.camera_hw, num_actions=2)
+    if cfg == neural.config:
+        model.visual.load_state_dict(neural.visual.state_dict())
+    return model
+
+
+def load_hybrid(
+    env: PointNavEnv,
+    neural_weights: str | Path,
+    switch: str = "learned",
+    switch_weights: str | Path | None = None,
+    seed: int = 0,
+) -> HybridAgent:
+    """The HybridAgent for `env` with the classical planner, π^n from `neural_weights` and a
+    switch: "learned" (π^h from `switch_weights`), "random" or "oracle"."""
+    from hybridnav.planners.classical import ClassicalPlanner
+    from hybridnav.planners.neural.weights import load_weights
+
+    classical = ClassicalPlanner.for_env(env)
+    neural = NeuralPlanner.for_env(env, neural_weights, seed=seed)
+    if switch == "random":
+        sw: Switch = RandomSwitch(0.5, seed=seed)
+    elif switch == "oracle":
+        sw = OracleSwitch(env)
+    elif switch == "learned":
+        if switch_weights is None:
+            raise ValueError("the learned switch needs switch weights (weights/hybrid_cpu.pt)")
+        model, info = load_weights(switch_weights)
+        sw = LearnedSwitch(model, seed=seed, info=info)
+    else:
+        raise ValueError(f"unknown switch {switch!r}: learned, random or oracle")
+    return HybridAgent(classical, neural, sw)

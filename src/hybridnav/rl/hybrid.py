@@ -1,0 +1,79 @@
+"""`HybridTrainer`: PPO for the high-level switch π^h, with π^n frozen and π^c fixed.
+
+The neural trainer's loop, reused (not copied): the policy being trained is π^h, whose two
+actions are the decisions d_t; the hooks of `NeuralTrainer` turn decisions into env actions,
+a_t = d_t·a^n_t + (1 − d_t)·a^c_t, where a^c_t comes from the classical planner running in
+each env (`ClassicalProposals`) and a^n_t from the frozen π^n, batched here, whose recurrent
+state is fed the executed a_t. Train it on the **custom** split: π^n never saw it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from hybridnav.planners.classical import CLASSICAL_SENSORS
+from hybridnav.planners.hybrid import NEURAL, switch_model_from
+from hybridnav.planners.neural.policy import START_TOKEN, ActorCritic
+from hybridnav.planners.neural.weights import load_weights
+from hybridnav.rl.trainer import NeuralTrainer
+
+__all__ = ["HybridTrainer"]
+
+
+class HybridTrainer(NeuralTrainer):
+    """Build with a TrainConfig whose `neural_weights` names π^n; `policy` is π^h's shape
+    (default: π^n's, and then π^h's visual encoder starts from π^n's)."""
+
+    def _build_model(self, camera_hw: tuple[int, int]) -> ActorCritic:
+        c = self.config
+        if c.neural_weights is None:
+            raise ValueError("training the switch needs neural_weights: the frozen π^n "
+                             "(e.g. --neural weights/neural_cpu.pt)")  # fmt: skip
+        if c.imitation.steps:
+            raise ValueError("the switch has no teacher: set imitation.steps to 0")
+        missing = [s for s in CLASSICAL_SENSORS if s not in c.env.sensors]
+        if missing:
+            raise ValueError(f"the classical planner needs the env sensors {missing}; add them "
+                             "to env.sensors")  # fmt: skip
+        neural, info = load_weights(c.neural_weights, self.device)
+        cam = info.get("camera", {})
+        if cam and (int(cam["height"]), int(cam["width"])) != tuple(camera_hw):
+            raise ValueError(f"π^n was trained with a {cam['width']}x{cam['height']} camera, the "
+                             f"config's is {camera_hw[1]}x{camera_hw[0]}: use the same camera")
+        for p in neural.parameters():
+            p.requires_grad_(False)
+        self.neural = neural.eval()
+        return switch_model_from(neural, c.policy)
+
+    def _wrapper(self) -> dict[str, Any]:
+        return {"teacher": False, "classical": True}
+
+    def _start_episodes(self, n: int) -> None:
+        self._n_hidden = self.neural.initial_hidden(n, self.device)
+        self._n_tokens = torch.full((n,), START_TOKEN, dtype=torch.long)
+        self._n_masks = torch.zeros(n)
+        self.decisions_neural = 0
+        self.decisions = 0
+
+    def _env_actions(
+        self, actions: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
+        gen: torch.Generator,
+    ) -> torch.Tensor:  # fmt: skip
+        a_c = torch.tensor([int(i["classical_action"]) for i in infos], dtype=torch.long)
+        if bool((a_c < 0).any()):
+            raise RuntimeError("an env gave no classical proposal for its current observation")
+        image, goal = self.neural.prepare(obs)
+        a_n, _, _, self._n_hidden = self.neural.act(
+            image, goal, self._n_tokens.to(self.device), self._n_masks.to(self.device),
+            self._n_hidden, generator=gen if self.device.type == "cpu" else None,
+        )  # fmt: skip
+        self.decisions_neural += int((actions == NEURAL).sum())
+        self.decisions += len(actions)
+        return torch.where(actions == NEURAL, a_n.cpu(), a_c)
+
+    def _after_step(self, env_actions: torch.Tensor, done: torch.Tensor) -> None:
+        self._n_tokens = torch.where(done, torch.full_like(env_actions, START_TOKEN),
+                                     env_actions + 1)  # fmt: skip
+        self._n_masks = (~done).float()

@@ -1,0 +1,180 @@
+"""The hybrid agent: action mixing, both planners kept consistent, baselines, a tiny switch run."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from hybridnav.planners.base import run_episode
+from hybridnav.planners.classical import CLASSICAL_SENSORS, ClassicalPlanner
+from hybridnav.planners.hybrid import (
+    CLASSICAL,
+    NEURAL,
+    HybridAgent,
+    OracleSwitch,
+    RandomSwitch,
+)
+from hybridnav.planners.neural import ActorCritic, NeuralPlanner, save_weights
+from hybridnav.planners.neural.policy import PolicyConfig
+from hybridnav.rl.config import load_train_config
+from hybridnav.rl.hybrid import HybridTrainer
+from hybridnav.sim.env import EnvConfig, PointNavEnv
+from hybridnav.sim.episodes import read_dataset
+
+sys.path.insert(0, str(Path(__file__).parent))
+from rl_scenes import TINY_POLICY, write_trivial_task  # noqa: E402
+
+TINY = PolicyConfig(rgb=False, input_size=(16, 16), base_width=4, blocks=(1, 1, 1, 1),
+                    compressed_size=64, visual_size=32, hidden_size=32, embed_size=8,
+                    head_hidden=32)  # fmt: skip
+SENSORS = ("depth", "pointgoal_with_gps_compass", "depth_metres", "odometry")
+
+
+@pytest.fixture(scope="module")
+def trivial(tmp_path_factory):
+    return write_trivial_task(tmp_path_factory.mktemp("trivial_h"))
+
+
+@pytest.fixture(scope="module")
+def neural_weights(tmp_path_factory):
+    torch.manual_seed(0)
+    model = ActorCritic(TINY, (120, 160))
+    path = tmp_path_factory.mktemp("w") / "neural.pt"
+    return save_weights(model, path, camera={"width": 160, "height": 120, "hfov_deg": 56.0},
+                        env={"max_depth": 10.0})  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def env(trivial):
+    dataset, scenes = trivial
+    e = PointNavEnv(EnvConfig(sensors=SENSORS), episodes=read_dataset(dataset), scenes_root=scenes)
+    yield e
+    e.close()
+
+
+class _Recorder:
+    """Wraps a HybridAgent to keep (a_c, a_n, d, executed) and the observations."""
+
+    def __init__(self, agent):
+        self.agent, self.rows, self.obs = agent, [], []
+
+    def reset(self, episode=None):
+        self.agent.reset(episode)
+        self.rows, self.obs = [], []
+
+    def act(self, obs):
+        self.obs.append({k: np.array(v) for k, v in obs.items()})
+        a = self.agent.act(obs)
+        self.rows.append((*self.agent.last_proposals, a))
+        return a
+
+    def observe(self, a):
+        self.agent.observe(a)
+
+
+def _hybrid(env, weights, switch):
+    return HybridAgent(ClassicalPlanner.for_env(env), NeuralPlanner.for_env(env, weights), switch)
+
+
+@pytest.mark.parametrize("p", [0.0, 0.5, 1.0])
+def test_executed_action_is_the_chosen_planners(env, neural_weights, p):
+    rec = _Recorder(_hybrid(env, neural_weights, RandomSwitch(p, seed=1)))
+    run_episode(env, rec, episode=env.episodes[0], seed=0)
+    rows = np.array(rec.rows)
+    assert len(rows) > 0
+    for a_c, a_n, d, a in rows:
+        assert a == (a_n if d == NEURAL else a_c)
+    stats = rec.agent.episode_stats()
+    assert stats["neural_share"] == pytest.approx(rows[:, 2].mean())
+    if p in (0.0, 1.0):
+        assert set(rows[:, 2]) == {int(p)}
+    assert stats["switches"] == int(np.count_nonzero(np.diff(rows[:, 2])))
+
+
+def test_both_planners_follow_the_executed_path(env, neural_weights):
+    """π^n's state equals feeding it the executed actions; π^c's map equals running it alone
+    along the same path."""
+    rec = _Recorder(_hybrid(env, neural_weights, RandomSwitch(0.5, seed=3)))
+    run_episode(env, rec, episode=env.episodes[1], seed=5)
+    executed = [r[3] for r in rec.rows]
+    assert len({r[2] for r in rec.rows}) == 2  # both planners were chosen at some step
+    # π^n fed the executed actions directly
+    alone = NeuralPlanner.for_env(env, neural_weights)
+    alone.reset(env.episode)
+    for o, a in zip(rec.obs, executed, strict=True):
+        alone.act(o)
+        alone.observe(a)
+    assert torch.allclose(alone.hidden, rec.agent.neural.hidden, atol=1e-6)
+    # π^c alone, on the same path (same seed -> same observations)
+    classical = ClassicalPlanner.for_env(env)
+    obs, _ = env.reset(seed=5, options={"episode": env.episodes[1]})
+    classical.reset(env.episode)
+    for a in executed:
+        classical.act(obs)
+        obs, *_ = env.step(a)
+        classical.observe(a)
+    mine, theirs = classical.egomap, rec.agent.classical.egomap
+    assert np.array_equal(mine.obstacles, theirs.obstacles)
+    assert np.array_equal(mine.explored, theirs.explored)
+    assert mine.pose == theirs.pose
+
+
+def test_oracle_switch_is_at_least_as_good_as_either_planner(env, neural_weights):
+    def success(switch_or_none, which=None):
+        wins = []
+        for ep in env.episodes[:6]:
+            if which == "classical":
+                agent = ClassicalPlanner.for_env(env)
+            elif which == "neural":
+                agent = NeuralPlanner.for_env(env, neural_weights)
+            else:
+                agent = _hybrid(env, neural_weights, OracleSwitch(env))
+            wins.append(run_episode(env, agent, episode=ep, seed=0)["success"])
+        return np.mean(wins)
+
+    oracle = success(None)
+    assert oracle >= success(None, "classical") and oracle >= success(None, "neural")
+    assert oracle >= 0.8
+
+
+def test_tiny_switch_training_learns_to_trust_the_better_planner(trivial, neural_weights,
+                                                                   tmp_path):  # fmt: skip
+    """In the empty room the classical planner always succeeds and the untrained π^n does not:
+    the switch must learn to give the classical planner most steps."""
+    dataset, scenes = trivial
+    cfg = load_train_config(
+        None,
+        [*TINY_POLICY, "env.sensors=[depth, pointgoal_with_gps_compass, depth_metres, odometry]",
+         "ppo.rollout_steps=32", "ppo.lr=0.002"],
+        seed=0, total_steps=2048, num_envs=4, workers=0, split=None, dataset=str(dataset),
+        scenes=str(scenes), out_dir=str(tmp_path / "h"), checkpoint_every=100, torch_threads=1,
+        neural_weights=str(neural_weights),
+    )  # fmt: skip
+    shares = []
+    trainer = HybridTrainer(cfg, progress=False,
+                            on_update=lambda r: shares.append(trainer.decisions_neural
+                                                              / trainer.decisions))  # fmt: skip
+    trainer.train()
+    metrics = [json.loads(x) for x in (tmp_path / "h" / "metrics.jsonl").open()]
+    assert metrics[-1]["success"] > metrics[0]["success"]
+    print("neural shares per update", [round(s, 2) for s in shares])
+    assert shares[0] > 0.3 and shares[-1] < 0.5 * shares[0], shares
+    assert trainer.model.num_actions == 2
+    # the visual encoder started from π^n's and π^n stayed frozen
+    assert all(not p.requires_grad for p in trainer.neural.parameters())
+
+
+def test_hybrid_trainer_refuses_bad_configs(trivial, tmp_path):
+    dataset, scenes = trivial
+    base = dict(split=None, dataset=str(dataset), scenes=str(scenes), out_dir=str(tmp_path),
+                workers=0, num_envs=2, torch_threads=1)  # fmt: skip
+    with pytest.raises(ValueError, match="neural_weights"):
+        HybridTrainer(load_train_config(None, TINY_POLICY, **base))
+    with pytest.raises(ValueError, match="depth_metres"):
+        HybridTrainer(load_train_config(None, TINY_POLICY, neural_weights="x.pt", **base))
+    assert CLASSICAL == 0 and NEURAL == 1
