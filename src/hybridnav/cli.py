@@ -222,6 +222,19 @@ def _cmd_train_neural(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from hybridnav.eval.report import build_report, load_runs, write_report
+
+    runs = load_runs(args.runs)
+    paths = write_report(runs, args.out)
+    rep = build_report(runs)
+    print(f"{len(runs)} runs: Table I {len(rep['table1'])} rows, Table II {len(rep['table2'])}, "
+          f"Table III {len(rep['table3'])}; wrote {paths['md']} (+ .json, table*.csv)")
+    if rep["unused"]:
+        print("runs in no table: " + ", ".join(rep["unused"]))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hybridnav",
@@ -301,6 +314,11 @@ def build_parser() -> argparse.ArgumentParser:
         tn.add_argument("--resume", action="store_true", help="continue the run in --out")
         tn.add_argument("--quiet", action="store_true", help="no progress bar")
         tn.set_defaults(func=_cmd_train_neural)
+
+    r = sub.add_parser("report", help="the paper's tables from evaluation run folders")
+    r.add_argument("runs", nargs="+", help="run folders of `hybridnav evaluate` (or their parent)")
+    r.add_argument("--out", default="runs/report", help="folder for report.md, .json, .csv")
+    r.set_defaults(func=_cmd_report)
 
     d = sub.add_parser("demo", help="the main job (for now: a tour of the simulator)")
     d.add_argument("--out", default="out/demo")

@@ -1,0 +1,76 @@
+"""Agents that need weights: factories from a PointNavEnv (+ options) to a Planner.
+
+The evaluation runner builds every agent in the process that runs its episodes, from a name
+and a dict of options (the weights' paths, sampling), both written to the run's
+config.json so that a resume cannot mix two different agents. Weights are identified there
+by their SHA-256 too: a file retrained under the same name is a different agent.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+from hybridnav.planners.base import Planner
+from hybridnav.planners.classical import CLASSICAL_SENSORS
+from hybridnav.planners.hybrid import load_hybrid
+from hybridnav.planners.neural import NEURAL_SENSORS, NeuralPlanner
+from hybridnav.sim.env import PointNavEnv
+
+__all__ = [
+    "DEFAULT_NEURAL_WEIGHTS",
+    "DEFAULT_SWITCH_WEIGHTS",
+    "HYBRID_SENSORS",
+    "make_hybrid",
+    "make_neural",
+    "make_oracle_switch",
+    "make_random_switch",
+    "weights_digest",
+]
+
+DEFAULT_NEURAL_WEIGHTS = "weights/neural_cpu.pt"
+DEFAULT_SWITCH_WEIGHTS = "weights/hybrid_cpu.pt"
+HYBRID_SENSORS = tuple(dict.fromkeys(NEURAL_SENSORS + CLASSICAL_SENSORS))
+
+
+def weights_digest(path: str | Path) -> str:
+    """SHA-256 of a weights file (what config.json records beside its path)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"weights file {p} not found; train one with `hybridnav train` "
+                                "or pass the shipped weights/*.pt")  # fmt: skip
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def make_neural(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
+                deterministic: bool = False, seed: int = 0) -> Planner:  # fmt: skip
+    return NeuralPlanner.for_env(env, weights, deterministic=deterministic, seed=seed)
+
+
+def make_hybrid(
+    env: PointNavEnv,
+    weights: str = DEFAULT_NEURAL_WEIGHTS,
+    switch_weights: str = DEFAULT_SWITCH_WEIGHTS,
+    seed: int = 0,
+) -> Planner:
+    return load_hybrid(env, weights, "learned", switch_weights, seed=seed)
+
+
+def make_random_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
+                       seed: int = 0) -> Planner:  # fmt: skip
+    return load_hybrid(env, weights, "random", seed=seed)
+
+
+def make_oracle_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
+                       seed: int = 0) -> Planner:  # fmt: skip
+    return load_hybrid(env, weights, "oracle", seed=seed)
+
+
+def describe_options(options: dict[str, Any]) -> dict[str, Any]:
+    """`options` with a digest beside every weights path (for config.json)."""
+    out = dict(options)
+    for k, v in options.items():
+        if k.endswith("weights") and v is not None:
+            out[f"{k}_sha256"] = weights_digest(v)
+    return out
