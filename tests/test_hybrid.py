@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from hybridnav.planners.base import run_episode
-from hybridnav.planners.classical import CLASSICAL_SENSORS, ClassicalPlanner
+from hybridnav.planners.classical import ClassicalPlanner
 from hybridnav.planners.hybrid import (
     CLASSICAL,
     NEURAL,
@@ -178,3 +178,52 @@ def test_hybrid_trainer_refuses_bad_configs(trivial, tmp_path):
     with pytest.raises(ValueError, match="depth_metres"):
         HybridTrainer(load_train_config(None, TINY_POLICY, neural_weights="x.pt", **base))
     assert CLASSICAL == 0 and NEURAL == 1
+
+
+def test_egomap_star_is_the_true_free_space_ahead():
+    from hybridnav.geometry import Pose2D
+    from hybridnav.scenes.navmesh import build_navgrid
+    from hybridnav.scenes.primitives import box_room
+    from hybridnav.scenes.scene import SceneMeta
+    from hybridnav.sim.privileged import egomap_star
+
+    grid = build_navgrid(box_room((4.0, 3.0)).build(SceneMeta("r")))
+    # at (1, 1.5) facing -z the wall z=0 is 1.5 m ahead: free up to 1.5 - 0.18 m
+    col = egomap_star(grid, Pose2D((1.0, 0.0, 1.5), 0.0), size=40, cell=0.1)[:, 20, 0]
+    assert col[-13:].sum() == 0 and col[:-14].min() == 1
+    # turned left (facing -x) the wall x=0 is 1.0 m ahead
+    col = egomap_star(grid, Pose2D((1.0, 0.0, 1.5), np.pi / 2), size=40, cell=0.1)[:, 20, 0]
+    assert col[-8:].sum() == 0 and col[:-9].min() == 1
+
+
+@pytest.mark.parametrize("inputs", [["policy.egomap=true"],
+                                    ["policy.egomap=true", "policy.depth=false"]])
+def test_switch_with_egomap_star_trains_and_evaluates(trivial, neural_weights, tmp_path, inputs,
+                                                      env):  # fmt: skip
+    from hybridnav.eval.agents import switch_input
+    from hybridnav.planners.hybrid import load_hybrid
+    from hybridnav.planners.neural import load_weights
+
+    dataset, scenes = trivial
+    cfg = load_train_config(
+        None,
+        [*TINY_POLICY, *inputs, "policy.input_size=[16,16]",
+         "env.sensors=[depth, pointgoal_with_gps_compass, depth_metres, odometry]",
+         "ppo.rollout_steps=16"],
+        total_steps=64, num_envs=2, workers=0, split=None, dataset=str(dataset),
+        scenes=str(scenes), out_dir=str(tmp_path / "h"), torch_threads=1,
+        neural_weights=str(neural_weights),
+    )  # fmt: skip
+    trainer = HybridTrainer(cfg, progress=False)
+    # π^n's first convolution seeds the depth channel of the switch's where both have it
+    w_n = trainer.neural.visual.trunk[0].weight
+    w_h = trainer.model.visual.trunk[0].weight
+    if cfg.policy.depth:
+        assert w_h.shape[1] == 2 and torch.equal(w_h[:, :1].detach(), w_n.detach())
+    trainer.train()
+    _, info = load_weights(tmp_path / "h" / "weights.pt")
+    assert switch_input(info["policy"]) == ("depth+egomap*" if cfg.policy.depth else "egomap*")
+    assert switch_input({"rgb": True, "depth": True}) == "rgb-d"
+    agent = load_hybrid(env, neural_weights, "learned", tmp_path / "h" / "weights.pt")
+    info = run_episode(env, agent, episode=env.episodes[2], seed=0)
+    assert info["steps"] == len(agent.decisions) > 0

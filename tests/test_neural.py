@@ -168,7 +168,7 @@ def test_weights_round_trip_half_and_errors(tmp_path):
 
 
 def test_policy_config_rejects_impossible_values():
-    with pytest.raises(ValueError, match="rgb or depth"):
+    with pytest.raises(ValueError, match="rgb, depth or egomap"):
         PolicyConfig(rgb=False, depth=False)
     with pytest.raises(ValueError, match="hidden_size"):
         PolicyConfig(hidden_size=0)

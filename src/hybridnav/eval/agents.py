@@ -67,10 +67,25 @@ def make_oracle_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
     return load_hybrid(env, weights, "oracle", seed=seed)
 
 
+def switch_input(policy: dict[str, Any]) -> str:
+    """The switch's input variant, as the ablation names it: rgb-d, rgb-d+egomap*, egomap*."""
+    seen = "-".join(x for x, on in (("rgb", policy.get("rgb")), ("d", policy.get("depth"))) if on)
+    seen = {"rgb-d": "rgb-d", "rgb": "rgb", "d": "depth"}.get(seen, seen)
+    if policy.get("egomap"):
+        return f"{seen}+egomap*" if seen else "egomap*"
+    return seen
+
+
 def describe_options(options: dict[str, Any]) -> dict[str, Any]:
-    """`options` with a digest beside every weights path (for config.json)."""
+    """`options` with a digest beside every weights path (for config.json), and the
+    switch's input variant for a hybrid."""
     out = dict(options)
     for k, v in options.items():
         if k.endswith("weights") and v is not None:
             out[f"{k}_sha256"] = weights_digest(v)
+    if options.get("switch_weights"):
+        from hybridnav.planners.neural.weights import load_weights
+
+        _, info = load_weights(options["switch_weights"])
+        out["switch_input"] = switch_input(info.get("policy", {}))
     return out

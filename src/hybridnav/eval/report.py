@@ -9,7 +9,8 @@ intervals. The report groups the runs:
 * Table II — the hybrid against its baselines, per noise setting: classical, neural,
   random switch (mean ± std over its seeds, as the paper reports it), hybrid, oracle
   switch; Success, SPL, SPL^succ and the share of steps given to the neural planner;
-* Table III — the switch's input ablation: one row per hybrid variant (agent name).
+* Table III — the switch's input ablation: one row per hybrid run, labelled by the input its
+  switch reads (rgb-d, rgb-d+egomap*, egomap*; recorded from the weights at evaluation).
 
 Written as Markdown (``report.md``), CSV (one file per table) and JSON (``report.json``).
 Runs that do not fit a table are listed, never silently dropped.
@@ -29,7 +30,7 @@ __all__ = ["Run", "build_report", "load_runs", "write_report"]
 
 LOW_LEVEL = ("oracle", "classical", "neural")
 TABLE2_ORDER = ("classical", "neural", "random-switch", "hybrid", "oracle-switch")
-HYBRIDS = ("hybrid",)  # and "hybrid-*" variants (the ablation's inputs)
+HYBRIDS = ("hybrid",)  # its variants differ in the switch's input (agent_options)
 COLUMNS = ("success", "spl", "spl_succ")
 LABELS = {"success": "Success", "spl": "SPL", "spl_succ": "SPL^succ",
           "neural_share": "π^n share"}  # fmt: skip
@@ -48,6 +49,7 @@ class Run:
     seed: int
     n: int
     metrics: dict[str, dict[str, Any]] = field(default_factory=dict)
+    options: dict[str, Any] = field(default_factory=dict)
 
     def value(self, name: str) -> float | None:
         m = self.metrics.get(name)
@@ -77,7 +79,8 @@ def load_runs(paths: Sequence[str | Path]) -> list[Run]:
                 s = json.loads((run / "summary.json").read_text())
                 env = s.get("env_config", {})
                 runs.append(Run(run, str(s["agent"]), _setting(env), str(env.get("camera", "?")),
-                                int(s.get("seed", 0)), int(s.get("n", 0)), dict(s["metrics"])))
+                                int(s.get("seed", 0)), int(s.get("n", 0)), dict(s["metrics"]),
+                                dict(s.get("agent_options", {}))))  # fmt: skip
             except (KeyError, ValueError, TypeError) as exc:
                 raise ReportError(f"{run / 'summary.json'} is not an evaluation summary "
                                   f"({exc})") from None  # fmt: skip
@@ -112,7 +115,10 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
     used: set[Path] = set()
 
     def latest(agent: str, setting: str) -> list[Run]:
-        return [r for r in runs if r.agent == agent and r.noise == setting]
+        """The runs of `agent` in `setting` (for the hybrid: its default RGB-D switch; the
+        other inputs are the ablation's)."""
+        return [r for r in runs if r.agent == agent and r.noise == setting
+                and r.options.get("switch_input", "rgb-d") == "rgb-d"]  # fmt: skip
 
     t1 = []
     for agent in LOW_LEVEL:
@@ -140,12 +146,12 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
             row["n"] = str(rs[0].n)
             t2.append(row)
     t3 = []
+    order = {"rgb-d": 0, "rgb-d+egomap*": 1, "egomap*": 2}
     for s in settings:
-        for r in sorted((r for r in runs if r.noise == s and (
-                r.agent in HYBRIDS or r.agent.startswith("hybrid-"))), key=lambda r: r.agent):
+        hybrids = [r for r in runs if r.noise == s and r.agent in HYBRIDS]
+        for r in sorted(hybrids, key=lambda r: order.get(r.options.get("switch_input", ""), 9)):
             used.add(r.path)
-            row = {"noise": s, "switch input": r.agent.removeprefix("hybrid-")
-                   if r.agent != "hybrid" else "rgb-d"}  # fmt: skip
+            row = {"noise": s, "switch input": str(r.options.get("switch_input", "rgb-d"))}
             for m in COLUMNS:
                 row[LABELS[m]] = _cell(r, m)
             t3.append(row)

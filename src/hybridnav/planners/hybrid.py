@@ -82,19 +82,28 @@ class RandomSwitch:
 
 class LearnedSwitch:
     """π^h behind the Switch protocol: a two-action ActorCritic in a NeuralPlanner (whose
-    previous-action input is then the previous decision)."""
+    previous-action input is then the previous decision). A switch that reads Egomap*
+    (the ablation's privileged input) gets it from `env` each step."""
 
     def __init__(self, model: ActorCritic, *, deterministic: bool = False, seed: int = 0,
-                 info: dict[str, Any] | None = None) -> None:  # fmt: skip
+                 info: dict[str, Any] | None = None,
+                 env: PointNavEnv | None = None) -> None:  # fmt: skip
         if model.num_actions != 2:
             raise ValueError(f"a switch model has 2 actions (classical, neural), not "
                              f"{model.num_actions}")  # fmt: skip
+        if model.config.egomap and env is None:
+            raise ValueError("this switch reads Egomap*: give it the env (privileged input)")
+        self.env = env if model.config.egomap else None
         self.planner = NeuralPlanner(model, deterministic=deterministic, seed=seed, info=info)
 
     def reset(self, episode: Episode | None = None) -> None:
         self.planner.reset(episode)
 
     def decide(self, obs: Observation, classical_action: int, neural_action: int) -> int:
+        if self.env is not None:
+            from hybridnav.sim.privileged import EGOMAP_KEY, egomap_star
+
+            obs = {**obs, EGOMAP_KEY: egomap_star(self.env.grid, self.env.agent.pose)}
         return self.planner.act(obs)
 
     def observe(self, decision: int) -> None:
@@ -204,11 +213,22 @@ class HybridAgent:
 
 def switch_model_from(neural: ActorCritic, config: Any | None = None) -> ActorCritic:
     """π^h with the architecture of π^n (or `config`) and two actions, its visual encoder
-    initialised from π^n's trained one (the paper's v' ← v, then fine-tuned)."""
+    initialised from π^n's trained one (the paper's v' ← v, then fine-tuned). Where the
+    input channels differ (Egomap* added), the first convolution takes π^n's weights for
+    the channels both have; tensors of other shapes keep their fresh initialisation."""
     cfg = neural.config if config is None else config
     model = ActorCritic(cfg, neural.camera_hw, num_actions=2)
-    if cfg == neural.config:
-        model.visual.load_state_dict(neural.visual.state_dict())
+    mine, theirs = model.visual.state_dict(), neural.visual.state_dict()
+    for k, v in theirs.items():
+        if k not in mine:
+            continue
+        if mine[k].shape == v.shape:
+            mine[k] = v.clone()
+        elif k == "trunk.0.weight" and mine[k].shape[2:] == v.shape[2:]:
+            c = min(mine[k].shape[1], v.shape[1])
+            if cfg.rgb == neural.config.rgb and cfg.depth == neural.config.depth:
+                mine[k][:, :c] = v[:, :c]
+    model.visual.load_state_dict(mine)
     return model
 
 
@@ -234,7 +254,7 @@ def load_hybrid(
         if switch_weights is None:
             raise ValueError("the learned switch needs switch weights (weights/hybrid_cpu.pt)")
         model, info = load_weights(switch_weights)
-        sw = LearnedSwitch(model, seed=seed, info=info)
+        sw = LearnedSwitch(model, seed=seed, info=info, env=env)
     else:
         raise ValueError(f"unknown switch {switch!r}: learned, random or oracle")
     return HybridAgent(classical, neural, sw)

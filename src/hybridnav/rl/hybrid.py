@@ -48,7 +48,7 @@ class HybridTrainer(NeuralTrainer):
         return switch_model_from(neural, c.policy)
 
     def _wrapper(self) -> dict[str, Any]:
-        return {"teacher": False, "classical": True}
+        return {"teacher": False, "classical": True, "egomap": self.config.policy.egomap}
 
     def _start_episodes(self, n: int) -> None:
         self._n_hidden = self.neural.initial_hidden(n, self.device)

@@ -65,6 +65,7 @@ def make_train_env(
     scenes_root: str | None = None,
     teacher: bool = True,
     classical: bool = False,
+    egomap: bool = False,
 ) -> gym.Env:
     """One training env (module-level so that spawned workers can build it): with the
     oracle's labels (`teacher`), or with the classical planner's proposals (`classical`)."""
@@ -76,6 +77,10 @@ def make_train_env(
                           shuffle=True)  # fmt: skip
     else:
         env = PointNavEnv(cfg, scenes=scenes)
+    if egomap:
+        from hybridnav.sim.privileged import PrivilegedEgomap
+
+        env = PrivilegedEgomap(env)
     if classical:
         from hybridnav.rl.proposals import ClassicalProposals
 
@@ -93,8 +98,12 @@ class NeuralTrainer:
         resume: bool = False,
         progress: bool = True,
         on_update: Callable[[dict[str, Any]], None] | None = None,
+        command: str | None = None,
     ) -> None:
         self.config = config
+        # The command lines that produced the run (one per start or resume): the manifest
+        # of shipped weights quotes them.
+        self.commands: list[str] = [] if command is None else [command]
         self.resume = resume
         self.progress = progress
         self.on_update = on_update
@@ -151,7 +160,7 @@ class NeuralTrainer:
 
     def _wrapper(self) -> dict[str, Any]:
         """How `make_train_env` wraps each env (here: the oracle's labels for DAgger)."""
-        return {"teacher": self.config.imitation.steps > 0}
+        return {"teacher": self.config.imitation.steps > 0, "egomap": self.config.policy.egomap}
 
     def _start_episodes(self, n: int) -> None:
         """Every env starts a new episode (at a checkpoint boundary)."""
@@ -222,6 +231,7 @@ class NeuralTrainer:
                                    self.update * self.steps_per_update),  # fmt: skip
             "wall_s": round(self.wall_s, 1),
             "world_size": self.dist.world_size,
+            "commands": list(self.commands),
         }
 
     def _save_checkpoint(self) -> None:
@@ -249,6 +259,7 @@ class NeuralTrainer:
         self.update = int(obj["update"])
         self.wall_s = float(obj.get("wall_s", 0.0))
         self.episodes_done = int(obj.get("episodes_done", 0))
+        self.commands = list(obj.get("meta", {}).get("commands", [])) + self.commands
 
     def _truncate_metrics(self) -> None:
         """Drop metrics lines past the checkpoint (an update logged after it, then killed)."""

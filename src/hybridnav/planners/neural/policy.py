@@ -26,6 +26,7 @@ from torch import nn
 from torch.distributions import Categorical
 
 from hybridnav.planners.neural.encoders import ResNetEncoder
+from hybridnav.sim.privileged import EGOMAP_KEY
 
 __all__ = ["ActorCritic", "PolicyConfig", "START_TOKEN", "prepare_observations"]
 
@@ -38,10 +39,13 @@ GOAL_KEY = "pointgoal_with_gps_compass"
 class PolicyConfig:
     """The network's shape. `input_size` (h, w): images are area-resized to it first (None:
     the camera's size); the paper's preset uses 128×128 from the 256×256 sim-eval camera,
-    as habitat-baselines halves its input."""
+    as habitat-baselines halves its input. `egomap`: also (or, without rgb and depth, only)
+    the privileged Egomap* (`hybridnav.sim.privileged`), resized to `input_size` and stacked
+    as one more channel — the switch's ablation inputs."""
 
     rgb: bool = True
     depth: bool = True
+    egomap: bool = False
     input_size: tuple[int, int] | None = (128, 128)
     base_width: int = 32
     blocks: tuple[int, ...] = (2, 2, 2, 2)
@@ -53,8 +57,8 @@ class PolicyConfig:
     head_hidden: int = 128
 
     def __post_init__(self) -> None:
-        if not (self.rgb or self.depth):
-            raise ValueError("PolicyConfig needs rgb or depth (or both) as input")
+        if not (self.rgb or self.depth or self.egomap):
+            raise ValueError("PolicyConfig needs rgb, depth or egomap as input")
         if self.input_size is not None:
             size = tuple(int(v) for v in self.input_size)
             if len(size) != 2 or min(size) < 1:
@@ -77,7 +81,7 @@ class PolicyConfig:
 
     @property
     def channels(self) -> int:
-        return 3 * self.rgb + self.depth
+        return 3 * self.rgb + self.depth + self.egomap
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -120,11 +124,23 @@ def prepare_observations(
         if depth.ndim == 3:
             depth = depth[..., None]
         parts.append(depth.permute(0, 3, 1, 2))
-    image = parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
-    if not torch.isfinite(image).all():
-        raise ValueError("observation images contain NaN or inf; check the depth sensor")
-    if config.input_size is not None and tuple(image.shape[-2:]) != config.input_size:
-        image = F.interpolate(image, size=config.input_size, mode="area")
+    size = config.input_size
+    if parts:
+        image = parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
+        if not torch.isfinite(image).all():
+            raise ValueError("observation images contain NaN or inf; check the depth sensor")
+        if size is not None and tuple(image.shape[-2:]) != size:
+            image = F.interpolate(image, size=size, mode="area")
+        size = tuple(image.shape[-2:])
+    if config.egomap:
+        if EGOMAP_KEY not in obs:
+            raise KeyError(f"the policy needs the {EGOMAP_KEY!r} input (Egomap*); wrap the env "
+                           "in hybridnav.sim.privileged.PrivilegedEgomap")  # fmt: skip
+        m = torch.as_tensor(np.asarray(obs[EGOMAP_KEY]), device=device, dtype=torch.float32)
+        m = m.permute(0, 3, 1, 2)
+        if size is not None and tuple(m.shape[-2:]) != size:
+            m = F.interpolate(m, size=size, mode="area")
+        image = m if not parts else torch.cat([image, m], dim=1)
     if GOAL_KEY not in obs:
         raise KeyError(f"the policy needs the {GOAL_KEY!r} sensor; add it to the env's sensors")
     g = torch.as_tensor(np.asarray(obs[GOAL_KEY]), device=device, dtype=torch.float32)
