@@ -7,7 +7,9 @@ processes (VectorEnv), beside the renderer's own rate on the same scene and pose
     python benchmarks/env.py --profile    # adds where an in-process step spends its time
 
 Prints ONE JSON object. The scene is the generated val scene 0 (`generate_scene("val", 0)`);
-episodes are sampled on the fly (a reset every 500 steps, included in the time). Actions are
+episodes are sampled on the fly (a reset every 500 steps, included in the time; the rate
+without the resets' time is printed beside it, since a reset is mostly the goal's geodesic
+field, which training can share between episodes: `EnvConfig.episodes_per_goal`). Actions are
 seeded random MOVE_FORWARD / TURN_LEFT / TURN_RIGHT (no STOP, which would end an episode
 every few steps and measure episode sampling instead of stepping).
 
@@ -18,11 +20,12 @@ ratio the median of the per-round ratios:
 
 * ``env``: one PointNavEnv stepped in a child process (its own GL context), and right after
   each env chunk the bare `Renderer.render` of the poses that chunk visited, with the
-  outputs Habitat's sensors need (rgb + depth) and with what the env reads back (plus
-  material and the opaque depth when the scene has dark or glass surfaces, for the
-  material effects that apply in every noise setting);
+  outputs Habitat's sensors need (rgb + depth) and with what the env reads back (rgb +
+  the "sensor" image, depth and opaque depth signed by glass and dark, when the scene has
+  such surfaces: the material effects apply in every noise setting);
 * ``vector_in_process``: the same through ``VectorEnv(in_process=True)``;
-* ``workers``: VectorEnv with 2 workers x 1 env and 2 x 2, shared memory or pickled;
+* ``workers``: VectorEnv with 2 workers x 1 env, 2 x 2 and 2 x 4 (a trainer's 8 envs on two
+  cores: the per-step messaging is shared by more env steps), shared memory or pickled;
 * ``independent``: two processes each stepping its own env with nothing between them,
   the ceiling for two workers on this machine at that moment.
 """
@@ -56,13 +59,12 @@ def _scene():
 
 
 def _env_outputs(scene) -> tuple[str, ...]:
+    """What PointNavEnv reads back per frame: depth as the "sensor" image (depth signed by
+    glass and dark, for the material effects) where the scene has glass or dark faces."""
     mats = scene.face_material
-    out = ("rgb", "depth")
     if np.any(mats == Material.DARK) or np.any(mats == Material.GLASS):
-        out += ("material",)
-    if np.any(mats == Material.GLASS):
-        out += ("depth_opaque",)
-    return out
+        return ("rgb", "sensor")
+    return ("rgb", "depth")
 
 
 def _config(preset: str, threads: int | None) -> EnvConfig:
@@ -97,17 +99,19 @@ def _serve(conn, kind: str, preset: str, threads: int | None, seed: int, barrier
         vec = VectorEnv([functools.partial(PointNavEnv, cfg, scenes=[scene])], in_process=True)
         vec.reset(seed=seed)
 
-    def env_chunk(secs: float) -> tuple[float, list]:
-        poses, acts = [], rng.choice(MOVES, size=1_000_000)
+    def env_chunk(secs: float) -> tuple[float, list, float]:
+        poses, acts, resets = [], rng.choice(MOVES, size=1_000_000), [0.0]
 
         def one(n: int) -> None:
             _, _, term, trunc, _ = env.step(int(acts[n]))
             poses.append(env.agent.pose)
             if term or trunc:
+                t0 = time.perf_counter()
                 env.reset()
+                resets[0] += time.perf_counter() - t0
 
         n, dt = _timed(one, secs)
-        return n / dt, poses
+        return n / dt, poses, n / (dt - resets[0])
 
     def render_chunk(poses: list, outputs: tuple[str, ...]) -> float:
         t0 = time.perf_counter()
@@ -120,7 +124,7 @@ def _serve(conn, kind: str, preset: str, threads: int | None, seed: int, barrier
         n, dt = _timed(lambda k: vec.step(acts[k]), secs)
         return n / dt
 
-    _, warm = env_chunk(0.3)
+    _, warm, _ = env_chunk(0.3)
     if kind == "env":
         render_chunk(warm, env_outputs)
         vec_chunk(0.3)
@@ -134,10 +138,11 @@ def _serve(conn, kind: str, preset: str, threads: int | None, seed: int, barrier
             barrier.wait()
             conn.send({"env": env_chunk(secs)[0]})
             continue
-        rate, poses = env_chunk(secs)
+        rate, poses, without_resets = env_chunk(secs)
         conn.send(
             {
                 "env": rate,
+                "env_without_resets": without_resets,
                 "rgbd": render_chunk(poses, ("rgb", "depth")),
                 "env_outputs": render_chunk(poses, env_outputs),
                 "vector": vec_chunk(secs),
@@ -181,6 +186,7 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
         "2x1_shm": VectorEnv([fn] * 2, num_workers=2),
         "2x1_pickle": VectorEnv([fn] * 2, num_workers=2, shared_memory=False),
         "2x2_shm": VectorEnv([fn] * 4, num_workers=2),
+        "2x4_shm": VectorEnv([fn] * 8, num_workers=2),  # a trainer's 8 envs on 2 cores
     }
     for v in vecs.values():
         v.reset(seed=seed)
@@ -216,6 +222,7 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
     best = max(workers, key=workers.get)
     return {
         "env_steps_per_s_in_process": round(med["env"], 1),
+        "env_steps_per_s_in_process_without_resets": round(med["env_without_resets"], 1),
         "vector_in_process_steps_per_s": round(med["vector"], 1),
         "renderer_fps_rgbd": round(med["rgbd"], 1),
         "renderer_fps_env_outputs": round(med["env_outputs"], 1),
@@ -228,6 +235,14 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
         "two_independent_processes_steps_per_s": round(med["independent"], 1),
         "speedup_2_independent_processes": ratio("independent", "env"),
         "workers_vs_independent": ratio("workers_" + best, "independent"),
+        # the least loaded round of each rate: on a shared machine, the nearest to its
+        # rate on a quiet one (medians above are what a run under that load gets)
+        "best_round_steps_per_s": {
+            "env": round(max(samples["env"]), 1),
+            "renderer_rgbd": round(max(samples["rgbd"]), 1),
+            "workers_" + best: round(max(samples["workers_" + best]), 1),
+            "independent": round(max(samples["independent"]), 1),
+        },
         "env_samples": [round(x, 1) for x in samples["env"]],
         "workers_best_samples": [round(x, 1) for x in samples["workers_" + best]],
     }

@@ -5,7 +5,12 @@
     python benchmarks/noise.py --quick    # ~2 s
 
 Prints ONE JSON object: median milliseconds per frame (single thread, models reused across
-frames as an env does). The frame is a seeded synthetic view: a floor ramp and walls from
+frames as an env does). The noise models run their compiled (numba) loops; ``*_numpy`` keys
+are the same models on their NumPy path (the same output bits), for comparison.
+``sensor_materials`` is the material stage as the env runs it, from the renderer's one
+"sensor" image (`SensorMaterials`) instead of depth + depth_opaque + material.
+
+The frame is a seeded synthetic view: a floor ramp and walls from
 0.3 to 12 m (so some depth lies beyond T = 10 m), 2 % no-return pixels, and a material
 image with a glass and a dark region (10 % of the pixels each).
 """
@@ -20,8 +25,9 @@ import time
 
 import numpy as np
 
+import hybridnav.sim.noise as noise_module
 from hybridnav.scenes.scene import Material
-from hybridnav.sim.noise import apply_materials, make_depth_noise
+from hybridnav.sim.noise import SensorMaterials, apply_materials, make_depth_noise
 
 SIZES = {"locobot_160x120": (120, 160), "sim_eval_256x256": (256, 256)}
 
@@ -65,6 +71,22 @@ def measure_size(h: int, w: int, frames: int) -> dict[str, float]:
     r["materials+redwood+"] = median_ms(
         lambda: plus(apply_materials(depth, opaque, material, rng), rng), frames
     )
+    glass, dark = material == Material.GLASS, material == Material.DARK
+    sensor = np.stack(
+        [np.where(glass, -depth, depth), np.where(dark, -1, 1) * np.where(glass, opaque, depth)],
+        axis=-1,
+    ).astype(np.float32)
+    materials = SensorMaterials(dark_dropout=0.5)
+    r["sensor_materials"] = median_ms(lambda: materials(sensor, rng), frames)
+    r["sensor_materials+redwood+"] = median_ms(lambda: plus(materials(sensor, rng), rng), frames)
+    saved = noise_module._KERNEL
+    noise_module._KERNEL = False  # the NumPy path
+    try:
+        for name in ("redwood", "redwood+"):
+            model = make_depth_noise(name)
+            r[name + "_numpy"] = median_ms(lambda model=model: model(depth, rng), frames)
+    finally:
+        noise_module._KERNEL = saved
     return r
 
 
@@ -80,6 +102,7 @@ def main() -> None:
         "cpu_count": os.cpu_count(),
         "machine": platform.processor() or platform.machine(),
         "numpy": np.__version__,
+        "compiled": noise_module._kernel() is not None,
         "target_ms_256x256": 2.0,
     }
     for label, (h, w) in SIZES.items():

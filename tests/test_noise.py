@@ -603,3 +603,85 @@ def test_materials_without_glass_or_dark_pixels_need_no_copy_and_draw_nothing() 
     assert out is not depth and out[10, 10] == 0.0 and depth[10, 10] > 0.0
     out[10, 10] = depth[10, 10]
     assert np.array_equal(out, depth)
+
+
+# -- the compiled loops (numba) against the NumPy path ---------------------------------------
+@pytest.mark.parametrize("truncate", [False, True])
+@pytest.mark.parametrize("multiplier", [0.0, 1.0, 2.5])  # 2.5: the dense jitter sampler
+@pytest.mark.parametrize("shape", [(120, 160), (31, 17), (1, 9)])
+def test_compiled_noise_gives_the_numpy_paths_bits_and_draws(
+    shape, multiplier, truncate, monkeypatch
+) -> None:
+    import hybridnav.sim.noise as noise_module
+
+    if noise_module._kernel() is None:
+        pytest.skip("numba is not installed: only the NumPy path exists")
+    depth = scene_like_depth(shape, seed=3)
+    flat = depth.reshape(-1)
+    flat[::7] = np.inf  # beyond any threshold
+    flat[3::11] = 10.0  # exactly T
+    flat[5::13] = 1e-6  # nearly 0: huge disparity
+    model = RedwoodNoise(multiplier=multiplier, truncate=truncate, max_depth=10.0)
+    cases = [None, (0.0, 10.0), (0.0, 4.0), (0.5, 10.0), (0.0, 20.0)]
+
+    def run() -> list[tuple[bytes, float]]:
+        out = []
+        for k, norm in enumerate(cases):
+            rng = np.random.default_rng(k)
+            got = model(depth, rng, normalise_to=norm)
+            out.append((got.tobytes(), rng.random()))  # and the generator's state after
+        return out
+
+    compiled = run()
+    monkeypatch.setattr(noise_module, "_KERNEL", False)  # the NumPy path
+    assert run() == compiled
+
+
+@pytest.fixture(scope="module")
+def sensor_frames():
+    """(plain frame, sensor frame) pairs of the pane-and-dark room from a few places."""
+    b = box_room(size=(4.0, 4.0), height=2.5)
+    b.add_quad(
+        np.array([[0.2, 0.1, 2.0], [2.0, 0.1, 2.0], [2.0, 2.4, 2.0], [0.2, 2.4, 2.0]]),
+        SemanticClass.WINDOW,
+        Material.GLASS,
+    )
+    b.add_box((1.5, 0.1, 1.5), (3.8, 2.4, 1.52), SemanticClass.WALL, Material.DARK)
+    r = Renderer(CameraSpec.preset("locobot"))
+    r.set_scene(b.build(SceneMeta("materials")))
+    pairs = []
+    try:
+        for x, yaw in ((2.0, 0.0), (2.4, 0.1), (1.8, -0.1)):
+            eye = np.array([x, 1.2, 3.5])
+            plain = r.render(eye, yaw, outputs=("depth", "depth_opaque", "material"))
+            pairs.append((plain, r.render(eye, yaw, outputs=("sensor",))))
+    except RendererUnavailable as e:  # pragma: no cover - depends on the machine
+        pytest.skip(f"no EGL context here: {e}")
+    finally:
+        r.close()
+    return pairs
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("dark, glass", [(0.5, 0.0), (0.3, 0.4), (0.0, 1.0), (0.0, 0.0)])
+def test_sensor_materials_give_apply_materials_numbers_and_draws(
+    sensor_frames, dark, glass, compiled, monkeypatch
+) -> None:
+    import hybridnav.sim.noise as noise_module
+
+    if compiled and noise_module._kernel() is None:
+        pytest.skip("numba is not installed: only the NumPy path exists")
+    if not compiled:
+        monkeypatch.setattr(noise_module, "_KERNEL", False)
+    model = noise_module.SensorMaterials(dark_dropout=dark, glass_dropout=glass)
+    for k, (f, s) in enumerate(sensor_frames):
+        assert (f.material == Material.GLASS).any() and (f.material == Material.DARK).any()
+        a, b = np.random.default_rng(k), np.random.default_rng(k)
+        want = apply_materials(f.depth, f.depth_opaque, f.material, a, dark, glass)
+        got = model(s.sensor, b)
+        assert got.dtype == np.float32 and got.tobytes() == want.tobytes()
+        assert a.random() == b.random()  # the same draws
+    with pytest.raises(ValueError, match="sensor must be"):
+        model(sensor_frames[0][0].depth, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="dark_dropout"):
+        noise_module.SensorMaterials(dark_dropout=1.5)

@@ -575,3 +575,91 @@ def test_per_vertex_colours_are_interpolated() -> None:
     red = rgb[32, 4:60, 0]
     assert np.all(np.diff(red) <= 0) and red[0] - red[-1] > 100  # a ramp, left to right
     assert np.abs(rgb[5, :, 0] - rgb[58, :, 0]).max() <= 2  # same across both triangles
+
+
+# -- the "sensor" output ----------------------------------------------------------------------
+def _glass_and_dark_room() -> Scene:
+    """A glass pane (x 0.2..2) in front of a dark board (x 1.5..3.8), both in front of the
+    far wall: glass over dark, glass over matte, dark alone and matte alone in one view."""
+    b = box_room(size=(4.0, 4.0), height=2.5)
+    b.add_quad(
+        np.array([[0.2, 0.1, 2.0], [2.0, 0.1, 2.0], [2.0, 2.4, 2.0], [0.2, 2.4, 2.0]]),
+        SemanticClass.WINDOW,
+        Material.GLASS,
+    )
+    b.add_box((1.5, 0.1, 1.5), (3.8, 2.4, 1.52), SemanticClass.WALL, Material.DARK)
+    return b.build(SceneMeta("glass_and_dark"))
+
+
+def test_sensor_output_is_the_depths_signed_by_glass_and_dark() -> None:
+    """channel 0 = depth, negative exactly on glass pixels; channel 1 = depth_opaque,
+    negative exactly where the opaque surface is dark (so, without glass in front, on the
+    dark pixels of the material image)."""
+    cam = CameraSpec.preset("locobot")
+    scene = _glass_and_dark_room()
+    views = [(np.array([2.0, 1.2, 3.5]), 0.0, 0.0)] + _views(12, 3, (0.4, 2.2), (3.6, 3.8))
+    seen = {"glass": 0, "dark": 0, "dark behind glass": 0}
+    with _make(cam, scene) as r:
+        for eye, yaw, pitch in views:
+            f = r.render(eye, yaw, pitch, outputs=("depth", "depth_opaque", "material"))
+            s = r.render(eye, yaw, pitch, outputs=("rgb", "sensor"))
+            assert s.depth is None and s.depth_opaque is None and s.material is None
+            assert s.sensor.shape == (cam.height, cam.width, 2) and s.sensor.dtype == np.float32
+            np.testing.assert_array_equal(np.abs(s.sensor[..., 0]), f.depth)
+            np.testing.assert_array_equal(np.abs(s.sensor[..., 1]), f.depth_opaque)
+            glass, dark = f.material == Material.GLASS, f.material == Material.DARK
+            np.testing.assert_array_equal(s.sensor[..., 0] < 0, glass)
+            np.testing.assert_array_equal((s.sensor[..., 1] < 0) & ~glass, dark)
+            seen["glass"] += int(glass.sum())
+            seen["dark"] += int(dark.sum())
+            seen["dark behind glass"] += int((glass & (s.sensor[..., 1] < 0)).sum())
+        # the plain outputs are unsigned again after a sensor render
+        again = r.render(views[0][0], 0.0, outputs=("depth", "depth_opaque"))
+        assert again.depth.min() >= 0 and again.depth_opaque.min() >= 0
+        with pytest.raises(ValueError, match="sensor"):
+            r.render(views[0][0], 0.0, outputs=("sensor", "depth"))
+    assert min(seen.values()) > 500, seen
+
+
+def test_the_same_pose_again_gives_the_same_fresh_arrays() -> None:
+    """A repeated pose is read back without drawing again (an agent that bumped into a wall
+    and did not move): the same images, in new arrays, whatever was rendered between."""
+    cam = CameraSpec.preset("locobot")
+    eye, other = np.array([2.0, 1.2, 3.5]), np.array([1.0, 1.0, 3.0])
+    with _make(cam, _glass_and_dark_room()) as r:
+        first = r.render(eye, 0.1, outputs=("rgb", "sensor"))
+        first.rgb[:] = 0  # the caller's own arrays: scribbling on them changes nothing
+        again = r.render(eye, 0.1, outputs=("rgb", "sensor"))
+        assert again.rgb is not first.rgb and again.rgb.any()
+        plain = r.render(eye, 0.1, outputs=("rgb", "depth", "depth_opaque"))  # same targets
+        assert plain.depth.min() >= 0 and plain.depth_opaque.min() >= 0  # drawn unsigned
+        np.testing.assert_array_equal(plain.rgb, again.rgb)
+        r.render(other, 0.5, outputs=("rgb", "sensor"))
+        third = r.render(eye, 0.1, outputs=("rgb", "sensor"))
+        np.testing.assert_array_equal(third.sensor, again.sensor)
+        np.testing.assert_array_equal(third.rgb, again.rgb)
+        r.set_scene(_pane_room(False))  # a new scene is drawn, not read back
+        assert not np.array_equal(r.render(eye, 0.1, outputs=("rgb", "sensor")).rgb, again.rgb)
+
+
+def test_compiled_culling_draws_what_the_numpy_culling_draws(monkeypatch) -> None:
+    import hybridnav.sim.render as render_module
+
+    if render_module._kernels() is None:
+        pytest.skip("numba is not installed: only the NumPy path exists")
+    scene = _furnished()
+    cam = CameraSpec.preset("locobot")
+    views = _views(40, 11, (0.4, 0.4), (4.6, 3.6), FURNISHED_TARGETS)
+    outputs = ("rgb", "depth", "semantic")
+    frames = {}
+    for compiled in (True, False):
+        if not compiled:
+            monkeypatch.setattr(render_module, "_KERNELS", False)
+        with _make(cam, scene) as r:
+            got = []
+            for eye, yaw, pitch in views:
+                r.render(eye, yaw, pitch, outputs=outputs)
+                got.append((r._gl_indirect.read(), [(g.glass, a, n) for g, a, n in r._draw_list]))
+                got.append(r.render(eye, yaw, pitch, outputs=outputs).rgb.tobytes())
+            frames[compiled] = got
+    assert frames[True] == frames[False]

@@ -333,3 +333,28 @@ def test_plain_box_observations_and_a_reply_timeout():
     finally:
         vec.close()
     assert_all_gone(pids)
+
+
+class Pusher(gym.Env):
+    """Box actions: the observation is the action it was given, as the env received it."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        assert isinstance(action, np.ndarray) and action.shape == (2,), type(action)
+        return action.astype(np.float32), float(action.sum()), False, False, {}
+
+
+def test_box_actions_reach_the_workers_envs_as_arrays():
+    # (integer actions travel as plain ints: every PointNavEnv test above steps with them)
+    with VectorEnv([Pusher] * 2, num_workers=2) as vec:
+        vec.reset(seed=0)
+        acts = np.array([[0.25, -0.5], [0.75, 0.125]], np.float32)
+        obs, rewards, *_ = vec.step(acts)
+        np.testing.assert_array_equal(obs, acts)
+        np.testing.assert_allclose(rewards, acts.sum(axis=1))

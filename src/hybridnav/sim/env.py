@@ -61,7 +61,7 @@ from hybridnav.sim.episodes import (
     resolve_scene_id,
     sample_episodes,
 )
-from hybridnav.sim.noise import DEPTH_NOISE_NAMES, apply_materials, make_depth_noise
+from hybridnav.sim.noise import DEPTH_NOISE_NAMES, SensorMaterials, make_depth_noise
 from hybridnav.sim.render import CameraSpec, Frame, Renderer
 
 __all__ = [
@@ -300,17 +300,14 @@ class PointNavEnv(gym.Env):
         outputs |= sensors & {"semantic", "material"}
         self._outputs = frozenset(outputs)
         self._renders = bool(sensors & _IMAGE_SENSORS)
-        # What to render, by (scene has glass or dark faces, scene has glass): the material
-        # image and the opaque depth are only read back where the material effects need them.
+        # What to render, by whether the scene has glass or dark faces: where it has, depth
+        # comes as the renderer's "sensor" image, which carries what the material effects
+        # need (glass and dark pixels marked by sign) in one target and one readback.
         self._render_outputs = {
-            (mats, glass): frozenset(
-                outputs
-                | ({"material"} if mats and "depth" in outputs else set())
-                | ({"depth_opaque"} if mats and glass and "depth" in outputs else set())
-            )
-            for mats in (False, True)
-            for glass in (False, True)
+            False: frozenset(outputs),
+            True: frozenset(outputs - {"depth"} | {"sensor"} if "depth" in outputs else outputs),
         }
+        self._materials = SensorMaterials(config.dark_dropout, config.glass_dropout)
         # `_observe` fills the depth sensors first, then the others in config order; the
         # dict is reordered to the config's order only where that differs.
         self._plain_sensors = tuple(s for s in config.sensors if s not in _DEPTH_SENSORS)
@@ -645,17 +642,15 @@ class PointNavEnv(gym.Env):
         frame = None
         loaded = self._loaded
         if self._renders:
-            frame = self._render(self._render_outputs[loaded.needs_materials, loaded.has_glass])
+            frame = self._render(self._render_outputs[loaded.needs_materials])
             self._last_frame_rgb = frame.rgb
         obs: dict[str, np.ndarray] = {}
         if "depth" in self._outputs:
-            depth = frame.depth
             rng = self._sensor_rng
-            if loaded.needs_materials:
-                depth = apply_materials(
-                    depth, frame.depth_opaque, frame.material, rng,
-                    cfg.dark_dropout, cfg.glass_dropout, copy=False,
-                )  # fmt: skip
+            if loaded.needs_materials:  # apply_materials' numbers and draws, from one image
+                depth = self._materials(frame.sensor, rng)
+            else:
+                depth = frame.depth
             if "depth_metres" in sensors:
                 depth = self._depth_noise(depth, rng)
                 obs["depth_metres"] = depth.reshape(depth.shape + (1,))

@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+import warnings
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -48,6 +49,7 @@ __all__ = [
     "DepthNoise",
     "NoDepthNoise",
     "RedwoodNoise",
+    "SensorMaterials",
     "apply_materials",
     "distortion_zero_mask",
     "fit_distortion_coefficients",
@@ -253,8 +255,16 @@ def _check_out(out: np.ndarray | None, depth: np.ndarray) -> np.ndarray:
     return out
 
 
+_RANGES: dict = {}
+
+
 def _check_range(normalise_to: tuple[float, float]) -> tuple[np.float32, np.float32, np.float32]:
-    """(lo, hi, 1 / (hi - lo)) as float32, the env's normalisation constants."""
+    """(lo, hi, 1 / (hi - lo)) as float32, the env's normalisation constants (remembered:
+    the env asks the same each frame)."""
+    try:
+        return _RANGES[normalise_to]
+    except (KeyError, TypeError):  # new, or unhashable
+        pass
     try:
         lo, hi = (float(v) for v in normalise_to)
     except (TypeError, ValueError):
@@ -263,7 +273,10 @@ def _check_range(normalise_to: tuple[float, float]) -> tuple[np.float32, np.floa
         ) from None
     if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
         raise ValueError(f"normalise_to needs finite min < max metres, got {normalise_to!r}")
-    return np.float32(lo), np.float32(hi), np.float32(1.0 / (hi - lo))
+    out = np.float32(lo), np.float32(hi), np.float32(1.0 / (hi - lo))
+    if isinstance(normalise_to, tuple) and len(_RANGES) < 64:
+        _RANGES[normalise_to] = out
+    return out
 
 
 def _normalise(x: np.ndarray, lo: np.float32, hi: np.float32, scale: np.float32,
@@ -359,15 +372,26 @@ class _JitterSampler:
         self.values = k
         self.cdf = np.cumsum(pk) / pk.sum()
 
+    def _size(self, n: int) -> int:
+        """Gaps drawn at once for n slots: the mean number of moves + 6 sigma."""
+        mean = n * self.p_move
+        return int(mean + 6.0 * math.sqrt(mean) + 16)
+
     def sample(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """(positions, offsets) of the moved pixels among n, positions increasing."""
         if self.p_move == 0.0:
             return np.empty(0, np.intp), np.empty(0, np.intp)
+        kernel = _kernel()
         if self.p_move >= 0.3:  # dense is cheaper than gaps
             pos = np.flatnonzero(rng.random(n, dtype=np.float32) < self.p_move)
+        elif kernel is not None:  # the same draws, the same positions, 2x faster
+            gaps = rng.geometric(self.p_move, self._size(n))
+            pos = kernel.jitter_positions(gaps, n)
+            while pos is None:  # almost never: 6 sigma of gaps were not enough
+                gaps = np.concatenate([gaps, rng.geometric(self.p_move, self._size(n))])
+                pos = kernel.jitter_positions(gaps, n)
         else:
-            mean = n * self.p_move
-            size = int(mean + 6.0 * np.sqrt(mean) + 16)
+            size = self._size(n)
             pos = np.cumsum(rng.geometric(self.p_move, size))
             while pos[-1] < n:  # almost never: 6 sigma of gaps were not enough
                 more = np.cumsum(rng.geometric(self.p_move, size))
@@ -376,6 +400,8 @@ class _JitterSampler:
             pos -= 1
             pos = pos[: np.searchsorted(pos, n)]  # increasing: the moves among the n slots
         u = rng.random((2, pos.size))
+        if kernel is not None:
+            return pos, kernel.jitter_offsets(u, self.cdf)
         # values are 1..kmax, so the magnitude is the cdf bin + 1.
         mag = np.searchsorted(self.cdf, u[0])
         np.minimum(mag, self.values.size - 1, out=mag)
@@ -404,6 +430,39 @@ def _uint16_draws(n: int, rng: np.random.Generator) -> np.ndarray:
     ):
         return bg.random_raw(n // 4).view(np.uint16)
     return rng.integers(0, 2**16, n, dtype=np.uint16)
+
+
+def _import_kernels():
+    """`hybridnav.sim.kernels`, or None (with a warning if numba is there but fails, e.g. no
+    writable cache folder), so that the NumPy paths run instead."""
+    try:
+        from hybridnav.sim import kernels
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
+    except Exception as e:  # pragma: no cover - depends on the machine
+        warnings.warn(f"numba kernels unavailable ({e}); using the NumPy paths", stacklevel=2)
+        return None
+    return kernels
+
+
+_NO_DRAWS = np.zeros(1, np.uint16)
+_KERNEL: object = None  # the kernels module once imported; False where numba is missing
+
+
+def _kernel():
+    """The compiled loops (the `hybridnav.sim.kernels` module), or None without numba.
+
+    Imported on the first noisy frame, not with this module: numba costs ~0.3 s to import,
+    which env workers that use no depth noise need not pay. ``HYBRIDNAV_NUMPY_NOISE=1``
+    keeps the NumPy path (the reference the tests compare the kernel with)."""
+    global _KERNEL
+    if _KERNEL is None:
+        _KERNEL = False
+        if os.environ.get("HYBRIDNAV_NUMPY_NOISE", "") in ("", "0"):
+            kernels = _import_kernels()
+            if kernels is not None:
+                _KERNEL = kernels
+    return _KERNEL or None
 
 
 class RedwoodNoise:
@@ -455,6 +514,27 @@ class RedwoodNoise:
         self._delta = np.append(np.diff(self._padded), np.float32(0.0)).astype(np.float32)
         # The quantiles times the noise scale, once (bit for bit what scaling per pixel gives).
         self._scaled_normal = _NORMAL_QUANTILES * self._disp_sigma
+        self._consts: dict = {}  # the kernel's float32 constants, per normalisation
+
+    def _kernel_consts(self, norm: tuple | None) -> np.ndarray:
+        c = self._consts.get(norm)
+        if c is None:
+            lo, hi, scale = norm if norm is not None else (0.0, 0.0, 0.0)
+            c = self._consts[norm] = np.array(
+                [0.5, 5.0, _SUBPIXEL * _DISPARITY_BASELINE, 1e-5, 0.5, self.max_depth,
+                 lo, hi, scale, 1.0],
+                np.float32,
+            )  # fmt: skip
+        return c
+
+    def _norm_mode(self, norm: tuple | None) -> int:
+        """How the kernel normalises, as `_normalise` would: 0 not at all (metres), 1 and
+        2 with lo = 0 (1: with the clip at hi), 3 with the clip to [lo, hi]."""
+        if norm is None:
+            return 0
+        if norm[0] != 0:
+            return 3
+        return 2 if self.truncate and np.float32(self.max_depth) <= norm[1] else 1
 
     def __repr__(self) -> str:
         source = self.table_path or "built-in fit"
@@ -467,7 +547,7 @@ class RedwoodNoise:
         # The per-size grids are a cache (megabytes) and the derived tables 400 KB: rebuild
         # them in the receiving process.
         state = {**self.__dict__, "_grids": {}}
-        del state["_delta"], state["_scaled_normal"]
+        del state["_delta"], state["_scaled_normal"], state["_consts"]
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -505,9 +585,20 @@ class RedwoodNoise:
         # 1-2. jitter, snap, and the table cell of the (unsnapped) jittered pixel. Source
         # index and cell are sums of a row part and a column part, so a pixel moved along
         # y gets its row part replaced and one moved along x its column part.
+        pos, off = self._jitter.sample(2 * n, rng)  # slots [0, n): y, [n, 2n): x
+        kernel = _kernel()
+        if kernel is not None:  # the same steps and draws, one compiled pass (same bits)
+            noisy = self.multiplier > 0
+            u16 = _uint16_draws(n, rng) if noisy else _NO_DRAWS
+            kernel.redwood_pixels(
+                depth.reshape(-1), w, h, g.packed0, g.row_packed, g.col_packed, pos, off,
+                u16, noisy, self._padded, self._delta, self._scaled_normal,
+                self._kernel_consts(norm), self.truncate, self._norm_mode(norm),
+                g.packed, k, d, a, lo, hi, t, res,
+            )  # fmt: skip
+            return result
         packed = g.packed
         np.copyto(packed, g.packed0)
-        pos, off = self._jitter.sample(2 * n, rng)  # slots [0, n): y, [n, 2n): x
         split = np.searchsorted(pos, n)
         py, px = pos[:split], pos[split:]
         if pos.size:
@@ -659,3 +750,71 @@ def apply_materials(
     if dark.size:
         flat[dark[rng.random(dark.size) < dark_dropout]] = 0.0
     return out
+
+
+class SensorMaterials:
+    """`apply_materials` for the renderer's ``"sensor"`` output: the same numbers and the same
+    random draws, from one (H, W, 2) image (depth with glass negated, opaque depth with dark
+    negated; see `hybridnav.sim.render.Frame`) instead of depth + depth_opaque + material.
+
+    Why: the env then renders one RG32F target instead of RG32F + the ids target and reads
+    back one image instead of three, and the split is one compiled pass. The result is a
+    buffer of this object's, overwritten by the next call: use it (or copy it) at once, and
+    give each env (thread) its own instance. Depth is not checked here; the noise model that
+    follows checks it (NaN stays NaN).
+    """
+
+    def __init__(self, dark_dropout: float = 0.5, glass_dropout: float = 0.0) -> None:
+        for label, p in (("dark_dropout", dark_dropout), ("glass_dropout", glass_dropout)):
+            if not 0.0 <= p <= 1.0:
+                raise ValueError(f"{label} is a probability in [0, 1], got {p}")
+        self.dark_dropout = float(dark_dropout)
+        self.glass_dropout = float(glass_dropout)
+        self._buffers: tuple | None = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_buffers": None}  # work buffers are rebuilt where used
+
+    def __call__(self, sensor: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        if not (
+            isinstance(sensor, np.ndarray)
+            and sensor.ndim == 3
+            and sensor.shape[2] == 2
+            and sensor.dtype == np.float32
+            and sensor.flags.c_contiguous
+        ):
+            raise ValueError(
+                "sensor must be the renderer's C-contiguous (H, W, 2) float32 'sensor' "
+                f"image, got {getattr(sensor, 'dtype', type(sensor).__name__)} {np.shape(sensor)}"
+            )
+        h, w = sensor.shape[:2]
+        bufs = self._buffers
+        if bufs is None or bufs[0].shape != (h, w):
+            bufs = self._buffers = (
+                np.empty((h, w), np.float32),
+                np.empty(h * w, np.intp),
+                np.empty(h * w, np.intp),
+            )
+        out, glass_buf, dark_buf = bufs
+        flat = out.reshape(-1)
+        kernel = _kernel()
+        if kernel is not None:
+            ng, nd = kernel.sensor_split(sensor, flat, glass_buf, dark_buf)
+            glass, dark = glass_buf[:ng], dark_buf[:nd]
+        else:
+            r, g = sensor[..., 0], sensor[..., 1]
+            np.abs(g, out=out)
+            in_front = r < 0
+            glass = np.flatnonzero(in_front)
+            dark = np.flatnonzero(~in_front & (g < 0))
+        if self.dark_dropout == 0:
+            dark = dark[:0]
+        # the draws of apply_materials, in its order
+        for idx, p in ((glass, self.glass_dropout), (dark, self.dark_dropout)):
+            if idx.size and p > 0:
+                u = rng.random(idx.size)
+                if kernel is not None:
+                    kernel.drop_out(flat, idx, u, p)
+                else:
+                    flat[idx[u < p]] = 0.0
+        return out

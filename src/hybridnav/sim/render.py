@@ -12,6 +12,10 @@ framebuffer with up to three render targets, only those the outputs asked for ne
   i.e. what an IR depth sensor sees through a pane;
 * ``ids`` RG8: semantic class and material id of the first surface's *face*.
 
+The ``sensor`` output is the RG32F depth target with signs that mark the materials (depth
+negated on glass, depth_opaque negated on dark surfaces): what an IR sensor model needs
+(`hybridnav.sim.noise.SensorMaterials`) without the ids target and its readback.
+
 Lighting is fixed in the world (ambient + two-sided Lambert from one directional light),
 so each face's shade is computed once per scene on the CPU. Per-face values (class,
 material, shade, texture layer, and the colour where every face has one) are flat
@@ -24,11 +28,13 @@ draw module leaves its fast path when the fragment shader reads it.
 
 Faces are bucketed per (opaque/glass, texture array) group and per spatial chunk; each
 frame draws only the chunks whose boxes meet the view frustum, nearest first, one
-multi-draw (glMultiDrawElementsIndirect) per group. All textures share as few texture
-arrays as possible (usually one), so all textured faces are one draw. Readback reads only
-the attachments asked for, straight into numpy arrays (or the caller's, with ``out=``),
-with no vertical flip: the projection renders upside down so GL's bottom-up rows come out
-top-down.
+multi-draw (glMultiDrawElementsIndirect) per group (culling in one compiled call,
+`hybridnav.sim.kernels`). A render from the pose and into the targets of the last one (an
+agent that bumped into a wall and did not move) reads the image again without drawing it.
+All textures share as few texture arrays as possible (usually one), so all textured faces
+are one draw. Readback reads only the attachments asked for, straight into numpy arrays
+(or the caller's, with ``out=``), with no vertical flip: the projection renders upside
+down so GL's bottom-up rows come out top-down.
 
 Threads and processes: the GL context is made lazily, on the first `render`, in the
 process and thread that renders, and made current again whenever another renderer's
@@ -64,7 +70,7 @@ __all__ = [
     "projection_matrix",
 ]
 
-OUTPUTS = ("rgb", "depth", "depth_opaque", "semantic", "material")
+OUTPUTS = ("rgb", "depth", "depth_opaque", "semantic", "material", "sensor")
 DEFAULT_OUTPUTS = ("rgb", "depth", "semantic", "material")
 
 _INSTALL_HINT = (
@@ -177,6 +183,13 @@ class Frame:
     glass ignored. semantic / material: (H, W) uint8 ids of the first surface's face
     (`SemanticClass` / `Material`); 0 where nothing was hit. The arrays may be strided
     views (rgb of an (H, W, 4) buffer; semantic and material of one (H, W, 2) buffer).
+
+    sensor: (H, W, 2) float32, what an IR depth sensor's material effects need in one
+    target (`hybridnav.sim.noise.sensor_depth` reads it): channel 0 is depth, negated
+    where the first surface is glass; channel 1 is depth_opaque, negated where that
+    surface is dark. The same information as depth + depth_opaque + material for those
+    effects, without the ids target and its readback. Not combinable with depth or
+    depth_opaque in one render (they are its absolute values).
     """
 
     rgb: np.ndarray | None
@@ -184,6 +197,7 @@ class Frame:
     depth_opaque: np.ndarray | None
     semantic: np.ndarray | None
     material: np.ndarray | None
+    sensor: np.ndarray | None = None
 
 
 # -- shaders ----------------------------------------------------------------------------------
@@ -223,6 +237,7 @@ void main() {
 _FRAGMENT_SHADER = """
 #version 330 core
 uniform float u_alpha;          // 1 for opaque faces, the pane's opacity for glass
+uniform bool u_sensor;          // the "sensor" output: signs mark glass (R) and dark (G)
 #ifdef TEXTURED
 uniform sampler2DArray u_tex;
 in vec2 v_uv;
@@ -244,6 +259,10 @@ void main() {
     float d = 1.0 / gl_FragCoord.w;
     f_color = vec4(albedo, u_alpha);
     f_depth = vec4(d, d, 0.0, 1.0);
+    if (u_sensor) {  // R: -d from the glass pass (its G is masked); G: -d on dark faces
+        bool dark = abs(v_flat.y * 255.0 - MATERIAL_DARK) < 0.5;
+        f_depth.xy = vec2(u_alpha < 1.0 ? -d : d, dark ? -d : d);
+    }
     f_ids = vec4(v_flat.xy, 0.0, 1.0);
 }
 """
@@ -358,6 +377,20 @@ def _texture_arrays(textures: list[np.ndarray]) -> tuple[list[np.ndarray], np.nd
 
 
 _PACK_MAT4 = struct.Struct("16f").pack
+_KERNELS: object = None  # hybridnav.sim.kernels once imported; False where numba is missing
+
+
+def _kernels():
+    """The compiled loops (`hybridnav.sim.kernels`), imported on the first frame (numba
+    takes ~0.3 s to import), or None without numba (the NumPy path is kept)."""
+    global _KERNELS
+    if _KERNELS is None:
+        from hybridnav.sim.noise import _import_kernels
+
+        _KERNELS = _import_kernels() or False
+    return _KERNELS or None
+
+
 _WANTED: dict = {}
 
 
@@ -460,6 +493,7 @@ class Renderer:
         self._pid: int | None = None
         self._thread: int | None = None
         self._last_pose: tuple | None = None
+        self._drawn: tuple | None = None  # (pose, framebuffers) of what the targets now hold
         proj = projection_matrix(camera, flip_y=True)
         self._proj_coeffs = (proj[0, 0], proj[1, 1], proj[2, 2], proj[2, 3])
 
@@ -505,7 +539,11 @@ class Renderer:
         if self._scene_dirty:
             self._upload_scene(self._scene)
         fbos = self._gl_fbos.get(wanted) or self._framebuffers(wanted)
-        self._draw(pose, fbos)
+        # The same pose into the same framebuffer as the last draw (an agent that bumped into
+        # a wall and did not move): the targets still hold that image, so read it again.
+        if self._drawn is None or self._drawn[1] is not fbos or self._drawn[0] != pose:
+            self._draw(pose, fbos)
+            self._drawn = (pose, fbos)
         return self._read(wanted, out, fbos[0])
 
     def close(self) -> None:
@@ -531,7 +569,7 @@ class Renderer:
         # GL objects never cross a process boundary: a pickled renderer (e.g. sent to a
         # spawned worker) arrives without a context and makes its own.
         state = {k: v for k, v in self.__dict__.items() if not k.startswith("_gl_")}
-        state.update(_ctx=None, _pid=None, _thread=None, _last_pose=None)
+        state.update(_ctx=None, _pid=None, _thread=None, _last_pose=None, _drawn=None)
         state["_scene_dirty"] = self._scene is not None
         return state
 
@@ -584,7 +622,7 @@ class Renderer:
         self._pid = os.getpid()
         _context_pids.add(self._pid)
         self._thread = threading.get_ident()
-        self._last_pose = None
+        self._last_pose = self._drawn = None
         self._scene_dirty = self._scene is not None
         self._gl_fbos: dict = {}
         self._gl_targets: dict = {}
@@ -616,6 +654,7 @@ class Renderer:
                 defs = ("#define TEXTURED\n" if textured else "") + (
                     "#define FLAT_COLOR\n" if flat_color else ""
                 )
+                defs += f"#define MATERIAL_DARK {int(Material.DARK)}.0\n"
                 vs = _VERTEX_SHADER.replace("core\n", "core\n" + defs, 1)
                 fs = _FRAGMENT_SHADER.replace("core\n", "core\n" + defs, 1)
                 prog = self._ctx.program(vertex_shader=vs, fragment_shader=fs)
@@ -645,15 +684,22 @@ class Renderer:
         return t
 
     def _framebuffers(self, wanted: frozenset[str]) -> tuple:
-        """(opaque pass, glass pass) framebuffers with only the targets `wanted` needs.
+        """(opaque pass, glass pass) framebuffers with only the targets `wanted` needs, and
+        whether the depth target carries the "sensor" signs.
 
         Every target written costs per pixel on llvmpipe, so depth is one R32F channel
         unless depth_opaque is asked for (then RG32F, G masked off for the glass pass), and
         the ids target is only there when ids are asked for. Targets keep the shader's
         locations (0 colour, 1 depth, 2 ids), so ids need a depth target before them."""
         ids = "semantic" in wanted or "material" in wanted
-        depth = "depth2" if "depth_opaque" in wanted else "depth"
-        if not ids and "depth" not in wanted and "depth_opaque" not in wanted:
+        sensor = "sensor" in wanted
+        if sensor and ("depth" in wanted or "depth_opaque" in wanted):
+            raise ValueError(
+                "render output 'sensor' carries depth and depth_opaque (as absolute values) "
+                "and cannot be asked for with them; ask for one or the other"
+            )
+        depth = "depth2" if "depth_opaque" in wanted or sensor else "depth"
+        if not ids and "depth" not in wanted and "depth_opaque" not in wanted and not sensor:
             depth = None
         key = (depth, ids)
         fbos = self._gl_fbos.get(key)
@@ -668,7 +714,7 @@ class Renderer:
                 mask[1] = (True, False, False, False)
                 glass.color_mask = tuple(mask)
             fbos = self._gl_fbos[key] = (fbo, glass)
-        self._gl_fbos[wanted] = fbos  # the render loop's lookup
+        fbos = self._gl_fbos[wanted] = (*fbos, sensor)  # the render loop's lookup
         return fbos
 
     def _upload_scene(self, scene: Scene) -> None:
@@ -696,6 +742,8 @@ class Renderer:
         progs = self._programs(flat_color)
         self._gl_u_alpha = {t: p["u_alpha"] for t, p in progs.items()}
         self._alpha = {t: -1.0 for t in progs}
+        self._gl_u_sensor = {t: p["u_sensor"] for t, p in progs.items()}
+        self._sensor = {t: None for t in progs}
 
         # Spatial chunks: a grid over x-z (y is up), sized for a few hundred cells, each face
         # in the cell of its box's centre. Large faces (floors, long walls) too: a chunk of
@@ -799,7 +847,7 @@ class Renderer:
             t.filter = (self._gl_nearest_mip, self._gl_nearest)
             self._gl_textures.append(t)
         self._scene_dirty = False
-        self._last_pose = None
+        self._last_pose = self._drawn = None
 
     # -- per frame -----------------------------------------------------------------------
     def _draw(self, pose: tuple[float, float, float, float, float], fbos: tuple) -> None:
@@ -809,7 +857,7 @@ class Renderer:
             self._cull(vp, pose[:3])
             self._last_pose = pose
         ctx = self._ctx
-        fbo, fbo_glass = fbos
+        fbo, fbo_glass, sensor = fbos
         fbo.use()
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         glass_started = False
@@ -824,6 +872,9 @@ class Renderer:
             if self._alpha[textured] != alpha:  # uniforms are only sent when they change
                 self._gl_u_alpha[textured].value = alpha
                 self._alpha[textured] = alpha
+            if self._sensor[textured] is not sensor:
+                self._gl_u_sensor[textured].value = sensor
+                self._sensor[textured] = sensor
             if textured:
                 self._gl_textures[g.texture].use(0)
             self._gl_vaos[textured].render_indirect(self._gl_indirect, count=count, first=first)
@@ -842,15 +893,23 @@ class Renderer:
             for i in range(4):
                 m[i, j] = r3[i] + sign * a[i]
         np.abs(m[:3], out=m[4:])
-        visible = np.flatnonzero((self._chunk_box @ m).min(axis=1) >= 0.0)
-        # nearest first by squared distance from the eye to the box (glass: farthest first)
-        gap = np.abs(self._chunk_center[visible] - eye)
-        gap -= self._chunk_half[visible]
-        np.maximum(gap, 0.0, out=gap)
-        key = np.einsum("ij,ij->i", gap, gap)
-        key *= self._chunk_sign[visible]
-        key += self._chunk_sort_base[visible]
-        visible = visible[np.argsort(key, kind="stable")]
+        kernels = _kernels()
+        if kernels is not None:  # the same chunks in the same order, one compiled call
+            visible = kernels.cull_chunks(
+                m, self._chunk_box, self._chunk_center, self._chunk_half, self._chunk_sign,
+                self._chunk_sort_base, *eye,
+            )  # fmt: skip
+        else:
+            visible = np.flatnonzero((self._chunk_box @ m).min(axis=1) >= 0.0)
+            # nearest first by squared distance from the eye to the box (glass: farthest
+            # first)
+            gap = np.abs(self._chunk_center[visible] - eye)
+            gap -= self._chunk_half[visible]
+            np.maximum(gap, 0.0, out=gap)
+            key = np.einsum("ij,ij->i", gap, gap)
+            key *= self._chunk_sign[visible]
+            key += self._chunk_sort_base[visible]
+            visible = visible[np.argsort(key, kind="stable")]
         self._gl_indirect.write(self._chunk_cmds[visible].tobytes())
         # the chunks of each group are now one run of the command buffer, in group order
         ends = np.searchsorted(self._chunk_rank[visible], self._ranks, side="right").tolist()
@@ -873,6 +932,11 @@ class Renderer:
             out.rgb = rgba[..., :3]
         else:
             out.rgb = None
+        if "sensor" in wanted:
+            out.sensor = _base(out.sensor, (h, w, 2), np.float32, whole=True)
+            fbo.read_into(out.sensor, components=2, attachment=1, dtype="f4")
+        else:
+            out.sensor = None
         if "depth_opaque" in wanted:
             both = _base(out.depth_opaque, (h, w, 2), np.float32)
             fbo.read_into(both, components=2, attachment=1, dtype="f4")
@@ -896,9 +960,12 @@ class Renderer:
         return out
 
 
-def _base(view: np.ndarray | None, shape: tuple[int, ...], dtype: type) -> np.ndarray:
-    """The (H, W, C) buffer behind a channel view from an earlier frame, or a new one."""
-    base = None if view is None else view.base
+def _base(
+    view: np.ndarray | None, shape: tuple[int, ...], dtype: type, whole: bool = False
+) -> np.ndarray:
+    """The (H, W, C) buffer behind a channel view from an earlier frame (`whole`: the
+    buffer itself), or a new one."""
+    base = view if whole else None if view is None else view.base
     if isinstance(base, np.ndarray) and base.shape == shape and base.dtype == dtype:
         return base
     return np.empty(shape, dtype)

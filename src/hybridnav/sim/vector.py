@@ -27,8 +27,9 @@ env's own generator and stay deterministic.
 
 Transport. Box observations (rgb, depth, ...) travel through one shared-memory buffer per
 key that every worker writes its envs' rows into; the rest (rewards, infos, non-Box keys)
-is pickled over a Pipe. ``shared_memory=False`` pickles everything (slower for images; see
-benchmarks/env.py).
+is pickled over a Pipe (integer actions as plain ints, ~20x cheaper to pickle than a numpy
+slice). ``shared_memory=False`` pickles everything (slower for images; see
+benchmarks/env.py). The parent waits on a poll object per worker, made once.
 
 Failures never hang the caller: an exception in an env comes back as `WorkerError` naming the
 worker, the env and its scene, with the worker's traceback; a worker that dies (killed,
@@ -46,8 +47,10 @@ rasteriser in the calling thread (``EnvConfig(render_threads=0)``).
 from __future__ import annotations
 
 import functools
+import math
 import multiprocessing as mp
 import os
+import select
 import signal
 import time
 import traceback
@@ -453,6 +456,7 @@ class VectorEnv:
         self.env_seeds: list[int | None] = [None] * n
         self._procs: list[mp.process.BaseProcess] = []
         self._conns: list[Connection] = []
+        self._pollers: list[Any] = []  # select.poll per worker, where the OS has poll
         self._shms: list[shm_module.SharedMemory] = []
         self._bufs: dict[Any, np.ndarray] = {}
         self._runner: _Runner | None = None
@@ -500,6 +504,13 @@ class VectorEnv:
             child.close()
             self._procs.append(proc)
             self._conns.append(parent)
+        if hasattr(select, "poll"):
+            # wait() builds a selector per call (~15 us); a poll object per worker is made once
+            for conn, proc in zip(self._conns, self._procs, strict=True):
+                poller = select.poll()
+                poller.register(conn.fileno(), select.POLLIN)
+                poller.register(proc.sentinel, select.POLLIN)
+                self._pollers.append(poller)
         startup = None if self.timeout is None else max(self.timeout, _STARTUP_S)
         got = [self._recv(w, "building its envs", startup) for w in range(self.num_workers)]
         obs_space, act_space = got[0]
@@ -536,9 +547,14 @@ class VectorEnv:
         conn, proc = self._conns[w], self._procs[w]
         timeout = self.timeout if timeout == -1.0 else timeout
         deadline = None if timeout is None else time.monotonic() + timeout
+        poller = self._pollers[w] if self._pollers else None
         while True:
             left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
-            ready = wait([conn, proc.sentinel], timeout=left)
+            if poller is not None:  # one syscall on a registered poll object
+                events = poller.poll(None if left is None else math.ceil(left * 1000.0))
+                ready = [conn if fd == conn.fileno() else proc.sentinel for fd, _ in events]
+            else:
+                ready = wait([conn, proc.sentinel], timeout=left)
             if conn in ready or (ready and conn.poll(0)):
                 try:
                     status, payload = conn.recv()
@@ -707,8 +723,11 @@ class VectorEnv:
             )
         self._actions = acts
         if not self.in_process:
+            # Integer actions (Discrete) travel as Python ints: pickling a numpy slice costs
+            # ~20 us per worker and step, a list of ints ~1 us. Other actions go as arrays.
+            send = acts.tolist() if acts.ndim == 1 and acts.dtype.kind in "iu" else acts
             for w, b in enumerate(self.worker_envs):
-                self._send(w, ("step", acts[b.start : b.stop]), "stepping")
+                self._send(w, ("step", send[b.start : b.stop]), "stepping")
         self._waiting = True
 
     def step_wait(self) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
