@@ -244,7 +244,9 @@ class NeuralTrainer:
         if not path.exists():
             raise FileNotFoundError(f"--resume: no checkpoint at {path}; start without --resume")
         obj = torch.load(path, map_location=self.device, weights_only=True)
-        saved = obj.get("config", {})
+        # Through TrainConfig and back: fields added since the checkpoint (with their
+        # defaults) are no difference.
+        saved = TrainConfig.from_dict(obj.get("config", {})).to_dict()
         now = self.config.to_dict()
         keep = ("total_steps", "out_dir", "workers", "device", "torch_threads", "update_threads",
                 "data_dir")  # fmt: skip
