@@ -11,7 +11,7 @@ out_dir: runs/hybrid_cpu
 checkpoint_every: 10
 device: cpu
 torch_threads: 1
-update_threads: 2
+update_threads: 1
 neural_weights: weights/neural_cpu.pt
 env:
   camera: locobot

@@ -11,7 +11,7 @@ out_dir: runs/neural_cpu
 checkpoint_every: 10
 device: cpu
 torch_threads: 1          # while env workers step: 2 threads fight them for the cores (8x slower measured)
-update_threads: 2         # while updating (the workers are idle)
+update_threads: 1         # also 1 while updating: 2 threads were 10x slower whenever another job ran
 env:
   camera: locobot
   sensors: [rgb, depth, pointgoal_with_gps_compass]
