@@ -196,6 +196,34 @@ def test_collision_marks_the_cells_ahead_and_only_after_a_blocked_forward_step()
     env.close()
 
 
+def test_collisions_seen_in_depth_when_odometry_is_the_command():
+    """Dead-reckoning odometry reports a blocked step as made; the depth images do not
+    change, which `collision_from_depth` notices (and keeps the pose where it is)."""
+    scene = box_room((4.0, 3.0)).build(SceneMeta("plain_room"))
+    ep = _episode("c", (2.0, 0.0, 0.6), 0.0, (2.0, 0.0, 2.5), scene)  # 0.42 m from a wall
+    env = _env(scene, [ep], odometry="dead_reckoning")
+    flags = {}
+    for on in (False, True):
+        obs, _ = env.reset(seed=0)
+        pl = ClassicalPlanner(env.camera, ClassicalConfig(collision_from_depth=on))
+        pl.reset()
+        pl.update(obs)
+        got = []
+        for a in [F, F] + [L] * 9 + [F]:  # moves 0.25, is blocked, turns 90°, moves freely
+            obs, _r, _t, _tr, info = env.step(a)
+            pl.observe(a)
+            pl.update(obs)
+            got.append((pl.collided, info["collided"]))
+        flags[on] = got
+        true_local = env.agent.pose.xyz - np.asarray(ep.start_position)
+        est = pl.egomap.pose.position
+        err = math.hypot(est[0] - true_local[0], est[2] - true_local[2])
+        assert (err < 0.02) if on else (err > 0.08)  # start yaw 0: start frame = world axes
+    assert flags[True] == [(False, False), (True, True)] + [(False, False)] * 10
+    assert [f[0] for f in flags[False]] == [False] * 12  # the odometry alone cannot tell
+    env.close()
+
+
 def test_map_with_foreign_actions_matches_the_map_from_true_poses(table_room):
     """The hybrid's case: the planner proposes, something else drives. Its map must be the
     one built from where the agent really went (the privileged pose sensor)."""
@@ -372,3 +400,59 @@ def test_path_reuse_recomputes_less_and_still_arrives(table_room):
     assert out["path"][0]["success"] and out["exact"][0]["success"]
     assert out["path"][1]["fmm"] <= out["exact"][1]["fmm"]
     assert out["path"][0]["spl"] >= out["exact"][0]["spl"] - 0.05
+
+
+def _actions(env, planner, episode):
+    obs, _ = env.reset(seed=0, options={"episode": episode})
+    planner.reset(env.episode)
+    actions, done = [], False
+    while not done:
+        a = planner.act(obs)
+        actions.append(a)
+        obs, _r, term, trunc, info = env.step(a)
+        planner.observe(a)
+        done = term or trunc
+    return actions, info
+
+
+@pytest.fixture(scope="module")
+def val_scene_episodes():
+    scene = generate_scene("val", 1)
+    grid = build_navgrid(scene)
+    eps = sample_episodes(scene, grid, 8, np.random.default_rng(7))
+    eps = sorted(eps, key=lambda e: -e.geodesic_distance)[:1]  # a long one: the map grows
+    return scene, eps
+
+
+def test_fast_field_gives_the_plans_of_a_fresh_march_every_step(val_scene_episodes):
+    """The bounded window (the goal-agent ellipse), reuse while no read value can change,
+    and padding on map growth: the same actions as marching afresh at every step."""
+    scene, eps = val_scene_episodes
+    env = _env(scene, eps)
+    fresh = ClassicalPlanner.for_env(env, reuse="none")
+    fast = ClassicalPlanner.for_env(env, reuse="exact")
+    for ep in eps:
+        a_fresh, _ = _actions(env, fresh, ep)
+        a_fast, info = _actions(env, fast, ep)
+        assert a_fast == a_fresh, ep.episode_id
+    assert fast.stats["fmm"] < 0.7 * fresh.stats["fmm"], (fast.stats, fresh.stats)
+    assert fast.egomap.version > 0  # the map grew during the episodes
+    env.close()
+
+
+def test_grids_padded_on_growth_equal_dilations_from_scratch(val_scene_episodes):
+    from scipy import ndimage
+
+    from hybridnav.planners.classical.fmm_planner import _disc_structure
+
+    scene, eps = val_scene_episodes
+    env = _env(scene, eps)
+    pl = ClassicalPlanner.for_env(env)
+    _actions(env, pl, eps[0])
+    em = pl.egomap
+    assert em.version > 0
+    for grid, radius in ((pl.inflated, pl.config.agent_radius),
+                         (pl.planned, pl.config.agent_radius + pl.config.plan_margin)):  # fmt: skip
+        ref = ndimage.binary_dilation(em.obstacles, structure=_disc_structure(radius / em.cell))
+        assert grid.shape == em.shape and np.array_equal(grid, ref)
+    env.close()

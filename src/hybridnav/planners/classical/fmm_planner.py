@@ -9,19 +9,32 @@ field along the step less `turn_penalty` per turn; a step whose segment crosses 
 inflated obstacle is rejected. The first action of the best sequence is taken. STOP once
 the goal estimate is within `stop_radius`.
 
-Reuse ("exact"): the field is only recomputed when the goal moved to another cell or a
-newly inflated cell had a field value below what the candidates read (the agent's value
-plus a step). FMM is causal (a cell's value depends only on cells with smaller values) and
-new obstacles only block cells, so every value below the lowest newly blocked one is what a
-fresh march would give: plans are identical to recomputing every step. The march itself
-covers only a band a little beyond the agent's value (`band_margin`), on the square around
-the goal that holds it, and is redone in full when the agent falls outside.
-Reuse ("path", the default): walking along a corridor keeps revealing walls beside the
-agent whose values are below its own, so "exact" still recomputes on about half the
-steps. "path" also keeps the field while no newly blocked cell lies on or next to the
-descent path from the agent or from the best step's end: the chosen step's value is then
-unchanged up to the stencil's effect of neighbouring cells, and the other candidates' can
-only grow. Plans may differ from "exact" in rare near-ties.
+Speed, with the plans of a fresh full march every step ("none"), which would cost tens of
+ms a step on a grown map:
+
+* Window: the march covers only the ellipse of points whose distances to the goal and to
+  the agent sum to at most a bound L a little beyond the agent's value v. Every path from
+  the goal of length <= L to a point near the agent lies inside it, so the values read
+  there are those of a march over the whole map (kept while v + the reads' reach + the
+  distance walked since + `window_margin` <= L; else re-marched, and when no free cell near
+  the agent connects to the goal, a labelling shows it without marching everything).
+* Reuse ("exact"): the field is only recomputed when the goal moved to another cell or a
+  newly inflated cell had a field value below what the candidates read (the agent's value
+  plus a step). FMM is causal (a cell's value depends only on cells with smaller values)
+  and new obstacles only block cells, so every value below the lowest newly blocked one is
+  what a fresh march would give.
+* Growth: when the Egomap grows, the dilated grids are padded (new cells are empty), and
+  the field is kept if its window lay inside the old map.
+* Reuse ("path", the default): walking along a corridor keeps revealing walls beside the
+  agent whose values are below its own, so "exact" still recomputes on about half the
+  steps. "path" also keeps the field while no newly blocked cell lies on or next to the
+  descent path from the agent or from the best step's end: the chosen step's value is
+  then unchanged up to the stencil's effect of neighbouring cells, and the other
+  candidates' can only grow. Plans may differ from "exact" in rare near-ties.
+
+"exact" gave the actions of "none" on every val episode compared (tests and
+`benchmarks/classical.py --compare`); the discrete march is not strictly causal across the
+ellipse's rim, which `window_margin` keeps away from the cells read.
 
 The pose is integrated from the odometry that arrives with each observation, i.e. of the
 action really executed, whoever chose it; `observe` only says which action that was (for
@@ -54,6 +67,7 @@ CLASSICAL_SENSORS = ("depth_metres", "pointgoal_with_gps_compass", "odometry")
 
 REUSE_MODES = ("none", "exact", "path")
 _GOAL_CIRCLE = 2.0  # cells: radius of the field's zero level set around the goal
+_NEIGHBOURS = np.array([(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)])
 
 
 @dataclass(frozen=True)
@@ -69,10 +83,17 @@ class ClassicalConfig:
     is better by more than this. plan_margin: the field is marched on obstacles dilated
     this much more than the steps are checked against, so that it does not lead into
     passages too narrow for a 0.25 m step at 10° headings (the agent would then go back and
-    forth at their mouth). reuse: when the field is recomputed: "none" every step;
+    forth at their mouth). reuse: when the field is recomputed: "none" every step (over
+    the band around the goal, no window: the reference the others are checked against);
     "exact" only when a newly blocked cell could change a value the candidates read (plans
     identical to "none"); "path" (default) also reuses it while no newly blocked cell lies
     on or next to the descent path from the agent or from the best step's end.
+    window_margin: metres kept between the cells read and the rim of the march's window
+    (the goal-agent ellipse); None marches the whole band around the goal instead.
+    collision_from_depth: also detect blocked forward steps from the depth images (the
+    median drop of depth between two frames is the distance moved), for odometry that
+    reports the command ("dead_reckoning") and so cannot show a collision; the pose then
+    advances by what the depth says. Off by default (with true odometry it adds nothing).
     """
 
     egomap: EgomapConfig = field(default_factory=EgomapConfig)
@@ -90,6 +111,8 @@ class ClassicalConfig:
     band_margin: float = 2.0
     reuse: str = "path"
     plan_margin: float = 0.05
+    window_margin: float | None = 0.5
+    collision_from_depth: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.egomap, EgomapConfig):
@@ -108,6 +131,11 @@ class ClassicalConfig:
             raise ValueError(
                 f"ClassicalConfig.stop_radius ({self.stop_radius}) must not exceed the "
                 f"success_radius ({self.success_radius})"
+            )
+        w = self.window_margin
+        if w is not None and not (isinstance(w, int | float) and math.isfinite(w) and w >= 0):
+            raise ValueError(
+                f"ClassicalConfig.window_margin must be None or a number >= 0, got {w!r}"
             )
         if self.reuse not in REUSE_MODES:
             raise ValueError(
@@ -133,25 +161,6 @@ def _disc_structure(radius_cells: float) -> np.ndarray:
     s = np.zeros((2 * r + 1, 2 * r + 1), bool)
     s[off[:, 0] + r, off[:, 1] + r] = True
     return s
-
-
-def _descend(f: np.ndarray, r: int, c: int, limit: int) -> list[int]:
-    """The cells (flat) of the descent path on field `f` from (r, c): each step to the
-    lowest of the 8 neighbours while it is lower, at most `limit` steps."""
-    nz, nx = f.shape
-    path = []
-    for _ in range(limit):
-        if not (0 <= r < nz and 0 <= c < nx):
-            break
-        path.append(r * nx + c)
-        r0, c0 = max(r - 1, 0), max(c - 1, 0)
-        win = f[r0 : r + 2, c0 : c + 2]
-        i = int(np.argmin(win))
-        rr, cc = r0 + i // win.shape[1], c0 + i % win.shape[1]
-        if not win.flat[i] < f[r, c]:
-            break
-        r, c = rr, cc
-    return path
 
 
 class ClassicalPlanner:
@@ -182,6 +191,9 @@ class ClassicalPlanner:
         plan_cells = (config.agent_radius + config.plan_margin) / cell
         self._plan_disc = disc_offsets(plan_cells)
         self._plan_structure = _disc_structure(plan_cells)
+        # Where the agent stands in the field's dilation, its value is the lowest one this
+        # close (the candidates' step ends lie within it).
+        self._near_cells = int(math.ceil(max(plan_cells, config.forward_step / cell))) + 1
         ks = range(-config.max_turns, config.max_turns + 1)
         self._ks = np.array(sorted(ks, key=lambda k: (abs(k), -k)))
         n = max(2, int(math.ceil(config.forward_step / (cell / 2.0))))
@@ -212,12 +224,18 @@ class ClassicalPlanner:
         self.egomap.reset()
         self.inflated = np.zeros(self.egomap.shape, bool)
         self.planned = np.zeros(self.egomap.shape, bool)
+        self._dirty_near = np.zeros(self.egomap.shape, bool)
         self._map_version = self.egomap.version
+        self._map_origin = self.egomap.origin.copy()
         self.goal: np.ndarray | None = None
         self._field: np.ndarray | None = None
         self._field_goal: tuple[int, int] | None = None
+        self._field_clipped = True
+        self._focus: tuple[float, float, float] | None = None
         self._valid_below = 0.0
         self._dirty: list[np.ndarray] = []
+        self._succ: dict[int, int] = {}
+        self._path_scores: np.ndarray | None = None
         self._last_value = math.inf
         self._started = False
         self._executed: int | None = None
@@ -226,6 +244,7 @@ class ClassicalPlanner:
         self._collisions = 0
         self._recovering = 0
         self.collided = False
+        self._prev_depth: np.ndarray | None = None
 
     def observe(self, executed_action: int) -> None:
         """The action really executed after the last observation (for collision marking;
@@ -254,17 +273,31 @@ class ClassicalPlanner:
                 )
         cfg = self.config
         em = self.egomap
-        new: list[np.ndarray] = []
         self.collided = False
+        depth = obs["depth_metres"]
         if self._started:
             odo = np.asarray(obs["odometry"], dtype=float).reshape(3)
+            moved = math.hypot(odo[0], odo[1])
+            if (
+                cfg.collision_from_depth
+                and self._executed == int(Action.MOVE_FORWARD)
+                and moved >= cfg.forward_step - cfg.collision_slack
+            ):
+                seen = self._depth_advance(depth)
+                if seen is not None and seen < cfg.forward_step - cfg.collision_slack:
+                    # The odometry is the command (dead reckoning), the depth says blocked:
+                    # trust the depth, and put the pose where the images say it is.
+                    k = max(seen, 0.0) / moved
+                    odo = np.array([odo[0] * k, odo[1] * k, odo[2]])
+                    moved = max(seen, 0.0)
             em.move(odo)
             if self._executed == int(Action.MOVE_FORWARD):
-                moved = math.hypot(odo[0], odo[1])
                 if moved < cfg.forward_step - cfg.collision_slack:
                     self.collided = True
                     self._collisions += 1
-                    new.append(em.mark_collision())
+                    flat = em.mark_collision()
+                    self._follow_growth()
+                    self._inflate(flat)
                 else:
                     self._collisions = 0
         self._started = True
@@ -275,19 +308,60 @@ class ClassicalPlanner:
         g = em.pose.agent_to_world(np.array([-rho * math.sin(phi), 0.0, -rho * math.cos(phi)]))
         self.goal = np.array([g[0], g[2]])
         em.ensure_contains(self.goal[None])
-        version = em.version
-        new.append(em.integrate(obs["depth_metres"]))
-        if em.version != version or em.version != self._map_version:
-            self._rebuild_inflation()
-        else:
-            self._inflate(np.concatenate(new))
+        self._follow_growth()
+        flat = em.integrate(depth)
+        self._follow_growth()
+        self._inflate(flat)
+        if cfg.collision_from_depth:
+            self._prev_depth = self._central(depth).copy()
 
-    def _rebuild_inflation(self) -> None:
+    def _central(self, depth: np.ndarray) -> np.ndarray:
+        """The middle half of the depth image (both ways), where a forward step moves the
+        pixels least."""
+        d = np.asarray(depth)
+        d = d[..., 0] if d.ndim == 3 else d
+        h, w = d.shape
+        return d[h // 4 : h - h // 4, w // 4 : w - w // 4]
+
+    def _depth_advance(self, depth: np.ndarray) -> float | None:
+        """How far the camera moved forward between the last two depth images: a forward
+        translation by s lowers every static point's depth along the optical axis by s, so
+        the median drop over pixels valid in both estimates s (None: too few such
+        pixels, e.g. facing open space)."""
+        prev = self._prev_depth
+        if prev is None:
+            return None
+        now = self._central(depth)
+        top = min(self.config.egomap.max_depth, self.config.egomap.max_range)
+        ok = (prev > 0) & (prev < top) & (now > 0) & (now < top)
+        if ok.sum() < 0.1 * ok.size:
+            return None
+        return float(np.median(prev[ok] - now[ok]))
+
+    def _follow_growth(self) -> None:
+        """Pad the planner's grids as the Egomap grew (new cells are empty, so the dilations
+        of the grown map are the old ones padded). The field stays valid when its window lay
+        inside the old map: the map's edge, which the march treats as a wall, did not touch
+        it; otherwise it is recomputed."""
         em = self.egomap
-        self.inflated = ndimage.binary_dilation(em.obstacles, structure=self._structure)
-        self.planned = ndimage.binary_dilation(em.obstacles, structure=self._plan_structure)
+        if em.version == self._map_version:
+            return
+        (oz, ox), (nz, nx) = self.inflated.shape, em.shape
+        top = int(round((self._map_origin[1] - em.origin[1]) / em.cell))
+        left = int(round((self._map_origin[0] - em.origin[0]) / em.cell))
+        widths = ((top, nz - oz - top), (left, nx - ox - left))
+        self.inflated = np.pad(self.inflated, widths)
+        self.planned = np.pad(self.planned, widths)
+        self._dirty_near = np.pad(self._dirty_near, widths)
+        self._dirty = [(d // ox + top) * nx + d % ox + left for d in self._dirty]
+        self._succ = {}
+        if self._field is not None and not self._field_clipped:
+            self._field = np.pad(self._field, widths, constant_values=np.inf)
+            self._field_goal = (self._field_goal[0] + top, self._field_goal[1] + left)
+        else:
+            self._field = None
         self._map_version = em.version
-        self._field = None  # shapes changed: recompute
+        self._map_origin = em.origin.copy()
 
     def _inflate(self, flat: np.ndarray) -> None:
         """Stamp the agent disc around new obstacle cells (and the wider one of the field's
@@ -301,7 +375,9 @@ class ClassicalPlanner:
             vals = self._field.ravel()[fresh]
             self._valid_below = min(self._valid_below, float(vals.min()))
             if self.config.reuse == "path":
-                self._dirty.append(fresh[vals < np.inf])
+                dirty = fresh[vals < np.inf]
+                self._dirty.append(dirty)
+                self._stamp(self._dirty_near, dirty, _NEIGHBOURS)
 
     @staticmethod
     def _stamp(grid: np.ndarray, flat: np.ndarray, disc: np.ndarray) -> np.ndarray:
@@ -335,7 +411,10 @@ class ClassicalPlanner:
         if self._collisions >= cfg.stuck_collisions and self._recovering == 0:
             self._recovering = cfg.recover_turns
             self._collisions = 0
-        scores = self._scores(self._field_for(self.planned, cached=True), self.inflated)
+        f = self._field_for(self.planned, cached=True)
+        scores = self._path_scores
+        if scores is None:
+            scores = self._scores(f, self.inflated)
         if not np.isfinite(scores).any():
             self.stats["fallback"] += 1
             scores = self._fallback_scores()
@@ -378,8 +457,9 @@ class ClassicalPlanner:
         return pose.position[0] - s * math.sin(h), pose.position[2] - s * math.cos(h)
 
     def _field_for(self, blocked: np.ndarray, cached: bool) -> np.ndarray:
-        """The FMM field (metres, inf where unreachable) over the unblocked cells; with
-        `cached`, the planner's own field, reused while it is exact where it is read."""
+        """The FMM field (metres, inf where unreachable or not marched) over the unblocked
+        cells; with `cached`, the planner's own field, reused while it is exact where it is
+        read."""
         em = self.egomap
         gr, gc = (int(v) for v in em.world_to_cell(self.goal))
         p = em.pose.position
@@ -388,95 +468,203 @@ class ClassicalPlanner:
         need = self.config.forward_step + 0.1  # candidates read values up to about v + this
         same_goal = self._field is not None and self._field_goal == (gr, gc)
         mode = self.config.reuse
+        self._path_scores = None
         if cached and same_goal and mode != "none":
             v = self._value_near(self._field, ar, ac)
-            if math.isfinite(v) and v + need < self._valid_below:
-                self.stats["reused"] += 1
+            if self._valid_below == math.inf:  # a full march, exact everywhere (even where
+                self.stats["reused"] += 1  # it says the agent cannot reach the goal)
                 return self._field
-            if mode == "path" and math.isfinite(v) and self._path_clear(blocked):
-                self.stats["path_reused"] += 1
-                return self._field
+            if math.isfinite(v) and self._window_holds(v, need):
+                if v + need < self._valid_below:
+                    self.stats["reused"] += 1
+                    return self._field
+                if mode == "path" and self._path_clear():
+                    self.stats["path_reused"] += 1
+                    return self._field
         self.stats["fmm"] += 1
         cell = em.cell
         # March only a band somewhat beyond the agent's (last known) value: FMM is causal,
-        # so the values inside are those of a full march.
+        # so the values inside are those of a full march. Outside "none", only over the
+        # ellipse of the paths from the goal to the agent no longer than the band.
         guess = self._last_value if same_goal and math.isfinite(self._last_value) else here
         narrow = max(guess, here) + max(self.config.band_margin, 0.2 * here)
-        f = self._march(blocked, narrow)
+        margin = self.config.window_margin
+        focus = (p[0], p[2]) if mode != "none" and margin is not None else None
+        if focus is not None:  # the same slack beyond the reads as after a miss (below)
+            narrow += 2.0 * need + margin
+        f, clipped = self._march(blocked, narrow, focus)
         v = self._value_near(f, ar, ac)
         band = narrow - 2.0 * cell
-        if not (math.isfinite(v) and v + need < band):
-            f = self._march(blocked, 0.0)  # the agent lies beyond the band: march everything
+        fits = focus is None or v + 2.0 * need + margin <= narrow
+        if math.isfinite(v) and not fits:  # the path got longer: an ellipse that holds it
+            narrow = v + 2.0 * need + margin + self.config.band_margin
+            f, clipped = self._march(blocked, narrow, focus)
             v = self._value_near(f, ar, ac)
-            band = math.inf
+            band = narrow - 2.0 * cell
+            fits = v + 2.0 * need + margin <= narrow
+        if not (math.isfinite(v) and v + need < band and fits):
+            if focus is None or self._connected(blocked, ar, ac):
+                f, clipped = self._march(blocked, 0.0)  # beyond the band: march everything
+                v = self._value_near(f, ar, ac)
+                band, focus = math.inf, None
+            # else: no free cell near the agent connects to the goal, so a full march reads
+            # inf there as this one does (the fallback takes over)
         if cached:
             self._field = f
             self._field_goal = (gr, gc)
+            self._field_clipped = clipped
+            self._focus = None if focus is None else (focus[0], focus[1], narrow)
             self._valid_below = band
             self._last_value = v
             self._dirty = []
+            self._dirty_near[:] = False
+            self._succ = {}
         return f
+
+    def _connected(self, blocked: np.ndarray, ar: int, ac: int) -> bool:
+        """Whether a free cell near the agent (where `_value_near` and the candidates read)
+        lies in a 4-connected component of free cells that reaches the goal (the march's
+        stencil is 4-connected). Conservative: True when unsure. Labelling is a few ms on a
+        map where a full march is tens."""
+        em = self.egomap
+        nz, nx = blocked.shape
+        gr, gc = (int(v) for v in em.world_to_cell(self.goal))
+        k, g = self._near_cells, int(math.ceil(self.config.stop_radius / em.cell)) + 2
+        if max(abs(ar - gr), abs(ac - gc)) <= k + g:
+            return True
+        free = ~blocked
+        win = (slice(max(gr - g, 0), max(gr + g + 1, 0)), slice(max(gc - g, 0), max(gc + g + 1, 0)))
+        free[win] |= ~em.obstacles[win]  # the goal's neighbourhood, as in the march
+        labels, _n = ndimage.label(free)
+        at_goal = np.unique(labels[win])
+        near = labels[max(ar - k, 0) : max(ar + k + 1, 0), max(ac - k, 0) : max(ac + k + 1, 0)]
+        return bool(np.isin(near, at_goal[at_goal > 0]).any())
+
+    def _window_holds(self, v: float, need: float) -> bool:
+        """Whether the cells the candidates read (values up to v + need, within `need` of
+        the agent) lie inside the ellipse the cached field was marched on, with the margin:
+        a path from the goal to such a cell is no longer than the ellipse's sum of focal
+        distances, so it lies inside, and the march saw all of it."""
+        if self._focus is None:
+            return True
+        fx, fz, total = self._focus
+        p = self.egomap.pose.position
+        moved = math.hypot(p[0] - fx, p[2] - fz)
+        return v + 2.0 * need + moved + float(self.config.window_margin) <= total
 
     def _value_near(self, f: np.ndarray, r: int, c: int) -> float:
         """The field at the agent's cell, or where the agent stands inside the dilation
         (walls closer than the map resolves), the lowest value around it."""
-        v = float(f[r, c])
+        nz, nx = f.shape
+        v = float(f[r, c]) if 0 <= r < nz and 0 <= c < nx else math.inf
         if math.isfinite(v):
             return v
-        k = int(math.ceil(self._radius_cells)) + 1
-        win = f[max(r - k, 0) : r + k + 1, max(c - k, 0) : c + k + 1]
+        k = self._near_cells
+        win = f[max(r - k, 0) : max(r + k + 1, 0), max(c - k, 0) : max(c + k + 1, 0)]
         return float(win.min()) if win.size else math.inf
 
-    def _path_clear(self, blocked: np.ndarray) -> bool:
+    def _path_clear(self) -> bool:
         """Whether no cell blocked since the field was computed lies on or next to the
-        descent paths (on that field) from the agent and from the best step's end."""
-        dirty = np.concatenate(self._dirty) if self._dirty else np.zeros(0, np.int64)
-        if dirty.size == 0:
+        descent paths (on that field) from the agent and from the best step's end. Keeps
+        the candidates' scores for `plan`, which would compute the same."""
+        if not any(d.size for d in self._dirty):
             return True
         em = self.egomap
-        nx = self.inflated.shape[1]
         scores = self._scores(self._field, self.inflated)
         if not np.isfinite(scores).any():
             return False
         k = int(self._ks[int(np.argmax(scores))])
         p = em.pose.position
-        starts = [(p[0], p[2]), self._ends(k)]
         limit = 4 * sum(self._field.shape)
-        path = []
-        for x, z in starts:
+        near = self._dirty_near.ravel()
+        for x, z in ((p[0], p[2]), self._ends(k)):
             r, c = (int(v) for v in em.world_to_cell(np.array([x, z])))
-            path += _descend(self._field, r, c, limit)
-        path = np.unique(np.array(path, np.int64))
-        pr, pc = path // nx, path % nx
-        dr, dc = dirty // nx, dirty % nx
-        near = (np.abs(pr[:, None] - dr[None, :]) <= 1) & (np.abs(pc[:, None] - dc[None, :]) <= 1)
-        return not near.any()
+            path = self._descent(r, c, limit)
+            if path and near[np.array(path, np.int64)].any():
+                return False
+        self._path_scores = scores
+        return True
 
-    def _march(self, blocked: np.ndarray, narrow: float) -> np.ndarray:
-        """FMM from the goal over the free cells; with `narrow` > 0 only over the cells
-        within that distance (on the square around the goal that holds them: no cell
-        outside it is reachable within the band, so this is exact)."""
+    def _descent(self, r: int, c: int, limit: int) -> list[int]:
+        """The cells (flat) of the descent path on the cached field from (r, c): each step
+        to the lowest of the 8 neighbours while it is lower, at most `limit` cells. Each
+        cell's successor is looked up once per field (paths from nearby starts merge)."""
+        f = self._field
+        nz, nx = f.shape
+        if not (0 <= r < nz and 0 <= c < nx):
+            return []
+        succ = self._succ
+        cur = r * nx + c
+        path = [cur]
+        for _ in range(limit - 1):
+            nxt = succ.get(cur)
+            if nxt is None:
+                rr, cc = divmod(cur, nx)
+                r0, c0 = max(rr - 1, 0), max(cc - 1, 0)
+                win = f[r0 : rr + 2, c0 : cc + 2]
+                i = int(np.argmin(win))
+                nxt = -1
+                if win.flat[i] < f[rr, cc]:
+                    nxt = (r0 + i // win.shape[1]) * nx + c0 + i % win.shape[1]
+                succ[cur] = nxt
+            if nxt < 0:
+                break
+            path.append(nxt)
+            cur = nxt
+        return path
+
+    def _march(
+        self, blocked: np.ndarray, narrow: float, focus: tuple[float, float] | None = None
+    ) -> tuple[np.ndarray, bool]:
+        """FMM from the goal over the free cells, and whether its window met the map's edge.
+
+        With `narrow` > 0 only over the cells within that distance (on the square around
+        the goal that holds them: no cell outside it is reachable within the band, so this
+        is exact); with a `focus` (the agent), only over the ellipse of points whose
+        distances to the goal and to the focus sum to at most `narrow`: every path from the
+        goal of length <= narrow to a point near the focus lies inside it."""
         em = self.egomap
         nz, nx = blocked.shape
         cell = em.cell
         out = np.full(blocked.shape, np.inf, np.float32)
+        gx, gz = float(self.goal[0]), float(self.goal[1])
         gr, gc = (int(v) for v in em.world_to_cell(self.goal))
         if narrow > 0:
             k = int(math.ceil(narrow / cell)) + 2
-            r0, r1 = max(gr - k, 0), min(gr + k + 1, nz)
-            c0, c1 = max(gc - k, 0), min(gc + k + 1, nx)
+            box = [gr - k, gr + k + 1, gc - k, gc + k + 1]
+            if focus is not None:
+                fx, fz = focus
+                half = math.hypot(fx - gx, fz - gz) / 2.0
+                a = narrow / 2.0
+                b = math.sqrt(max(a * a - half * half, 0.0))
+                ux, uz = ((fx - gx) / (2 * half), (fz - gz) / (2 * half)) if half > 0 else (1, 0)
+                ex = math.sqrt((a * ux) ** 2 + (b * uz) ** 2)
+                ez = math.sqrt((a * uz) ** 2 + (b * ux) ** 2)
+                cx, cz = (gx + fx) / 2.0, (gz + fz) / 2.0
+                lo = em.world_to_cell(np.array([cx - ex, cz - ez]))
+                hi = em.world_to_cell(np.array([cx + ex, cz + ez]))
+                box = [max(box[0], int(lo[0]) - 2), min(box[1], int(hi[0]) + 3),
+                       max(box[2], int(lo[1]) - 2), min(box[3], int(hi[1]) + 3)]  # fmt: skip
         else:
-            r0, r1, c0, c1 = 0, nz, 0, nx
+            box, focus = [0, nz, 0, nx], None
+        # Whether the map's edge bounded the window (a grown map could then open a path).
+        clipped = narrow <= 0 or box[0] < 0 or box[2] < 0 or box[1] > nz or box[3] > nx
+        r0, r1 = max(box[0], 0), min(box[1], nz)
+        c0, c1 = max(box[2], 0), min(box[3], nx)
         if r0 >= r1 or c0 >= c1:
-            return out
-        xs = em.origin[0] + (np.arange(c0, c1) + 0.5) * cell - self.goal[0]
-        zs = em.origin[1] + (np.arange(r0, r1) + 0.5) * cell - self.goal[1]
-        euclid = np.sqrt(zs[:, None] ** 2 + xs[None, :] ** 2)
+            return out, clipped
+        xs = em.origin[0] + (np.arange(c0, c1) + 0.5) * cell
+        zs = em.origin[1] + (np.arange(r0, r1) + 0.5) * cell
+        euclid = np.sqrt((zs[:, None] - gz) ** 2 + (xs[None, :] - gx) ** 2)
         radius = _GOAL_CIRCLE * cell
         # The goal is navigable: its neighbourhood is walkable whatever the dilation claims
         # (not where an obstacle or a collision was seen, though).
         near_goal = (euclid <= self.config.stop_radius) & ~em.obstacles[r0:r1, c0:c1]
-        free = ~blocked[r0:r1, c0:c1] | near_goal
+        free = ~blocked[r0:r1, c0:c1]
+        if focus is not None:
+            to_focus = np.sqrt((zs[:, None] - focus[1]) ** 2 + (xs[None, :] - focus[0]) ** 2)
+            free &= euclid + to_focus <= narrow
+        free |= near_goal
         phi = np.ma.MaskedArray(euclid - radius, mask=~free)
         try:
             d = skfmm.distance(phi, dx=cell, order=2, narrow=narrow)
@@ -487,7 +675,7 @@ class ClassicalPlanner:
         near = euclid <= radius
         sub[near] = euclid[near]
         out[r0:r1, c0:c1] = sub
-        return out
+        return out, clipped
 
     def _scores(self, f: np.ndarray, blocked: np.ndarray) -> np.ndarray:
         """Score per candidate k (-inf: rejected): field drop less the turn penalty."""
