@@ -126,7 +126,27 @@ def _cmd_episodes_generate(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    """Until the planners land: a tour of the simulator on generated val scenes."""
+    """The main job: classical / neural / hybrid on val with Redwood+ and the report, once
+    the shipped weights exist; until then (or with --tour) a tour of the simulator."""
+    weights = [Path(args.weights), Path(args.switch_weights)]
+    if not args.tour and all(w.is_file() for w in weights):
+        from hybridnav.eval.demo import run_demo
+
+        res = run_demo(args.out, episodes=args.episodes, noise=args.noise,
+                       camera=args.camera or "locobot", workers=args.workers,
+                       neural_weights=args.weights,
+                       switch_weights=args.switch_weights, seed=args.seed)  # fmt: skip
+        table = res["report"]["table2"]
+        cols = ["agent", "Success", "SPL", "SPL^succ", "π^n share"]
+        print("\n" + " | ".join(cols))
+        for row in table:
+            print(" | ".join(row.get(c, "") for c in cols))
+        print(f"report: {res['paths']['md']} (tables, trajectories); runs in {args.out}/runs/")
+        return 0
+    if not args.tour:
+        missing = ", ".join(str(w) for w in weights if not w.is_file())
+        print(f"hybridnav demo: {missing} not found (the shipped weights are not trained yet); "
+              "showing the simulator tour instead")  # fmt: skip
     from tqdm import tqdm
 
     from hybridnav.eval.viz import save_png, topdown_map
@@ -143,7 +163,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         grid = build_navgrid(scene)
         save_png(topdown_map(scene, grid), out / f"{scene.meta.name}.top.png")
         _render_frames(
-            scene, grid, args.frames, args.camera, args.seed + i,
+            scene, grid, args.frames, args.camera or "sim-eval", args.seed + i,
             out / f"{scene.meta.name}.frames.png",
         )
         rows.append(
@@ -172,6 +192,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         raise ValueError("--scenes goes with --dataset FILE.json.gz (the dataset's scenes root)")
     split = args.split if args.split is not None or args.dataset is not None else "val"
     config = EnvConfig(camera=args.camera, depth_noise=args.noise, actuation_noise=args.actuation)
+    options = _agent_options(args)
     res = evaluate(
         args.agent,
         config,
@@ -185,6 +206,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         data_dir=args.data_dir,
         resume=args.resume,
         progress=not args.quiet,
+        agent_options=options,
     )
     source = f"split {split}" if args.dataset is None else f"dataset {args.dataset}"
     print(
@@ -193,8 +215,43 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         + (f" ({res['resumed']} from an earlier run)" if res["resumed"] else "")
     )
     print(format_table(res["metrics"]))
+    if "neural_share" in res["metrics"]:
+        m = res["metrics"]
+        print(f"share of steps given to the neural planner {m['neural_share'].mean:.3f} "
+              f"[{m['neural_share'].lo:.3f}, {m['neural_share'].hi:.3f}]; switches per "
+              f"episode {m['switches'].mean:.1f}")  # fmt: skip
     print(f"n = {res['n']}; per-episode records in {res['records']}, summary in {res['summary']}")
     return 0
+
+
+def _agent_options(args: argparse.Namespace) -> dict:
+    """The evaluated agent's options from the flags (weights only where the agent has any)."""
+    from hybridnav.eval.agents import DEFAULT_NEURAL_WEIGHTS, DEFAULT_SWITCH_WEIGHTS
+
+    learned = ("neural", "hybrid", "random-switch", "oracle-switch")
+    if args.agent not in learned:
+        if args.weights or args.switch_weights or args.deterministic:
+            raise ValueError(f"--weights / --switch-weights / --deterministic are for the "
+                             f"{', '.join(learned)} agents, not {args.agent}")  # fmt: skip
+        return {}
+    options: dict = {"weights": args.weights or DEFAULT_NEURAL_WEIGHTS, "seed": args.seed}
+    if args.agent == "hybrid":
+        options["switch_weights"] = args.switch_weights or DEFAULT_SWITCH_WEIGHTS
+    elif args.switch_weights:
+        raise ValueError(f"--switch-weights is for the hybrid agent, not {args.agent}")
+    if args.deterministic:
+        if args.agent != "neural":
+            raise ValueError("--deterministic is for the neural agent")
+        options["deterministic"] = True
+    return options
+
+
+def _command_line(args: argparse.Namespace) -> list[str]:
+    """The arguments this command was started with (for manifests)."""
+    import shlex
+
+    argv = getattr(args, "argv", None)
+    return [shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv)]
 
 
 def _cmd_train_neural(args: argparse.Namespace) -> int:
@@ -208,7 +265,8 @@ def _cmd_train_neural(args: argparse.Namespace) -> int:
         workers=args.workers, neural_weights=getattr(args, "neural", None),
     )  # fmt: skip
     cls = HybridTrainer if hybrid else NeuralTrainer
-    trainer = cls(config, resume=args.resume, progress=not args.quiet)
+    command = " ".join(["hybridnav", *(_command_line(args))])
+    trainer = cls(config, resume=args.resume, progress=not args.quiet, command=command)
     res = trainer.train()
     if trainer.dist.is_main:
         succ = "-" if res.get("success") is None else f"{res['success']:.3f}"
@@ -219,6 +277,69 @@ def _cmd_train_neural(args: argparse.Namespace) -> int:
             f"success {succ}, SPL {spl}; weights in {Path(config.out_dir) / 'weights.pt'}"
         )
     trainer.dist.close()
+    return 0
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    import re
+
+    from hybridnav.eval.view import load_run, parse_steps, save_episode, save_failures
+
+    path = Path(args.path)
+    index = args.episode
+    m = re.fullmatch(r"episode_(\d+)", path.name)
+    if m and not (path / "config.json").exists() and (path.parent / "config.json").exists():
+        if index is not None and index != int(m.group(1)):
+            raise ValueError(f"{path} names episode {int(m.group(1))} but --episode is {index}")
+        path, index = path.parent, int(m.group(1))
+    if index is None and not args.failures:
+        raise ValueError(
+            f"say which episode of {path} to draw: RUN_DIR/episode_0012, --episode 12, or "
+            "--failures for every failed one"
+        )
+    run = load_run(path, args.data_dir)
+    steps = parse_steps(args.steps)
+    if args.failures:
+        out = Path(args.out) if args.out else path
+        written, rows = save_failures(run, out, limit=args.limit, steps=steps)
+        for r in rows:
+            print(
+                f"#{r['index']:<5} {r['episode_id']:<10} {Path(r['scene_id']).stem:<14} "
+                f"{r['tag']:<24} {r['distance_to_goal']:5.2f} m left, {r['steps']} steps, "
+                f"{r['collisions']} collisions"
+            )
+        print(f"{len(rows)} failed episodes drawn; contact sheet {written[-1]}")
+    if index is not None:
+        out = Path(args.out) if args.out and not args.failures else path / f"episode_{index:04d}"
+        trace, written = save_episode(run, index, steps, out, gif=args.gif)
+        from hybridnav.eval.view import caption
+
+        print(caption(trace))
+        print("wrote " + ", ".join(str(w) for w in written))
+    return 0
+
+
+def _cmd_weights_export(args: argparse.Namespace) -> int:
+    from hybridnav.eval.manifest import export_weights
+
+    src = Path(args.run)
+    if src.is_dir():
+        src = src / "weights.pt"
+    path = export_weights(src, args.out, args.eval)
+    m = json.loads(path.read_text())
+    print(f"wrote {args.out} ({m['size_bytes'] / 1e6:.1f} MB, {m['env_steps']} env steps) and "
+          f"{path} with {len(m['evaluations'])} evaluation(s)")  # fmt: skip
+    return 0
+
+
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from hybridnav.eval.analysis import switch_in_view, write_switch_analysis
+
+    res = switch_in_view(args.run, args.data_dir, min_fraction=args.min_fraction,
+                         max_episodes=args.episodes)  # fmt: skip
+    paths = write_switch_analysis(res, args.out or Path(args.run) / "analysis")
+    print(paths["md"].read_text().rstrip())
+    print(f"{res['episodes']} episodes; wrote {paths['md']}, {paths['png']}, {paths['json']}")
     return 0
 
 
@@ -290,6 +411,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action=argparse.BooleanOptionalAction, default=True,
         help="skip episodes already in OUT/episodes.jsonl (default); --no-resume starts afresh",
     )  # fmt: skip
+    v.add_argument("--weights", default=None,
+                   help="π^n weights for neural / hybrid agents (default weights/neural_cpu.pt)")
+    v.add_argument("--switch-weights", default=None,
+                   help="π^h weights for the hybrid agent (default weights/hybrid_cpu.pt)")
+    v.add_argument("--deterministic", action="store_true",
+                   help="neural agent: argmax actions instead of sampling")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_cmd_evaluate)
 
@@ -315,16 +442,50 @@ def build_parser() -> argparse.ArgumentParser:
         tn.add_argument("--quiet", action="store_true", help="no progress bar")
         tn.set_defaults(func=_cmd_train_neural)
 
+    w = sub.add_parser("view", help="pictures of evaluated episodes: path, Egomaps, failures")
+    w.add_argument("path", help="RUN_DIR/episode_0012, or RUN_DIR with --episode / --failures")
+    w.add_argument("--episode", type=int, default=None, help="the episode's index in the run")
+    w.add_argument("--steps", default="0,50,100,last", help="Egomap steps, e.g. 0,50,100,last")
+    w.add_argument("--gif", action="store_true", help="also an animation of the episode")
+    w.add_argument("--failures", action="store_true", help="one picture per failed episode")
+    w.add_argument("--limit", type=int, default=None, help="with --failures: the first N")
+    w.add_argument("--out", default=None, help="output folder (default: in RUN_DIR)")
+    w.add_argument("--data-dir", default=None, help="where default splits are cached")
+    w.set_defaults(func=_cmd_view)
+
+    wp = sub.add_parser("weights", help="ship trained weights with their manifest")
+    wsub = wp.add_subparsers(dest="weights_command", required=True)
+    we = wsub.add_parser("export", help="copy a run's weights and write NAME.json beside them")
+    we.add_argument("run", help="a training run folder (its weights.pt) or a weights file")
+    we.add_argument("--out", required=True, help="e.g. weights/neural_cpu.pt")
+    we.add_argument("--eval", nargs="*", default=[], help="evaluation run folders to quote")
+    we.set_defaults(func=_cmd_weights_export)
+
+    an = sub.add_parser("analyze", help="what the switch learned: its choices by what is in view")
+    an.add_argument("run", help="evaluation folder of a hybrid / random-switch / oracle-switch")
+    an.add_argument("--out", default=None, help="output folder (default RUN/analysis)")
+    an.add_argument("--min-fraction", type=float, default=0.02,
+                    help="share of the image a class must cover to count as in view")
+    an.add_argument("--episodes", type=int, default=None, help="the first N episodes only")
+    an.add_argument("--data-dir", default=None, help="where default splits are cached")
+    an.set_defaults(func=_cmd_analyze)
+
     r = sub.add_parser("report", help="the paper's tables from evaluation run folders")
     r.add_argument("runs", nargs="+", help="run folders of `hybridnav evaluate` (or their parent)")
     r.add_argument("--out", default="runs/report", help="folder for report.md, .json, .csv")
     r.set_defaults(func=_cmd_report)
 
-    d = sub.add_parser("demo", help="the main job (for now: a tour of the simulator)")
+    d = sub.add_parser("demo", help="the main job: agents on val with Redwood+, table, report")
     d.add_argument("--out", default="out/demo")
-    d.add_argument("--scenes", type=int, default=2, help="number of val scenes")
-    d.add_argument("--frames", type=int, default=4, help="rendered views per scene")
-    d.add_argument("--camera", default="sim-eval")
+    d.add_argument("--episodes", type=int, default=20, help="val episodes per agent")
+    d.add_argument("--noise", default="redwood+", help="depth noise: none, redwood, redwood+")
+    d.add_argument("--workers", type=int, default=2, help="worker processes")
+    d.add_argument("--weights", default="weights/neural_cpu.pt", help="π^n weights")
+    d.add_argument("--switch-weights", default="weights/hybrid_cpu.pt", help="π^h weights")
+    d.add_argument("--tour", action="store_true", help="only the simulator tour")
+    d.add_argument("--scenes", type=int, default=2, help="tour: number of val scenes")
+    d.add_argument("--frames", type=int, default=4, help="tour: rendered views per scene")
+    d.add_argument("--camera", default=None, help="camera (default: locobot; tour: sim-eval)")
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_cmd_demo)
     return p
@@ -332,6 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = argv
     try:
         return int(args.func(args))
     except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as exc:

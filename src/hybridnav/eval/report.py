@@ -115,10 +115,10 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
     used: set[Path] = set()
 
     def latest(agent: str, setting: str) -> list[Run]:
-        """The runs of `agent` in `setting` (for the hybrid: its default RGB-D switch; the
-        other inputs are the ablation's)."""
+        """The runs of `agent` in `setting` (for the hybrid: a switch on first-person input;
+        the Egomap* inputs are the ablation's)."""
         return [r for r in runs if r.agent == agent and r.noise == setting
-                and r.options.get("switch_input", "rgb-d") == "rgb-d"]  # fmt: skip
+                and "egomap" not in str(r.options.get("switch_input", ""))]  # fmt: skip
 
     t1 = []
     for agent in LOW_LEVEL:

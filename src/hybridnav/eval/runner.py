@@ -6,7 +6,8 @@ Habitat PointNav dataset with its scenes root, and leaves in `out_dir`:
 * ``config.json``: what is being evaluated (agent, episodes' source, env config, seed),
   written first, so that a resume can refuse to mix two different evaluations;
 * ``episodes.jsonl``: one record per finished episode (the env's final `info` plus the
-  episode's index and seed), appended, flushed and fsynced line by line as episodes end;
+  episode's index, seed and actions), appended, flushed and fsynced line by line as
+  episodes end (the seed and actions let `hybridnav view` replay an episode exactly);
 * ``summary.json``: the metrics with 95 % bootstrap intervals, written atomically at the end.
 
 A killed evaluation resumes where it stopped: episodes already in ``episodes.jsonl`` are
@@ -39,9 +40,18 @@ from typing import Any
 
 import numpy as np
 
-from hybridnav.eval.metrics import MetricSummary, aggregate
+from hybridnav.eval.agents import (
+    HYBRID_SENSORS,
+    describe_options,
+    make_hybrid,
+    make_neural,
+    make_oracle_switch,
+    make_random_switch,
+)
+from hybridnav.eval.metrics import MetricSummary, aggregate, bootstrap_ci
 from hybridnav.planners.base import Planner, run_episode
 from hybridnav.planners.classical import CLASSICAL_SENSORS, ClassicalPlanner
+from hybridnav.planners.neural import NEURAL_SENSORS
 from hybridnav.planners.oracle import OraclePlanner
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 from hybridnav.sim.episodes import SPLIT_EPISODES, Episode, ensure_split, read_dataset
@@ -75,7 +85,14 @@ class AgentEntry:
 AGENTS: dict[str, AgentEntry] = {
     "oracle": AgentEntry(OraclePlanner, ("pointgoal_with_gps_compass",)),
     "classical": AgentEntry(ClassicalPlanner.for_env, CLASSICAL_SENSORS),
+    # these take options (weights paths, see hybridnav.eval.agents) through `agent_options`
+    "neural": AgentEntry(make_neural, NEURAL_SENSORS),
+    "hybrid": AgentEntry(make_hybrid, HYBRID_SENSORS),
+    "random-switch": AgentEntry(make_random_switch, HYBRID_SENSORS),
+    "oracle-switch": AgentEntry(make_oracle_switch, HYBRID_SENSORS),
 }
+# Per-episode figures of hybrid agents (HybridAgent.episode_stats) averaged in the summary.
+_PLANNER_STATS = ("neural_share", "switches", "agreement")
 
 
 def _agent(name: str) -> AgentEntry:
@@ -215,6 +232,24 @@ def _record(index: int, seed: int, info: dict[str, Any], seconds: float) -> dict
     return rec
 
 
+class _Recording:
+    """A planner that notes the actions it passes on (one digit each in the record)."""
+
+    def __init__(self, planner: Planner, actions: list[int]) -> None:
+        self.planner, self.actions = planner, actions
+
+    def reset(self, episode: Episode | None = None) -> None:
+        self.planner.reset(episode)
+
+    def act(self, obs: Any) -> int:
+        action = int(self.planner.act(obs))
+        self.actions.append(action)
+        return action
+
+    def observe(self, executed_action: int) -> None:
+        self.planner.observe(executed_action)
+
+
 class _Runner:
     """One env and one agent, running episodes by index (in-process or in a worker)."""
 
@@ -225,9 +260,10 @@ class _Runner:
         episodes: Sequence[Episode],
         scenes_root: Path,
         seed: int,
+        options: dict[str, Any] | None = None,
     ) -> None:
         self.env = PointNavEnv(config, episodes=episodes, scenes_root=scenes_root)
-        self.planner = _agent(agent).make(self.env)
+        self.planner = _agent(agent).make(self.env, **(options or {}))
         self.episodes = episodes
         self.seed = seed
 
@@ -235,8 +271,14 @@ class _Runner:
         ep = self.episodes[index]
         s = episode_seed(self.seed, ep.episode_id)
         t0 = time.perf_counter()
-        info = run_episode(self.env, self.planner, episode=ep, seed=s)
-        return _record(index, s, info, time.perf_counter() - t0)
+        actions: list[int] = []
+        info = run_episode(self.env, _Recording(self.planner, actions), episode=ep, seed=s)
+        rec = _record(index, s, info, time.perf_counter() - t0)
+        rec["actions"] = "".join(str(a) for a in actions)  # lets `view` check its replay
+        stats = getattr(self.planner, "episode_stats", None)
+        if stats is not None:  # the hybrid's share of steps per planner, switches, decisions
+            rec.update(stats())
+        return rec
 
     def close(self) -> None:
         self.env.close()
@@ -329,6 +371,7 @@ def evaluate(
     resume: bool = True,
     n_boot: int = 1000,
     progress: bool = True,
+    agent_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Evaluate `agent` on a split (`split`, built and cached under `data_dir` on first use)
     or on a Habitat PointNav `dataset` with its `scenes` root; returns the summary.
@@ -339,8 +382,11 @@ def evaluate(
     episodes over that many spawned processes. With `resume`, episodes already recorded in
     ``out_dir/episodes.jsonl`` by the same evaluation are not rerun; without, the run starts
     afresh. The summary is what ``out_dir/summary.json`` holds, but for ``metrics`` whose
-    values are `MetricSummary`s, plus ``ran`` (episodes run by this call)."""
+    values are `MetricSummary`s, plus ``ran`` (episodes run by this call). `agent_options`
+    go to the agent's factory (e.g. ``{"weights": "weights/neural_cpu.pt"}``); they and the
+    weights' SHA-256 are part of the run's identity."""
     entry = _agent(agent)
+    agent_options = dict(agent_options or {})
     env_config = EnvConfig() if env_config is None else env_config
     if not isinstance(env_config, EnvConfig):
         raise ValueError(f"env_config must be an EnvConfig, got {type(env_config).__name__}")
@@ -376,6 +422,7 @@ def evaluate(
             "format": RUN_FORMAT,
             "format_version": RUN_FORMAT_VERSION,
             "agent": agent,
+            **({"agent_options": describe_options(agent_options)} if agent_options else {}),
             "source": source,
             "episodes_digest": _episodes_digest(all_eps),
             "env_config": env_dict,
@@ -444,12 +491,18 @@ def evaluate(
             bar.update(1)
 
         try:
-            _run_all(todo, (agent, config, selected, scenes_root, seed), workers, on_record)
+            _run_all(todo, (agent, config, selected, scenes_root, seed, agent_options), workers,
+                     on_record)  # fmt: skip
         finally:
             bar.close()
 
     records = [by_id[ep.episode_id] for ep in selected]
     metrics = aggregate(records, n_boot=n_boot, seed=seed)
+    for name in _PLANNER_STATS:
+        vals = [float(r[name]) for r in records if name in r]
+        if vals and len(vals) == len(records):
+            lo, hi = bootstrap_ci(np.asarray(vals), n_boot=n_boot, seed=seed)
+            metrics[name] = MetricSummary(float(np.mean(vals)), lo, hi, len(vals))
     from hybridnav import __version__
 
     summary: dict[str, Any] = {
@@ -457,6 +510,7 @@ def evaluate(
         "format_version": RUN_FORMAT_VERSION,
         "hybridnav_version": __version__,
         "agent": agent,
+        **({"agent_options": run_config["agent_options"]} if agent_options else {}),
         **source,
         "episodes_digest": run_config["episodes_digest"],
         "env_config": _jsonable(dataclasses.asdict(config)),

@@ -73,12 +73,14 @@ def topdown_map(
     scale: int = 4,
     path: Sequence[np.ndarray] | None = None,
     legend: bool = True,
+    classes: np.ndarray | None = None,
 ) -> Image.Image:
     """Top-down picture: classes coloured, navigable area shaded green, north (-z) up.
 
-    `path`: optional world points drawn as a line (an agent's trajectory).
+    `path`: optional world points drawn as a line (an agent's trajectory). `classes`: the
+    scene's `topdown_classes` if already computed (they take seconds on an apartment).
     """
-    classes = topdown_classes(scene, grid)
+    classes = topdown_classes(scene, grid) if classes is None else classes
     rgb = semantic_to_rgb(classes).astype(np.float64)
     rgb[classes == SemanticClass.UNKNOWN] = 255
     nav = grid.navigable

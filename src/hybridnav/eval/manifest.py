@@ -1,0 +1,76 @@
+"""Shipping weights: copy a run's weights and write the manifest beside them.
+
+A manifest (``NAME.json`` next to ``NAME.pt``) says how the weights came to be and what
+they reach: the exact training command lines (one per start or resume), the seed, env
+steps (imitation among them), wall time and processes — all read from the weights' own
+metadata, never typed by hand — the file's SHA-256, and the summaries of the evaluations
+given (split, camera, noise, n, Success / SPL / SPL^succ with their 95 % intervals, and the
+command that reproduces each).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from hybridnav.planners.neural.weights import load_weights
+
+__all__ = ["export_weights"]
+
+
+def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
+    s = json.loads((run / "summary.json").read_text())
+    env = s.get("env_config", {})
+    metrics = {k: s["metrics"][k] for k in ("success", "spl", "spl_succ") if k in s["metrics"]}
+    split = s.get("split")
+    src = f"--split {split}" if split else "--dataset ..."
+    cmd = (f"hybridnav evaluate --agent {s['agent']} {src} --camera {env.get('camera')} "
+           f"--noise {env.get('depth_noise', 'none')} --weights weights/{weights_name}")
+    if s.get("episodes_requested"):
+        cmd += f" --episodes {s['episodes_requested']}"
+    return {"agent": s["agent"], "split": split, "camera": env.get("camera"),
+            "depth_noise": env.get("depth_noise"), "actuation_noise": env.get("actuation_noise"),
+            "seed": s.get("seed"), "n": s.get("n"), "metrics": metrics, "command": cmd,
+            "run": str(run)}  # fmt: skip
+
+
+def export_weights(
+    weights: str | Path, out: str | Path, evaluations: Sequence[str | Path] = ()
+) -> Path:
+    """Copy `weights` (a run's weights.pt or checkpoint.pt) to `out` and write the manifest
+    `out` with suffix .json; returns the manifest's path."""
+    weights, out = Path(weights), Path(out)
+    _, info = load_weights(weights)  # refuses anything that is not a weights file
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if weights.resolve() != out.resolve():
+        shutil.copyfile(weights, out)
+    meta = dict(info.get("meta", {}))
+    evals = []
+    for run in evaluations:
+        run = Path(run)
+        if not (run / "summary.json").exists():
+            raise FileNotFoundError(f"{run} has no summary.json: finish the evaluation first")
+        evals.append(_evaluation(run, out.name))
+    manifest = {
+        "file": out.name,
+        "sha256": hashlib.sha256(out.read_bytes()).hexdigest(),
+        "size_bytes": out.stat().st_size,
+        "trained_by": meta.get("commands", []),
+        "seed": meta.get("seed"),
+        "env_steps": meta.get("env_steps"),
+        "imitation_steps": meta.get("imitation_steps"),
+        "updates": meta.get("updates"),
+        "wall_s": meta.get("wall_s"),
+        "processes": meta.get("world_size"),
+        "policy": info.get("policy"),
+        "num_actions": info.get("num_actions", 4),
+        "camera": info.get("camera"),
+        "evaluations": evals,
+    }
+    path = out.with_suffix(".json")
+    path.write_text(json.dumps(manifest, indent=1, ensure_ascii=False) + "\n")
+    return path

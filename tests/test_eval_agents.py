@@ -1,0 +1,127 @@
+"""Learned agents in the evaluation runner, and shipping weights with a manifest."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from hybridnav.cli import main
+from hybridnav.eval.runner import evaluate, read_records
+from hybridnav.sim.env import EnvConfig
+
+sys.path.insert(0, str(Path(__file__).parent))
+from rl_scenes import TINY_POLICY, write_trivial_task  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("agents")
+    dataset, scenes = write_trivial_task(root / "task", n=4)
+    args = ["train", "neural", "--config", "configs/neural_cpu.yaml", "--out", str(root / "run"),
+            "--total-steps", "128", "--workers", "0", "--quiet",
+            "--set", "split=null", "--set", f"dataset={dataset}", "--set", f"scenes={scenes}",
+            "--set", "num_envs=2", "--set", "ppo.rollout_steps=32", "--set", "imitation.steps=0",
+            "--set", "torch_threads=1", "--set", "update_threads=1",
+            *[x for kv in TINY_POLICY for x in ("--set", kv)]]  # fmt: skip
+    assert main(args) == 0
+    return root, dataset, scenes, root / "run" / "weights.pt", args
+
+
+def test_neural_and_switch_agents_evaluate_with_their_weights(trained, tmp_path):
+    root, dataset, scenes, weights, _ = trained
+    cfg = EnvConfig(sensors=("depth", "pointgoal_with_gps_compass"))
+    res = evaluate("neural", cfg, dataset=dataset, scenes=scenes, out_dir=tmp_path / "n",
+                   progress=False, n_boot=50, agent_options={"weights": str(weights)})  # fmt: skip
+    assert res["n"] == 4
+    conf = json.loads((tmp_path / "n" / "config.json").read_text())
+    assert len(conf["agent_options"]["weights_sha256"]) == 64
+    rs = evaluate("random-switch", EnvConfig(), dataset=dataset, scenes=scenes,
+                  out_dir=tmp_path / "r", progress=False, n_boot=50,
+                  agent_options={"weights": str(weights), "seed": 0})  # fmt: skip
+    recs = read_records(tmp_path / "r" / "episodes.jsonl")
+    assert all(0.0 < r["neural_share"] < 1.0 for r in recs)
+    assert rs["metrics"]["neural_share"].mean == pytest.approx(
+        sum(r["neural_share"] for r in recs) / 4)
+    for r in recs:  # the decisions string is one digit per executed action
+        assert len(r["decisions"]) == len(r["actions"]) == r["steps"]
+    # the same folder with other weights is another evaluation: no silent mixing
+    with pytest.raises(ValueError, match="another evaluation"):
+        evaluate("neural", cfg, dataset=dataset, scenes=scenes, out_dir=tmp_path / "n",
+                 progress=False, agent_options={"weights": str(weights.parent / "checkpoint.pt")})
+    with pytest.raises(FileNotFoundError, match="not found"):
+        evaluate("neural", cfg, dataset=dataset, scenes=scenes, out_dir=tmp_path / "m",
+                 progress=False, agent_options={"weights": str(tmp_path / "missing.pt")})
+
+
+def test_export_writes_a_manifest_from_the_weights_metadata(trained, tmp_path, capsys):
+    root, dataset, scenes, weights, args = trained
+    ev = tmp_path / "ev"
+    assert main(["evaluate", "--agent", "neural", "--dataset", str(dataset), "--scenes",
+                 str(scenes), "--weights", str(weights), "--out", str(ev), "--quiet"]) == 0
+    out = tmp_path / "ship" / "neural_tiny.pt"
+    assert main(["weights", "export", str(root / "run"), "--out", str(out), "--eval",
+                 str(ev)]) == 0  # fmt: skip
+    m = json.loads(out.with_suffix(".json").read_text())
+    assert m["env_steps"] == 128 and m["seed"] == 0 and m["processes"] == 1
+    assert m["trained_by"] and "train neural" in m["trained_by"][0]
+    assert "--total-steps 128" in m["trained_by"][0]
+    summary = json.loads((ev / "summary.json").read_text())
+    assert m["evaluations"][0]["metrics"]["success"] == summary["metrics"]["success"]
+    assert m["evaluations"][0]["n"] == 4
+    assert "--weights weights/neural_tiny.pt" in m["evaluations"][0]["command"]
+    assert main(["weights", "export", str(tmp_path), "--out", str(tmp_path / "x.pt")]) == 2
+    assert "not found" in capsys.readouterr().err
+
+
+def test_switch_analysis_replays_the_decisions(trained, tmp_path, capsys):
+    root, dataset, scenes, weights, _ = trained
+    ev = tmp_path / "rs"
+    evaluate("random-switch", EnvConfig(), dataset=dataset, scenes=scenes, out_dir=ev,
+             progress=False, n_boot=50, agent_options={"weights": str(weights), "seed": 1})
+    recs = read_records(ev / "episodes.jsonl")
+    assert main(["analyze", str(ev), "--out", str(tmp_path / "an")]) == 0
+    res = json.loads((tmp_path / "an" / "switch_in_view.json").read_text())
+    labels = res["labels"]
+    total = sum(len(r["decisions"]) for r in recs)
+    neural = sum(r["decisions"].count("1") for r in recs)
+    assert labels["all"]["steps"] == total
+    assert labels["all"]["neural_rate"] == pytest.approx(neural / total)
+    assert 0 < labels["class:wall"]["steps"] <= total
+    assert all(v["steps"] <= total for v in labels.values())
+    assert "class:glass_partition" not in labels  # the empty room has none
+    assert (tmp_path / "an" / "switch_in_view.png").stat().st_size > 0
+    capsys.readouterr()
+    ev2 = tmp_path / "cl"
+    evaluate("classical", EnvConfig(), dataset=dataset, scenes=scenes, out_dir=ev2,
+             progress=False, n_boot=50)
+    assert main(["analyze", str(ev2)]) == 2
+    assert "no per-step decisions" in capsys.readouterr().err
+
+
+def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path):
+    from hybridnav.eval.demo import DEMO_AGENTS, run_demo
+    from hybridnav.rl.config import load_train_config
+    from hybridnav.rl.hybrid import HybridTrainer
+
+    root, dataset, scenes, weights, _ = trained
+    cfg = load_train_config(
+        None, [*TINY_POLICY, "env.sensors=[depth, pointgoal_with_gps_compass, depth_metres, "
+               "odometry]", "ppo.rollout_steps=16"],
+        total_steps=32, num_envs=2, workers=0, split=None, dataset=str(dataset),
+        scenes=str(scenes), out_dir=str(tmp_path / "sw"), torch_threads=1,
+        neural_weights=str(weights),
+    )  # fmt: skip
+    HybridTrainer(cfg, progress=False).train()
+    res = run_demo(tmp_path / "demo", episodes=2, noise="redwood+", workers=1,
+                   neural_weights=str(weights), switch_weights=str(tmp_path / "sw" / "weights.pt"),
+                   split=None, dataset=dataset, scenes=scenes, pictures=1,
+                   progress=False)  # fmt: skip
+    agents = [r["agent"] for r in res["report"]["table2"]]
+    assert agents == ["classical", "neural", "random-switch", "hybrid", "oracle-switch"]
+    assert set(DEMO_AGENTS) == set(agents)
+    md = (tmp_path / "demo" / "report.md").read_text()
+    assert "Table II" in md and "trajectories_000.png" in md
+    assert (tmp_path / "demo" / "trajectories_000.png").stat().st_size > 1000
