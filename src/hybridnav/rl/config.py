@@ -17,6 +17,7 @@ from typing import Any
 
 import yaml
 
+from hybridnav.configs import check_keys
 from hybridnav.planners.neural.policy import PolicyConfig
 from hybridnav.rl.ppo import PPOConfig, _from_dict
 from hybridnav.sim.env import EnvConfig
@@ -127,11 +128,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> TrainConfig:
-        d = dict(d)
-        known = {f.name for f in fields(cls)}
-        extra = sorted(set(d) - known)
-        if extra:
-            raise ValueError(f"unknown config keys {extra}; known keys: {sorted(known)}")
+        d = check_keys(cls, d, "run")
         sec: dict[str, Any] = {}
         if "env" in d:
             env = dict(d.pop("env") or {})

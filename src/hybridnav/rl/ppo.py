@@ -18,12 +18,13 @@ all-reduce mean of DD-PPO on many.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import torch
 from torch import nn
 
+from hybridnav.configs import check_keys
 from hybridnav.rl.rollouts import RolloutStorage
 
 __all__ = ["PPOConfig", "ppo_update"]
@@ -75,11 +76,7 @@ class PPOConfig:
 
 
 def _from_dict(cls: Any, d: dict[str, Any], section: str) -> Any:
-    known = {f.name for f in fields(cls)}
-    extra = sorted(set(d) - known)
-    if extra:
-        raise ValueError(f"unknown {section} config keys {extra}; known keys: {sorted(known)}")
-    return cls(**d)
+    return cls(**check_keys(cls, d, section))
 
 
 def ppo_update(

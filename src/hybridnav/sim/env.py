@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
+from hybridnav.configs import check_keys
 from hybridnav.geometry import Pose2D, quat_to_yaw
 from hybridnav.scenes.navmesh import AgentSpec, NavGrid, build_navgrid
 from hybridnav.scenes.scene import Material, Scene
@@ -193,11 +194,7 @@ class EnvConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> EnvConfig:
         """From a config file's mapping; unknown keys are an error naming them."""
-        known = {f.name for f in fields(cls)}
-        extra = sorted(set(d) - known)
-        if extra:
-            raise ValueError(f"unknown env config keys {extra}; known keys: {sorted(known)}")
-        return cls(**dict(d))
+        return cls(**check_keys(cls, d, "env"))
 
 
 @dataclass

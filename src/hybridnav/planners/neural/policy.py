@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.distributions import Categorical
 
+from hybridnav.configs import check_keys
 from hybridnav.planners.neural.encoders import ResNetEncoder
 from hybridnav.sim.privileged import EGOMAP_KEY
 
@@ -91,11 +92,7 @@ class PolicyConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> PolicyConfig:
-        known = {f.name for f in fields(cls)}
-        extra = sorted(set(d) - known)
-        if extra:
-            raise ValueError(f"unknown policy config keys {extra}; known keys: {sorted(known)}")
-        d = dict(d)
+        d = check_keys(cls, d, "policy")
         for k in ("blocks", "input_size"):
             if d.get(k) is not None:
                 d[k] = tuple(d[k])
