@@ -1,12 +1,12 @@
 """End-to-end PPO training speed of the CPU preset, and the paper preset's inference time.
 
-    python benchmarks/train.py              # 6 updates of configs/neural_cpu.yaml (~1-2 min)
+    python benchmarks/train.py              # 5 + 6 updates of configs/neural_cpu.yaml (~1 min)
     python benchmarks/train.py --updates 3  # quicker
 
 Prints ONE JSON object:
 * "cpu_preset": env steps per second of `NeuralTrainer` with configs/neural_cpu.yaml on the
   train split (8 envs in 2 worker processes, PPO phase, no imitation labels), the median
-  over updates after the first two (which load scenes), and the split of an update's time
+  over updates after the first five (which load scenes), and the split of an update's time
   between collecting the rollout and the PPO update. Target (issue 5): >= 500 on 2 cores.
 * "paper_preset": milliseconds of one ActorCritic step (batch 1: prepare 256x256 RGB-D,
   ResNet18 width 32, 2-layer GRU-512, heads) on the CPU, median of 50, with 1 and with all
@@ -31,6 +31,8 @@ from hybridnav.planners.neural.policy import ActorCritic, count_parameters
 from hybridnav.rl.config import load_train_config
 from hybridnav.rl.trainer import NeuralTrainer
 
+WARMUP = 5  # updates while every env loads its share of the 72 train scenes
+
 
 def cpu_preset(updates: int) -> dict:
     out = tempfile.mkdtemp(prefix="hybridnav-bench-train-")
@@ -48,13 +50,13 @@ def cpu_preset(updates: int) -> dict:
     steps = cfg.ppo.rollout_steps * cfg.num_envs
     cfg = load_train_config(
         "configs/neural_cpu.yaml", ["imitation.steps=0", "checkpoint_every=1000"],
-        out_dir=out, total_steps=steps * (updates + 2),
+        out_dir=out, total_steps=steps * (updates + WARMUP),
     )  # fmt: skip
     try:
         NeuralTrainer(cfg, progress=False, on_update=note).train()
     finally:
         shutil.rmtree(out, ignore_errors=True)
-    steady = slice(2, None)
+    steady = slice(WARMUP, None)
     return {
         "config": "configs/neural_cpu.yaml",
         "num_envs": cfg.num_envs,
@@ -96,7 +98,7 @@ def paper_preset() -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--updates", type=int, default=6, help="measured updates (after 2 warm-up)")
+    ap.add_argument("--updates", type=int, default=6, help="measured updates (after 5 warm-up)")
     args = ap.parse_args()
     res = {"cpu_preset": cpu_preset(args.updates), "paper_preset": paper_preset(),
            "cpus": os.cpu_count(), "load_average_1min": round(os.getloadavg()[0], 2)}  # fmt: skip
