@@ -162,6 +162,7 @@ def test_tiny_switch_training_learns_to_trust_the_better_planner(trivial, neural
     trainer.train()
     metrics = [json.loads(x) for x in (tmp_path / "h" / "metrics.jsonl").open()]
     assert metrics[-1]["success"] > metrics[0]["success"]
+    assert metrics[-1]["neural_share"] < metrics[0]["neural_share"]
     print("neural shares per update", [round(s, 2) for s in shares])
     assert shares[0] > 0.3 and shares[-1] < 0.5 * shares[0], shares
     assert trainer.model.num_actions == 2

@@ -56,6 +56,7 @@ class HybridTrainer(NeuralTrainer):
         self._n_masks = torch.zeros(n)
         self.decisions_neural = 0
         self.decisions = 0
+        self._update_counts = [0, 0]
 
     def _env_actions(
         self, actions: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
@@ -71,7 +72,15 @@ class HybridTrainer(NeuralTrainer):
         )  # fmt: skip
         self.decisions_neural += int((actions == NEURAL).sum())
         self.decisions += len(actions)
+        self._update_counts[0] += int((actions == NEURAL).sum())
+        self._update_counts[1] += len(actions)
         return torch.where(actions == NEURAL, a_n.cpu(), a_c)
+
+    def _update_metrics(self) -> dict[str, Any]:
+        """The share of this update's steps given to the neural planner (all processes)."""
+        k, n = self.dist.sum(list(self._update_counts))
+        self._update_counts = [0, 0]
+        return {"neural_share": k / n if n else None}
 
     def _after_step(self, env_actions: torch.Tensor, done: torch.Tensor) -> None:
         self._n_tokens = torch.where(done, torch.full_like(env_actions, START_TOKEN),

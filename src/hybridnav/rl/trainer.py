@@ -175,6 +175,10 @@ class NeuralTrainer:
     def _after_step(self, env_actions: torch.Tensor, done: torch.Tensor) -> None:
         """After every env step, with what was executed and which episodes ended."""
 
+    def _update_metrics(self) -> dict[str, Any]:
+        """Extra figures of the update just collected, for metrics.jsonl and TensorBoard."""
+        return {}
+
     # -- envs -----------------------------------------------------------------------------------
     def _env_kwargs(self) -> list[dict[str, Any]]:
         c = self.config
@@ -391,6 +395,7 @@ class NeuralTrainer:
                     "update_s": dt - t_collect,
                     "wall_s": self.wall_s,
                     **losses,
+                    **self._update_metrics(),
                 }
                 if self.dist.is_main:
                     with open(self.out / METRICS, "a") as f:
