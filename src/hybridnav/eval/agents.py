@@ -43,8 +43,22 @@ def weights_digest(path: str | Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()
 
 
+def torch_threads() -> int:
+    """PyTorch threads for an agent's network: $HYBRIDNAV_TORCH_THREADS, default 1. A batch
+    of one gains little from two (10.9 -> 7.5 ms a step measured), and two threads become
+    ~10x slower whenever another job (a worker, a training run) holds a core."""
+    import os
+
+    import torch
+
+    n = int(os.environ.get("HYBRIDNAV_TORCH_THREADS", "1"))
+    torch.set_num_threads(n)
+    return n
+
+
 def make_neural(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
                 deterministic: bool = False, seed: int = 0) -> Planner:  # fmt: skip
+    torch_threads()
     return NeuralPlanner.for_env(env, weights, deterministic=deterministic, seed=seed)
 
 
@@ -54,16 +68,19 @@ def make_hybrid(
     switch_weights: str = DEFAULT_SWITCH_WEIGHTS,
     seed: int = 0,
 ) -> Planner:
+    torch_threads()
     return load_hybrid(env, weights, "learned", switch_weights, seed=seed)
 
 
 def make_random_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
                        seed: int = 0) -> Planner:  # fmt: skip
+    torch_threads()
     return load_hybrid(env, weights, "random", seed=seed)
 
 
 def make_oracle_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
                        seed: int = 0) -> Planner:  # fmt: skip
+    torch_threads()
     return load_hybrid(env, weights, "oracle", seed=seed)
 
 
