@@ -193,3 +193,22 @@ def test_config_errors_name_the_key(tmp_path):
         load_train_config(None, ["env.depth_noise=redwod"])
     cfg = load_train_config("configs/neural_cpu.yaml", ["ppo.lr=1e-4"], seed=7)
     assert cfg.ppo.lr == 1e-4 and cfg.seed == 7 and cfg.policy.base_width == 8
+
+
+def test_the_classical_planner_can_be_the_imitation_teacher(trivial, tmp_path):
+    """DAgger from the classical planner (which sees what the learner sees): with beta = 1
+    the classical planner drives, so the rollouts succeed, and the labels are learned."""
+    cfg = _config(trivial, tmp_path / "ct", 512, "ppo.rollout_steps=32", "imitation.steps=256",
+                  "imitation.teacher=classical", "imitation.beta_end=1.0", "imitation.lr=0.003",
+                  "imitation.epochs=4",
+                  "env.sensors=[depth, pointgoal_with_gps_compass, depth_metres, odometry]",
+                  checkpoint_every=100)  # fmt: skip
+    NeuralTrainer(cfg, progress=False).train()
+    metrics = [json.loads(line) for line in (tmp_path / "ct" / "metrics.jsonl").open()]
+    assert [m["phase"] for m in metrics] == ["imitation"] * 2 + ["ppo"] * 2
+    assert metrics[1]["success"] > 0.9 and metrics[1]["bc_loss"] < metrics[0]["bc_loss"]
+    with pytest.raises(ConfigError, match="teacher"):
+        _config(trivial, tmp_path / "x", 64, "imitation.teacher=human")
+    with pytest.raises(ValueError, match="depth_metres"):
+        NeuralTrainer(_config(trivial, tmp_path / "y", 64, "imitation.steps=64",
+                              "imitation.teacher=classical"), progress=False)  # fmt: skip

@@ -36,9 +36,14 @@ class ImitationConfig:
     """DAgger warm start from the oracle, before PPO. steps: env steps (all processes
     together) of imitation, 0 for none. The executed action is the teacher's with
     probability beta, decaying linearly from beta_start to beta_end over those steps, else
-    the learner's own sample — so the labels cover the states the learner drives into."""
+    the learner's own sample — so the labels cover the states the learner drives into.
+    teacher: "oracle" (the shortest path on the true geodesic field: privileged, its
+    choices depend on walls the learner has not seen) or "classical" (the classical
+    planner, which sees what the learner sees: depth and odometry; the env needs the
+    depth_metres and odometry sensors)."""
 
     steps: int = 0
+    teacher: str = "oracle"
     beta_start: float = 1.0
     beta_end: float = 0.0
     lr: float = 1e-3
@@ -54,6 +59,8 @@ class ImitationConfig:
                 raise ValueError(f"imitation.{name} is a probability in [0, 1], got {v!r}")
         if not (isinstance(self.lr, int | float) and self.lr > 0):
             raise ValueError(f"imitation.lr must be > 0, got {self.lr!r}")
+        if self.teacher not in ("oracle", "classical"):
+            raise ValueError(f"imitation.teacher must be oracle or classical, got {self.teacher!r}")
         if not (isinstance(self.bc_coef, int | float) and self.bc_coef > 0):
             raise ValueError(f"imitation.bc_coef must be > 0, got {self.bc_coef!r}")
         if isinstance(self.epochs, bool) or not isinstance(self.epochs, int) or self.epochs < 1:

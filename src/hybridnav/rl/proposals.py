@@ -22,21 +22,28 @@ __all__ = ["ClassicalProposals"]
 class ClassicalProposals(gym.Wrapper):
     """Adds ``info["classical_action"]`` (-1 on the step that ends an episode)."""
 
-    def __init__(self, env: gym.Env) -> None:
+    def __init__(self, env: gym.Env, enabled: bool = True) -> None:
         super().__init__(env)
         self.planner = ClassicalPlanner.for_env(env.unwrapped)
+        self.enabled = bool(enabled)
+
+    def set_teacher(self, enabled: bool) -> bool:
+        """Off: no planning, -1 proposals (the classical teacher after the warm start)."""
+        self.enabled = bool(enabled)
+        return self.enabled
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
         self.planner.reset(self.env.unwrapped.episode)
         info = dict(info)
-        info["classical_action"] = int(self.planner.act(obs))
+        info["classical_action"] = int(self.planner.act(obs)) if self.enabled else -1
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        self.planner.observe(int(action))
+        if self.enabled:
+            self.planner.observe(int(action))
         obs, reward, terminated, truncated, info = self.env.step(action)
         info = dict(info)
-        done = terminated or truncated
+        done = terminated or truncated or not self.enabled
         info["classical_action"] = -1 if done else int(self.planner.act(obs))
         return obs, reward, terminated, truncated, info

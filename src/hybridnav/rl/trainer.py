@@ -125,6 +125,7 @@ class NeuralTrainer:
         self.dist.broadcast_parameters(self.model)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.ppo.lr,
                                           eps=config.ppo.eps)  # fmt: skip
+        self._wrapper()  # the env wrappers' needs are checked before any work
         self.update = 0
         self.wall_s = 0.0
         self.episodes_done = 0
@@ -159,8 +160,14 @@ class NeuralTrainer:
         return ActorCritic(self.config.policy, camera_hw)
 
     def _wrapper(self) -> dict[str, Any]:
-        """How `make_train_env` wraps each env (here: the oracle's labels for DAgger)."""
-        return {"teacher": self.config.imitation.steps > 0, "egomap": self.config.policy.egomap}
+        """How `make_train_env` wraps each env (here: the teacher's labels for DAgger)."""
+        im = self.config.imitation
+        if im.steps > 0 and im.teacher == "classical":
+            missing = [s for s in ("depth_metres", "odometry") if s not in self.config.env.sensors]
+            if missing:
+                raise ValueError(f"imitation.teacher classical needs the env sensors {missing}")
+            return {"teacher": False, "classical": True, "egomap": self.config.policy.egomap}
+        return {"teacher": im.steps > 0, "egomap": self.config.policy.egomap}
 
     def _start_episodes(self, n: int) -> None:
         """Every env starts a new episode (at a checkpoint boundary)."""
@@ -312,7 +319,7 @@ class NeuralTrainer:
                 u = self.update
                 t0 = time.perf_counter()
                 gen = torch.Generator().manual_seed(_seed(c.seed, self.dist.rank, u))
-                if teacher_on and not self._imitating(u) and self._wrapper().get("teacher"):
+                if teacher_on and not self._imitating(u):  # labels no longer needed
                     envs.call("set_teacher", False)
                     teacher_on = False
                 if u % c.checkpoint_every == 0 or obs is None:
@@ -430,7 +437,9 @@ class NeuralTrainer:
         return {**last, "in_sync": in_sync, "world_size": self.dist.world_size}
 
     def _teacher(self, infos: list[dict[str, Any]]) -> torch.Tensor:
-        return torch.tensor([int(i.get("teacher_action", -1)) for i in infos], dtype=torch.long)
+        key = "classical_action" if self.config.imitation.teacher == "classical" else (
+            "teacher_action")  # fmt: skip
+        return torch.tensor([int(i.get(key, -1)) for i in infos], dtype=torch.long)
 
     def _set_lr(self, update: int, imitating: bool) -> float:
         c = self.config
