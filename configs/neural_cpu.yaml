@@ -1,7 +1,9 @@
 # The neural planner sized to learn on 2 CPU cores in a few hours: the same ResNet18 + GRU
 # code, base width 8, images area-averaged from the 160x120 LoCoBot camera to 80x60, a GRU
-# of 256, and a DAgger warm start from the oracle before PPO (the shipped checkpoint is
-# trained with PPO after it). `hybridnav train neural --config configs/neural_cpu.yaml`
+# of 256, and a DAgger warm start before PPO (the shipped checkpoint is trained with PPO
+# after it). The teacher is the classical planner, which sees what the learner sees: a run
+# imitating the privileged oracle learned to ignore the goal and dither (see issue 5).
+# `hybridnav train neural --config configs/neural_cpu.yaml`
 seed: 0
 total_steps: 3000000
 num_envs: 8
@@ -14,7 +16,8 @@ torch_threads: 1          # while env workers step: 2 threads fight them for the
 update_threads: 1         # also 1 while updating: 2 threads were 10x slower whenever another job ran
 env:
   camera: locobot
-  sensors: [rgb, depth, pointgoal_with_gps_compass]
+  # depth_metres and odometry feed the classical teacher (the policy reads rgb and depth)
+  sensors: [rgb, depth, pointgoal_with_gps_compass, depth_metres, odometry]
   max_depth: 10.0
   depth_noise: none
   render_threads: 0
@@ -44,6 +47,7 @@ ppo:
   max_grad_norm: 0.5
 imitation:
   steps: 600000
+  teacher: classical
   beta_start: 1.0
   beta_end: 0.0
   lr: 1.0e-3
