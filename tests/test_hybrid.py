@@ -155,15 +155,11 @@ def test_tiny_switch_training_learns_to_trust_the_better_planner(trivial, neural
         scenes=str(scenes), out_dir=str(tmp_path / "h"), checkpoint_every=100, torch_threads=1,
         neural_weights=str(neural_weights),
     )  # fmt: skip
-    shares = []
-    trainer = HybridTrainer(cfg, progress=False,
-                            on_update=lambda r: shares.append(trainer.decisions_neural
-                                                              / trainer.decisions))  # fmt: skip
+    trainer = HybridTrainer(cfg, progress=False)
     trainer.train()
     metrics = [json.loads(x) for x in (tmp_path / "h" / "metrics.jsonl").open()]
     assert metrics[-1]["success"] > metrics[0]["success"]
-    assert metrics[-1]["neural_share"] < metrics[0]["neural_share"]
-    print("neural shares per update", [round(s, 2) for s in shares])
+    shares = [m["neural_share"] for m in metrics]  # per update
     assert shares[0] > 0.3 and shares[-1] < 0.5 * shares[0], shares
     assert trainer.model.num_actions == 2
     # the visual encoder started from π^n's and π^n stayed frozen

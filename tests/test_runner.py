@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hybridnav.cli import main
 from hybridnav.eval.runner import episode_seed, evaluate, read_records
-from hybridnav.scenes.loaders import save_scene
-from hybridnav.scenes.navmesh import build_navgrid
-from hybridnav.scenes.procedural import generate_scene
 from hybridnav.sim.env import EnvConfig
-from hybridnav.sim.episodes import read_dataset, sample_episodes, write_dataset
+from hybridnav.sim.episodes import read_dataset, write_dataset
+
+sys.path.insert(0, str(Path(__file__).parent))
+from apartment_task import write_apartment_task  # noqa: E402
 
 NOISY = EnvConfig(actuation_noise="locobot")  # makes the per-episode seeds matter
 
@@ -22,16 +24,7 @@ NOISY = EnvConfig(actuation_noise="locobot")  # makes the per-episode seeds matt
 def tiny(tmp_path_factory):
     """One val apartment saved as a scenes root, and 10 short episodes on it (a Habitat
     PointNav dataset file), as a user would evaluate on their own data."""
-    root = tmp_path_factory.mktemp("tiny")
-    scenes = root / "scenes"
-    scenes.mkdir()
-    scene = generate_scene("val", 1)
-    save_scene(scene, scenes / f"{scene.meta.name}.glb")
-    eps = sample_episodes(
-        scene, build_navgrid(scene), 10, np.random.default_rng(5), max_geodesic=6.0
-    )
-    dataset = write_dataset(eps, root / "tiny.json.gz")
-    return dataset, scenes
+    return write_apartment_task(tmp_path_factory.mktemp("tiny"), 10, seed=5)
 
 
 def run(tiny, out, **kw):

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,11 +20,10 @@ from hybridnav.eval.view import (
     save_episode,
     save_failures,
 )
-from hybridnav.scenes.loaders import save_scene
-from hybridnav.scenes.navmesh import build_navgrid
-from hybridnav.scenes.procedural import generate_scene
 from hybridnav.sim.env import EnvConfig
-from hybridnav.sim.episodes import sample_episodes, write_dataset
+
+sys.path.insert(0, str(Path(__file__).parent))
+from apartment_task import write_apartment_task  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -30,14 +31,7 @@ def run_dir(tmp_path_factory):
     """A classical evaluation with depth noise (so the seeds matter) of 3 short episodes
     of one val apartment; max_steps 60, so that some fail by running out of steps."""
     root = tmp_path_factory.mktemp("view")
-    scenes = root / "scenes"
-    scenes.mkdir()
-    scene = generate_scene("val", 1)
-    save_scene(scene, scenes / f"{scene.meta.name}.glb")
-    eps = sample_episodes(
-        scene, build_navgrid(scene), 3, np.random.default_rng(11), max_geodesic=6.0
-    )
-    dataset = write_dataset(eps, root / "tiny.json.gz")
+    dataset, scenes = write_apartment_task(root, 3, seed=11)
     out = root / "run"
     evaluate(
         "classical", EnvConfig(depth_noise="redwood", max_steps=60), dataset=dataset,

@@ -54,9 +54,7 @@ class HybridTrainer(NeuralTrainer):
         self._n_hidden = self.neural.initial_hidden(n, self.device)
         self._n_tokens = torch.full((n,), START_TOKEN, dtype=torch.long)
         self._n_masks = torch.zeros(n)
-        self.decisions_neural = 0
-        self.decisions = 0
-        self._update_counts = [0, 0]
+        self._update_counts = [0, 0]  # decisions for the neural planner, all decisions
 
     def _env_actions(
         self, actions: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
@@ -70,8 +68,6 @@ class HybridTrainer(NeuralTrainer):
             image, goal, self._n_tokens.to(self.device), self._n_masks.to(self.device),
             self._n_hidden, generator=gen if self.device.type == "cpu" else None,
         )  # fmt: skip
-        self.decisions_neural += int((actions == NEURAL).sum())
-        self.decisions += len(actions)
         self._update_counts[0] += int((actions == NEURAL).sum())
         self._update_counts[1] += len(actions)
         return torch.where(actions == NEURAL, a_n.cpu(), a_c)
