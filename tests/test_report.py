@@ -2,19 +2,30 @@
 
 from __future__ import annotations
 
+import csv
 import json
+import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hybridnav.cli import main
+from hybridnav.eval.metrics import bootstrap_ci
 from hybridnav.eval.report import ReportError, build_report, load_runs, write_report
-from hybridnav.eval.runner import evaluate
+from hybridnav.eval.runner import evaluate, read_records
+from hybridnav.geometry import yaw_to_quat
+from hybridnav.scenes.loaders import save_scene
+from hybridnav.scenes.navmesh import build_navgrid
+from hybridnav.scenes.primitives import box_room
+from hybridnav.scenes.scene import SceneMeta
 from hybridnav.sim.env import EnvConfig
+from hybridnav.sim.episodes import Episode, write_dataset
 
 sys.path.insert(0, str(Path(__file__).parent))
 from rl_scenes import write_trivial_task  # noqa: E402
+from test_view import write_tiny_weights  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -63,3 +74,81 @@ def test_report_cli_and_bad_input(runs, tmp_path, capsys):
         load_runs([tmp_path / "empty"])
     assert main(["report", str(tmp_path / "nope")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def _two_room_types(root: Path, per_scene: int = 4) -> tuple[Path, Path]:
+    """Two empty rooms whose metadata give them 1 and 2 rooms (as a procedural
+    apartment's sidecar does), each with episodes 1 m straight ahead."""
+    episodes = []
+    rng = np.random.default_rng(3)
+    for name, size, rooms in (("small", (3.0, 3.0), 1), ("large", (4.0, 3.5), 2)):
+        scene = box_room(size).build(SceneMeta(name, extra={"n_rooms": rooms}))
+        save_scene(scene, root / f"{name}.glb")
+        grid = build_navgrid(scene)
+        k = 0
+        while k < per_scene:
+            start = np.array([rng.uniform(0.5, size[0] - 0.5), 0.0,
+                              rng.uniform(0.5, size[1] - 0.5)])  # fmt: skip
+            yaw = rng.uniform(-math.pi, math.pi)
+            goal = start + np.array([-math.sin(yaw), 0.0, -math.cos(yaw)])
+            if not (0.4 < goal[0] < size[0] - 0.4 and 0.4 < goal[2] < size[1] - 0.4):
+                continue
+            episodes.append(Episode(f"{name}{k}", f"{name}.glb", tuple(start),
+                                    tuple(yaw_to_quat(yaw)), tuple(goal),
+                                    grid.geodesic_distance(start, goal), 0.2))  # fmt: skip
+            k += 1
+    return write_dataset(episodes, root / "rooms.json.gz"), root
+
+
+@pytest.fixture(scope="module")
+def trio(tmp_path_factory):
+    """Classical, neural and hybrid (untrained tiny networks) on the same 8 episodes."""
+    root = tmp_path_factory.mktemp("scene_types")
+    dataset, scenes = _two_room_types(root)
+    weights, switch = write_tiny_weights(root)
+    options = {"classical": None, "neural": {"weights": str(weights)},
+               "hybrid": {"weights": str(weights), "switch_weights": str(switch)}}  # fmt: skip
+    dirs = {}
+    for agent, opts in options.items():
+        dirs[agent] = root / "runs" / agent
+        evaluate(agent, EnvConfig(max_steps=40), dataset=dataset, scenes=scenes,
+                 out_dir=dirs[agent], progress=False, n_boot=50, agent_options=opts)  # fmt: skip
+    return dirs
+
+
+def test_success_by_scene_type_against_the_episodes(trio, tmp_path):
+    recs = {a: {r["episode_id"]: r for r in read_records(d / "episodes.jsonl")}
+            for a, d in trio.items()}  # fmt: skip
+    rep = build_report(load_runs([trio["classical"].parent]))
+    rows = {r["scene type"]: r for r in rep["scene_types_numbers"]}
+    assert list(rows) == ["all", "rooms: 1", "rooms: 2", "scene: small", "scene: large"]
+    groups = {"all": None, "rooms: 1": "small", "rooms: 2": "large",
+              "scene: small": "small", "scene: large": "large"}  # fmt: skip
+    for name, prefix in groups.items():
+        eps = [e for e in recs["hybrid"] if prefix is None or e.startswith(prefix)]
+        s = {a: np.array([float(recs[a][e]["success"]) for e in eps]) for a in recs}
+        row = rows[name]
+        assert row["n"] == len(eps) == (8 if prefix is None else 4)
+        for a in recs:
+            assert row[a] == pytest.approx(s[a].mean())
+        best = "neural" if s["neural"].mean() > s["classical"].mean() else "classical"
+        assert row["best single"] == best
+        diff = s["hybrid"] - s[best]
+        assert row["gain"] == pytest.approx(diff.mean())
+        assert (row["lo"], row["hi"]) == pytest.approx(bootstrap_ci(diff, 1000, seed=0))
+        assert row["lo"] <= row["gain"] <= row["hi"]
+    # the tiny networks are untrained: the classical planner walks 1 m, they do not
+    assert rows["all"]["classical"] > rows["all"]["neural"]
+    paths = write_report(load_runs(list(trio.values())), tmp_path)
+    assert "Success by scene type" in paths["md"].read_text()
+    with paths["scene_types"].open() as f:
+        table = list(csv.DictReader(f))
+    assert [r["scene type"] for r in table] == list(rows)
+    g = rows["rooms: 2"]
+    assert table[2]["gain"] == (f"{100 * g['gain']:+.1f} [{100 * g['lo']:+.1f}, "
+                                f"{100 * g['hi']:+.1f}]")  # fmt: skip
+
+
+def test_no_scene_type_table_without_the_three_planners(runs):
+    root, _ = runs
+    assert build_report(load_runs([root / "runs"]))["scene_types"] == []

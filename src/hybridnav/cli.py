@@ -283,6 +283,7 @@ def _cmd_train_neural(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     import re
 
+    from hybridnav.eval import view
     from hybridnav.eval.view import load_run, parse_steps, save_episode, save_failures
 
     path = Path(args.path)
@@ -311,7 +312,13 @@ def _cmd_view(args: argparse.Namespace) -> int:
         print(f"{len(rows)} failed episodes drawn; contact sheet {written[-1]}")
     if index is not None:
         out = Path(args.out) if args.out and not args.failures else path / f"episode_{index:04d}"
-        trace, written = save_episode(run, index, steps, out, gif=args.gif)
+        if args.rollout:
+            trace, fig = view.save_rollout(run, index, steps, out)
+            written = [fig]
+            if args.gif or args.mp4:
+                written += save_episode(run, index, steps, out, gif=args.gif, mp4=args.mp4)[1]
+        else:
+            trace, written = save_episode(run, index, steps, out, gif=args.gif, mp4=args.mp4)
         from hybridnav.eval.view import caption
 
         print(caption(trace))
@@ -350,7 +357,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     paths = write_report(runs, args.out)
     rep = build_report(runs)
     print(f"{len(runs)} runs: Table I {len(rep['table1'])} rows, Table II {len(rep['table2'])}, "
-          f"Table III {len(rep['table3'])}; wrote {paths['md']} (+ .json, table*.csv)")
+          f"Table III {len(rep['table3'])}, scene types {len(rep['scene_types'])}; wrote "
+          f"{paths['md']} (+ .json, *.csv)")
     if rep["unused"]:
         print("runs in no table: " + ", ".join(rep["unused"]))
     return 0
@@ -445,8 +453,14 @@ def build_parser() -> argparse.ArgumentParser:
     w = sub.add_parser("view", help="pictures of evaluated episodes: path, Egomaps, failures")
     w.add_argument("path", help="RUN_DIR/episode_0012, or RUN_DIR with --episode / --failures")
     w.add_argument("--episode", type=int, default=None, help="the episode's index in the run")
-    w.add_argument("--steps", default="0,50,100,last", help="Egomap steps, e.g. 0,50,100,last")
-    w.add_argument("--gif", action="store_true", help="also an animation of the episode")
+    w.add_argument("--steps", default="0,50,100,last",
+                   help="steps to draw (Egomaps; --rollout's columns), e.g. 0,50,100,last")
+    w.add_argument("--rollout", action="store_true",
+                   help="rollout.png (the paper's Fig. 6): RGB, depth, true map, Egomap by step")
+    w.add_argument("--gif", action="store_true",
+                   help="also episode.gif, an animation of the whole episode")
+    w.add_argument("--mp4", action="store_true",
+                   help="also episode.mp4 (needs the optional imageio-ffmpeg)")
     w.add_argument("--failures", action="store_true", help="one picture per failed episode")
     w.add_argument("--limit", type=int, default=None, help="with --failures: the first N")
     w.add_argument("--out", default=None, help="output folder (default: in RUN_DIR)")

@@ -6,7 +6,10 @@ the paper's Table II, and a report with trajectory pictures.
 `hybridnav.eval.report`, and draws for a few episodes the top-down paths of the classical,
 neural and hybrid agents on the same episode, the hybrid's coloured by the planner chosen
 at each step (the paper's Fig. 4). Paths come from replaying each run's recorded actions
-with its seed (no network runs again).
+with its seed (no network runs again). For the hybrid it adds one episode step by step (the
+paper's Fig. 6: RGB, depth, true map, Egomap, which planner acted) and a gallery of its
+first few failures; both replay the recorded actions with the classical planner mapping
+alongside (`view.replay(rerun=False)`), so they cost seconds, not network passes.
 """
 
 from __future__ import annotations
@@ -29,8 +32,10 @@ from hybridnav.sim.env import EnvConfig, PointNavEnv
 __all__ = ["DEMO_AGENTS", "run_demo", "trajectories_picture"]
 
 DEMO_AGENTS = ("classical", "neural", "random-switch", "hybrid", "oracle-switch")
-COLOURS = {"classical": (220, 120, 20), "neural": (40, 90, 220), "hybrid": (30, 30, 30)}
-DECISION_COLOURS = {0: (220, 120, 20), 1: (40, 90, 220)}  # classical orange, neural blue
+# The single planners' paths in colours of their own; the hybrid's, thicker, in the colour
+# of the planner chosen at each step (orange classical, blue neural).
+COLOURS = {"classical": (200, 40, 160), "neural": (0, 160, 160), "hybrid": (30, 30, 30)}
+DECISION_COLOURS = {0: (230, 120, 0), 1: (30, 70, 230)}
 
 
 def _replay_positions(env: PointNavEnv, rec: dict[str, Any], episode: Any) -> np.ndarray:
@@ -70,8 +75,9 @@ def trajectories_picture(
             pts = _replay_positions(env, rec, ep)
             xy = [px(p) for p in pts]
             if "decisions" in rec and name == "hybrid":
+                draw.line(xy, fill=(255, 255, 255), width=6)  # a casing, so it stands out
                 for k, d in enumerate(rec["decisions"]):
-                    draw.line([xy[k], xy[k + 1]], fill=DECISION_COLOURS[int(d)], width=3)
+                    draw.line([xy[k], xy[k + 1]], fill=DECISION_COLOURS[int(d)], width=4)
             else:
                 draw.line(xy, fill=COLOURS.get(name, (120, 120, 120)), width=2)
             legend.append(f"{name}: {'success' if rec['success'] else 'failure'}, "
@@ -84,8 +90,9 @@ def trajectories_picture(
     out = Image.new("RGB", (img.width, img.height + 14 * (len(legend) + 2)), "white")
     out.paste(img, (0, 0))
     d = ImageDraw.Draw(out)
-    d.text((4, img.height + 2), f"episode {ep.episode_id} ({ep.scene_id}); hybrid: orange = "
-           "classical chose, blue = neural chose", fill="black")  # fmt: skip
+    d.text((4, img.height + 2), f"episode {ep.episode_id} ({ep.scene_id}); classical magenta, "
+           "neural teal; hybrid (thick): orange = classical chose, blue = neural chose",
+           fill="black")  # fmt: skip
     for k, line in enumerate(legend, start=1):
         d.text((4, img.height + 2 + 14 * k), line, fill="black")
     return out
@@ -106,8 +113,11 @@ def run_demo(
     pictures: int = 3,
     progress: bool = True,
     seed: int = 0,
+    failures: int = 3,
 ) -> dict[str, Any]:
-    """Evaluate `agents`, write the report and pictures in `out`; returns the report."""
+    """Evaluate `agents`, write the report and pictures in `out` (`pictures` trajectory
+    pictures; for the hybrid a rollout figure and its first `failures` failures); returns
+    the report."""
     out = Path(out)
     config = EnvConfig(camera=camera, depth_noise=noise)
     run_dirs: dict[str, Path] = {}
@@ -138,5 +148,55 @@ def run_demo(
     md = paths["md"].read_text()
     md += "\n## Trajectories (the paper's Fig. 4)\n\n" + "\n".join(
         f"![episode {i}]({p.name})" for i, p in enumerate(pics)) + "\n"  # fmt: skip
+    if "hybrid" in run_dirs:
+        extra, more = _hybrid_pictures(run_dirs["hybrid"], out, failures)
+        md += extra
+        pics += more
     paths["md"].write_text(md)
     return {"report": build_report(runs), "paths": paths, "pictures": pics}
+
+
+def _rollout_episode(records: dict[int, dict[str, Any]]) -> int:
+    """The episode to show step by step: the first in which both planners act (the
+    switch at work), else the first."""
+    for i, r in sorted(records.items()):
+        if {"0", "1"} <= set(str(r.get("decisions", ""))):
+            return i
+    return min(records)
+
+
+def _hybrid_pictures(run_dir: Path, out: Path, failures: int) -> tuple[str, list[Path]]:
+    """The hybrid's rollout figure (four steps spread over one episode) and a gallery of
+    its first `failures` failures: (the report's Markdown for them, the files written)."""
+    from hybridnav.eval.view import failure_tag, load_run, save_failures, save_rollout
+
+    run = load_run(run_dir)
+    if not run.records:
+        return "", []
+    i = _rollout_episode(run.records)
+    n = int(run.records[i]["steps"])
+    steps = sorted({0, n // 3, (2 * n) // 3}) + ["last"]
+    trace, fig = save_rollout(run, i, steps, out, rerun=False)
+    md = ("\n## The hybrid step by step (the paper's Fig. 6)\n\n"
+          f"Episode {i} ({trace.record['episode_id']}): columns are steps, titled with the planner "
+          "the switch chose; rows RGB, depth, the true map with the path so far, the "
+          f"Egomap.\n\n![rollout]({fig.name})\n")  # fmt: skip
+    written = [fig]
+    if failures > 0:
+        pics, rows = save_failures(run, out / "hybrid_failures", limit=failures, rerun=False)
+        written += pics
+        n_failed = sum(not r["success"] for r in run.records.values())
+        md += f"\n## Hybrid failures (the first {len(rows)} of {n_failed})\n\n"
+        if rows:
+            max_steps = int(run.env_config.max_steps)
+            md += ("| episode | scene | why | left (m) | steps | collisions |\n"
+                   "|---|---|---|---|---|---|\n")  # fmt: skip
+            md += "".join(
+                f"| {r['index']} | {Path(r['scene_id']).stem} | {failure_tag(r, max_steps)} | "
+                f"{r['distance_to_goal']:.2f} | {r['steps']} | {r['collisions']} |\n"
+                for r in rows
+            )
+            md += f"\n![hybrid failures](hybrid_failures/{pics[-1].name})\n"
+        else:
+            md += "_no failed episodes_\n"
+    return md, written

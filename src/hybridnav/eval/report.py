@@ -10,7 +10,13 @@ intervals. The report groups the runs:
   random switch (mean ± std over its seeds, as the paper reports it), hybrid, oracle
   switch; Success, SPL, SPL^succ and the share of steps given to the neural planner;
 * Table III — the switch's input ablation: one row per hybrid run, labelled by the input its
-  switch reads (rgb-d, rgb-d+egomap*, egomap*; recorded from the weights at evaluation).
+  switch reads (rgb-d, rgb-d+egomap*, egomap*; recorded from the weights at evaluation);
+* success by scene type — where a hybrid, the classical and the neural planner ran on the
+  same episodes in one setting: per scene type the Success of each and the hybrid's gain
+  over the best single planner of that type, with a 95 % bootstrap interval paired over
+  episodes. Procedural scenes have no type beyond their layout, so a type is the number of
+  rooms (from the scene's sidecar metadata; "rooms: ?" for scans without it), and each
+  scene is a row of its own too.
 
 Written as Markdown (``report.md``), CSV (one file per table) and JSON (``report.json``).
 Runs that do not fit a table are listed, never silently dropped.
@@ -26,7 +32,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Run", "build_report", "load_runs", "write_report"]
+import numpy as np
+
+__all__ = ["Run", "build_report", "load_runs", "scene_rooms", "scene_type_gains", "write_report"]
 
 LOW_LEVEL = ("oracle", "classical", "neural")
 TABLE2_ORDER = ("classical", "neural", "random-switch", "hybrid", "oracle-switch")
@@ -50,6 +58,7 @@ class Run:
     n: int
     metrics: dict[str, dict[str, Any]] = field(default_factory=dict)
     options: dict[str, Any] = field(default_factory=dict)
+    summary: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def value(self, name: str) -> float | None:
         m = self.metrics.get(name)
@@ -80,7 +89,7 @@ def load_runs(paths: Sequence[str | Path]) -> list[Run]:
                 env = s.get("env_config", {})
                 runs.append(Run(run, str(s["agent"]), _setting(env), str(env.get("camera", "?")),
                                 int(s.get("seed", 0)), int(s.get("n", 0)), dict(s["metrics"]),
-                                dict(s.get("agent_options", {}))))  # fmt: skip
+                                dict(s.get("agent_options", {})), s))  # fmt: skip
             except (KeyError, ValueError, TypeError) as exc:
                 raise ReportError(f"{run / 'summary.json'} is not an evaluation summary "
                                   f"({exc})") from None  # fmt: skip
@@ -157,14 +166,118 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
             t3.append(row)
     if len({row["switch input"] for row in t3}) < 2:
         t3 = []  # one variant is no ablation
+    scenes, scene_numbers, scene_used = _scene_table(runs, settings, latest)
+    used |= scene_used
     return {
         "table1": t1,
         "table2": t2,
         "table3": t3,
+        "scene_types": scenes,
+        "scene_types_numbers": scene_numbers,
         "runs": [{"path": str(r.path), "agent": r.agent, "noise": r.noise, "camera": r.camera,
                   "seed": r.seed, "n": r.n} for r in runs],  # fmt: skip
         "unused": sorted(str(r.path) for r in runs if r.path not in used),
     }
+
+
+# -- success by scene type ------------------------------------------------------------------
+
+
+def _scenes_root(summary: dict[str, Any]) -> Path | None:
+    """Where a run's scene files lie: its --scenes, or the default split's cache."""
+    if summary.get("scenes"):
+        return Path(summary["scenes"])
+    if summary.get("split"):
+        from hybridnav.sim.episodes import default_data_dir
+
+        return default_data_dir() / "splits" / f"{summary['split']}-seed0" / "scenes"
+    return None
+
+
+def scene_rooms(scene_id: str, scenes_root: Path | None) -> int | None:
+    """The number of rooms of a scene, from its sidecar metadata (None: not known)."""
+    if scenes_root is None or not scenes_root.is_dir():
+        return None
+    from hybridnav.scenes.loaders import sidecar_path
+    from hybridnav.sim.episodes import resolve_scene_id
+
+    try:
+        side = sidecar_path(resolve_scene_id(scene_id, scenes_root))
+        n = json.loads(side.read_text())["meta"]["extra"]["n_rooms"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return int(n)
+
+
+def _records(run: Run) -> dict[str, dict[str, Any]]:
+    from hybridnav.eval.runner import RECORDS_FILE, read_records
+
+    return {str(r["episode_id"]): r for r in read_records(run.path / RECORDS_FILE)}
+
+
+def scene_type_gains(
+    classical: Run, neural: Run, hybrid: Run, n_boot: int = 1000, seed: int = 0
+) -> list[dict[str, Any]]:
+    """Per scene type ("all", "rooms: N", "scene: ID") over the episodes all three runs
+    hold: n, the Success of each, the best single planner of that type (classical on a
+    tie) and the hybrid's gain over it, the mean of the per-episode differences
+    S_hybrid - S_best with a paired percentile-bootstrap interval [lo, hi] (fractions)."""
+    from hybridnav.eval.metrics import bootstrap_ci
+
+    recs = {"classical": _records(classical), "neural": _records(neural),
+            "hybrid": _records(hybrid)}  # fmt: skip
+    common = sorted(set(recs["classical"]) & set(recs["neural"]) & set(recs["hybrid"]),
+                    key=lambda e: int(recs["hybrid"][e]["index"]))  # fmt: skip
+    root = _scenes_root(hybrid.summary)
+    rooms: dict[str, int | None] = {}
+    groups: dict[str, list[str]] = {"all": list(common)}
+    by_rooms: dict[int | None, list[str]] = {}
+    for e in common:
+        sid = str(recs["hybrid"][e]["scene_id"])
+        if sid not in rooms:
+            rooms[sid] = scene_rooms(sid, root)
+        by_rooms.setdefault(rooms[sid], []).append(e)
+    for n in sorted(by_rooms, key=lambda n: (n is None, n or 0)):
+        groups[f"rooms: {'?' if n is None else n}"] = by_rooms[n]
+    for e in common:
+        groups.setdefault(f"scene: {Path(str(recs['hybrid'][e]['scene_id'])).stem}", []).append(e)
+    out = []
+    for name, eps in groups.items():
+        if not eps:
+            continue
+        succ = {a: np.array([float(bool(recs[a][e]["success"])) for e in eps])
+                for a in recs}  # fmt: skip
+        best = "neural" if succ["neural"].mean() > succ["classical"].mean() else "classical"
+        diff = succ["hybrid"] - succ[best]
+        lo, hi = bootstrap_ci(diff, n_boot=n_boot, seed=seed)
+        row: dict[str, Any] = {"scene type": name, "n": len(eps)}
+        row.update({a: float(v.mean()) for a, v in succ.items()})
+        row.update({"best single": best, "gain": float(diff.mean()), "lo": lo, "hi": hi})
+        out.append(row)
+    return out
+
+
+def _scene_table(runs: list[Run], settings: list[str], pick: Any) -> tuple[list, list, set]:
+    """(table rows of strings, the numbers, the runs used) for every setting that has a
+    hybrid, a classical and a neural run on the same episodes."""
+    rows, numbers, used = [], [], set()
+    for s in settings:
+        trio = [pick(a, s) for a in ("classical", "neural", "hybrid")]
+        if not all(trio):
+            continue
+        c, n, h = (sorted(rs, key=lambda r: r.seed)[0] for rs in trio)
+        if len({r.summary.get("episodes_digest") for r in (c, n, h)}) > 1:
+            continue  # not the same episodes: nothing to pair
+        used.update(r.path for r in (c, n, h))
+        for g in scene_type_gains(c, n, h):
+            numbers.append({"noise": s, **g})
+            rows.append({
+                "noise": s, "scene type": g["scene type"], "n": str(g["n"]),
+                "classical": f"{100 * g['classical']:.1f}", "neural": f"{100 * g['neural']:.1f}",
+                "hybrid": f"{100 * g['hybrid']:.1f}", "best single": g["best single"],
+                "gain": f"{100 * g['gain']:+.1f} [{100 * g['lo']:+.1f}, {100 * g['hi']:+.1f}]",
+            })  # fmt: skip
+    return rows, numbers, used
 
 
 def _markdown(rows: list[dict[str, str]]) -> str:
@@ -177,7 +290,8 @@ def _markdown(rows: list[dict[str, str]]) -> str:
 
 
 def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
-    """report.md, report.json and table{1,2,3}.csv in `out`; returns their paths."""
+    """report.md, report.json, table{1,2,3}.csv and scene_types.csv in `out`; returns
+    their paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rep = build_report(runs)
@@ -186,6 +300,8 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
         "table2": "Table II — hybrid against its baselines (%, 95 % CI; random switch: "
                   "mean ± std over seeds)",
         "table3": "Table III — the switch's input (%, 95 % CI)",
+        "scene_types": "Success by scene type — the hybrid's gain over the best single "
+                       "planner of each type (%, 95 % CI paired over episodes)",
     }  # fmt: skip
     md = ["# hybridnav report", ""]
     for key, title in titles.items():
@@ -198,7 +314,7 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
     paths = {"md": out / "report.md", "json": out / "report.json"}
     paths["md"].write_text("\n".join(md) + "\n")
     paths["json"].write_text(json.dumps(rep, indent=1, ensure_ascii=False) + "\n")
-    for key in ("table1", "table2", "table3"):
+    for key in ("table1", "table2", "table3", "scene_types"):
         p = out / f"{key}.csv"
         rows = rep[key]
         cols = list(dict.fromkeys(k for r in rows for k in r))

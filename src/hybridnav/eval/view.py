@@ -12,6 +12,15 @@ green, goal red with its success radius, collisions orange, the end as an arrow)
 the allocentric Egomap (start frame: the start at the centre facing up) at each chosen
 step, with the estimated path in blue and the true one in green, so odometry drift shows.
 `failure_sheet` lays one small picture per failed episode on a contact sheet.
+
+`rollout_picture` is the paper's Fig. 6: one column per chosen step, rows RGB, depth (what
+the agent sensed, noise included, colour-mapped), the true map with the path so far, and
+the allocentric Egomap (for agents that keep one: classical and the hybrids, whose
+classical planner maps every step; a neural run has no map, and its figure has no Egomap
+row rather than a map the agent never had). A hybrid's column titles say which planner
+acted at that step. `save_episode(..., gif=True)` is the whole-episode animation (true
+map | Egomap, one frame every few steps); `mp4=True` writes the same frames as an mp4 where
+imageio-ffmpeg is installed (an optional extra, not a dependency).
 """
 
 from __future__ import annotations
@@ -42,6 +51,9 @@ __all__ = [
     "load_run",
     "parse_steps",
     "replay",
+    "rollout_layout",
+    "rollout_picture",
+    "save_rollout",
 ]
 
 _START, _GOAL, _HIT = (30, 160, 60), (220, 30, 30), (255, 140, 0)
@@ -67,7 +79,9 @@ class Trace:
     """One replayed episode: true poses (T + 1, after each of T actions), actions,
     per-step collisions, the planner's pose estimates (start frame; empty for planners
     without a map), Egomap snapshots by step, the final info, the run's record, and the
-    scene and navigable grid it ran in."""
+    scene and navigable grid it ran in; with `replay(frames=True)` also the RGB and depth
+    (metres, as sensed) by step, and for a hybrid its decisions (one digit a step); the
+    steps asked for and the depth range (for the pictures)."""
 
     record: dict[str, Any]
     episode: Episode
@@ -78,6 +92,11 @@ class Trace:
     estimates: np.ndarray
     snapshots: dict[int, EgomapSnapshot] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    frames: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
+    decisions: str = ""
+    requested: tuple[int | str, ...] = ()
+    max_depth: float = 10.0
+    max_steps: int = 500
     scene: Any = None
     grid: Any = None
     _maps: dict[Any, Any] = field(default_factory=dict, repr=False)
@@ -129,11 +148,11 @@ def load_run(run_dir: str | Path, data_dir: str | Path | None = None) -> Run:
 
 
 def parse_steps(text: str) -> list[int | str]:
-    """'0,50,100,last' -> [0, 50, 100, 'last'] (clear error otherwise)."""
+    """'0,50,100,last' -> [0, 50, 100, 'last'] ('end' is 'last' too; clear error otherwise)."""
     out: list[int | str] = []
     for part in str(text).split(","):
         part = part.strip().lower()
-        if part == "last":
+        if part in ("last", "end"):
             out.append("last")
         elif part.isdigit():
             out.append(int(part))
@@ -172,16 +191,36 @@ def _snapshot(step: int, planner: Any) -> EgomapSnapshot | None:
     )
 
 
+def _sensed_depth(obs: dict[str, np.ndarray], config: EnvConfig) -> np.ndarray | None:
+    """The depth the agent sensed, in metres (0: no return), from its observation."""
+    if "depth_metres" in obs:
+        return np.asarray(obs["depth_metres"], np.float32)[..., 0].copy()
+    if "depth" in obs:
+        norm = np.asarray(obs["depth"], np.float32)[..., 0]
+        metres = config.min_depth + norm * (config.max_depth - config.min_depth)
+        return np.where(norm > 0, metres, 0.0).astype(np.float32)
+    return None
+
+
 def replay(
     run: Run,
     index: int,
     steps: Sequence[int | str] = (),
     on_step: Callable[[int, Trace, EgomapSnapshot | None], None] | None = None,
+    frames: bool = False,
+    rerun: bool = True,
 ) -> Trace:
     """Run episode `index` of `run` again as the evaluation did (same env config, agent
     and seed), keeping snapshots of the agent's Egomap at `steps` (ints, 'last': the last
     decision). `on_step(step, trace, snapshot)` is called after each step (for
-    animations). Raises when the replay does not take the recorded actions."""
+    animations). Raises when the replay does not take the recorded actions.
+
+    `frames`: also keep the RGB and depth the agent saw at `steps` (an RGB camera is added
+    where the agent has none: it draws no noise, so nothing else changes). `rerun=False`
+    runs no network: it executes the recorded actions, and a classical planner fed the
+    same observations (what a hybrid's classical planner does at every step, whoever
+    acts) keeps the Egomap; the check is then that the episode ends as recorded. Pictures
+    of learned agents' episodes cost seconds instead of a network pass per step."""
     if index not in run.records:
         have = sorted(run.records)
         raise ValueError(
@@ -195,10 +234,18 @@ def replay(
             f"episode index {index} of the dataset is {ep.episode_id!r}, but the record is of "
             f"{rec['episode_id']!r}; the dataset changed since the evaluation"
         )
+    recorded = rec.get("actions")
+    if not rerun and recorded is None:
+        raise ValueError(
+            f"{run.path}: episode {index} has no recorded actions to replay without the agent; "
+            "re-run the evaluation with this hybridnav (it records them)"
+        )
     entry = runner._agent(run.config["agent"])
     config = run.env_config
     if entry.sensors is not None:
         config = dataclasses.replace(config, sensors=entry.sensors)
+    if frames and "rgb" not in config.sensors:
+        config = dataclasses.replace(config, sensors=(*config.sensors, "rgb"))
     # The run's agent options (weights paths) without what describe_options derived.
     options = {
         k: v
@@ -207,9 +254,16 @@ def replay(
     }
     env = PointNavEnv(config, episodes=[ep], scenes_root=run.scenes_root)
     try:
-        planner = entry.make(env, **options)
+        if rerun:
+            planner = entry.make(env, **options)
+        else:
+            from hybridnav.planners.classical import CLASSICAL_SENSORS, ClassicalPlanner
+
+            has_map = set(CLASSICAL_SENSORS) <= set(config.sensors)
+            planner = ClassicalPlanner.for_env(env) if has_map else None
         obs, info = env.reset(seed=int(rec["seed"]), options={"episode": ep})
-        planner.reset(env.episode)
+        if planner is not None:
+            planner.reset(env.episode)
         pose = env.agent.pose
         trace = Trace(
             rec,
@@ -221,20 +275,37 @@ def replay(
             np.zeros((0, 3)),
             scene=env.scene,
             grid=env.grid,
+            requested=tuple(steps),
+            max_depth=float(config.max_depth),
+            max_steps=int(config.max_steps),
         )
         positions, yaws, est = [pose.xyz], [pose.yaw], []
         last = None
+        last_frame: tuple[int, dict[str, np.ndarray]] | None = None
         done, k = False, 0
         while not done:
-            action = int(planner.act(obs))
-            snap = _snapshot(k, planner)
+            if frames:
+                frame = {"rgb": np.asarray(obs["rgb"]).copy(), "depth": _sensed_depth(obs, config)}
+                if k in steps:
+                    trace.frames[k] = frame
+                last_frame = (k, frame)
+            if rerun:
+                action = int(planner.act(obs))
+            else:
+                if k >= len(recorded):
+                    break  # the episode outlives its record: the check below says so
+                if planner is not None:
+                    planner.act(obs)  # maps as the agent's classical planner did
+                action = int(recorded[k])
+            snap = None if planner is None else _snapshot(k, planner)
             if snap is not None:
                 est.append(snap.pose)
                 if k in steps:
                     trace.snapshots[k] = snap
                 last = snap
             obs, _r, term, trunc, info = env.step(action)
-            planner.observe(action)
+            if planner is not None:
+                planner.observe(action)
             trace.actions.append(action)
             trace.collided.append(bool(info["collided"]))
             pose = env.agent.pose
@@ -248,12 +319,20 @@ def replay(
             k += 1
         if "last" in steps and last is not None:
             trace.snapshots[last.step] = last
+        if "last" in steps and last_frame is not None:
+            trace.frames[last_frame[0]] = last_frame[1]
     finally:
         env.close()
     trace.info = info
-    recorded = rec.get("actions")
+    decisions = getattr(planner, "decisions", None) if rerun else None
+    trace.decisions = (
+        "".join(str(int(d)) for d in decisions)
+        if decisions is not None
+        else str(rec.get("decisions", ""))
+    )
     taken = "".join(str(a) for a in trace.actions)
-    if (recorded is not None and recorded != taken) or info["steps"] != rec["steps"]:
+    ends = info["steps"] == rec["steps"] and bool(info["success"]) == bool(rec["success"])
+    if (recorded is not None and recorded != taken) or not ends:
         at = next(
             (i for i, (a, b) in enumerate(zip(recorded or "", taken, strict=False)) if a != b), None
         )
@@ -438,7 +517,7 @@ def _row(images: Sequence[Image.Image], height: int, titles: Sequence[str] = (),
 
 def caption(trace: Trace) -> str:
     rec = trace.record
-    what = "success" if rec["success"] else f"FAILED ({failure_tag(rec)})"
+    what = "success" if rec["success"] else f"FAILED ({failure_tag(rec, trace.max_steps)})"
     return (
         f"episode {rec['index']} ({rec['episode_id']}, {Path(rec['scene_id']).stem}): {what}; "
         f"SPL {rec['spl']:.2f}, {rec['steps']} steps, {rec['collisions']} collisions, "
@@ -515,6 +594,152 @@ def _wrap(text: str, width: int) -> list[str]:
     return lines + ([cur] if cur else [])
 
 
+_PLANNER_NAMES = {"0": "classical", "1": "neural"}
+_ROLLOUT_LABEL_W, _ROLLOUT_HEAD, _ROLLOUT_TITLE, _ROLLOUT_GAP = 64, 34, 16, 4
+
+
+@dataclass(frozen=True)
+class RolloutLayout:
+    """Where each panel of a rollout figure lies: `boxes[(row, column)]` = (x0, y0, x1, y1)
+    in pixels, rows named 'rgb', 'depth', 'true map', 'egomap'; `steps` by column;
+    `zoom`: the integer factor by which RGB and depth are enlarged (nearest neighbour, so
+    every camera pixel is a zoom x zoom block); `size`: the figure's (width, height)."""
+
+    steps: tuple[int, ...]
+    rows: tuple[str, ...]
+    boxes: dict[tuple[str, int], tuple[int, int, int, int]]
+    zoom: int
+    size: tuple[int, int]
+
+
+def _rollout_steps(trace: Trace) -> tuple[list[int], list[int | str]]:
+    """(the steps the figure shows, in order; the requested ones past the episode's end)."""
+    have = sorted(trace.frames)
+    last = len(trace.actions) - 1
+    past = [s for s in trace.requested if isinstance(s, int) and s > last]
+    return have, past
+
+
+def rollout_layout(trace: Trace, min_height: int = 200) -> RolloutLayout:
+    """The rollout figure's grid for `trace` (one column per step with frames): RGB and
+    depth at an integer zoom of at least `min_height` pixels high, maps fitted below."""
+    steps, _ = _rollout_steps(trace)
+    if not steps:
+        raise ValueError("the trace holds no frames: replay it with frames=True and some steps")
+    h, w = trace.frames[steps[0]]["rgb"].shape[:2]
+    zoom = max(1, math.ceil(min_height / h))
+    cw, ch = w * zoom, h * zoom
+    nz, nx = trace.grid.navigable.shape
+    mh = min(round(cw * nz / nx), 2 * cw)  # a tall map is fitted into twice the width
+    rows = ["rgb", "depth", "true map"] + (["egomap"] if trace.snapshots else [])
+    heights = {"rgb": ch, "depth": ch, "true map": mh, "egomap": mh}
+    boxes = {}
+    y = _ROLLOUT_HEAD + _ROLLOUT_TITLE
+    for row in rows:
+        for j in range(len(steps)):
+            x = _ROLLOUT_LABEL_W + j * (cw + _ROLLOUT_GAP)
+            boxes[(row, j)] = (x, y, x + cw, y + heights[row])
+        y += heights[row] + _ROLLOUT_GAP
+    width = _ROLLOUT_LABEL_W + len(steps) * (cw + _ROLLOUT_GAP)
+    return RolloutLayout(tuple(steps), tuple(rows), boxes, zoom, (width, y))
+
+
+def _fit(img: Image.Image, size: tuple[int, int]) -> Image.Image:
+    """`img` scaled to fit `size` (aspect kept), centred on white."""
+    out = Image.new("RGB", size, "white")
+    im = img.copy()
+    im.thumbnail(size, Image.BILINEAR)
+    out.paste(im, ((size[0] - im.width) // 2, (size[1] - im.height) // 2))
+    return out
+
+
+def rollout_picture(trace: Trace, max_depth: float | None = None) -> Image.Image:
+    """The paper's Fig. 6 from a trace replayed with frames: a column per step (titled
+    with the step and, for a hybrid, the planner that acted), rows RGB, depth (metres,
+    colour-mapped, black where no return), true map with the path so far, and the Egomap
+    at that step (when the agent keeps one)."""
+    from hybridnav.eval.viz import depth_to_rgb
+
+    lay = rollout_layout(trace)
+    max_depth = float(max_depth or trace.max_depth)
+    fig = Image.new("RGB", lay.size, "white")
+    d = ImageDraw.Draw(fig)
+    font = _font()
+    d.text((4, 3), caption(trace), fill="black", font=font)
+    _, past = _rollout_steps(trace)
+    note = (
+        f"depth 0-{max_depth:g} m (dark blue near, yellow far, black no return); true map: "
+        "path so far blue; Egomap: estimated path blue, true green"
+    )
+    if past:
+        note += f"; steps past the end ({len(trace.actions)} steps) left out: " + ", ".join(
+            map(str, past)
+        )
+    d.text((4, 17), note, fill=(90, 90, 90), font=font)
+    labels = {"rgb": "RGB", "depth": "depth", "true map": "true map", "egomap": "Egomap"}
+    for row in lay.rows:
+        y0 = lay.boxes[(row, 0)][1]
+        d.text((4, y0 + 4), labels[row], fill="black", font=font)
+    for j, step in enumerate(lay.steps):
+        title = f"step {step}"
+        if trace.decisions and step < len(trace.decisions):
+            title += f": {_PLANNER_NAMES.get(trace.decisions[step], '?')} acts"
+        x0, y0 = lay.boxes[(lay.rows[0], j)][:2]
+        d.text((x0 + 2, y0 - _ROLLOUT_TITLE + 2), title, fill="black", font=font)
+        frame = trace.frames[step]
+        panels: dict[str, Image.Image] = {
+            "rgb": Image.fromarray(np.asarray(frame["rgb"], np.uint8)[..., :3]),
+            "true map": true_map_picture(trace, upto=step),
+        }
+        if frame["depth"] is not None:
+            panels["depth"] = Image.fromarray(depth_to_rgb(frame["depth"], max_depth))
+        if "egomap" in lay.rows and step in trace.snapshots:
+            panels["egomap"] = egomap_picture(trace, trace.snapshots[step])
+        for row, img in panels.items():
+            x0, y0, x1, y1 = lay.boxes[(row, j)]
+            if row in ("rgb", "depth"):  # exact pixels, enlarged
+                img = img.resize((x1 - x0, y1 - y0), Image.NEAREST)
+            else:
+                img = _fit(img, (x1 - x0, y1 - y0))
+            fig.paste(img, (x0, y0))
+    return fig
+
+
+def save_rollout(
+    run: Run, index: int, steps: Sequence[int | str], out_dir: Path, rerun: bool = True
+) -> tuple[Trace, Path]:
+    """Replay episode `index` with its frames at `steps` and write ``rollout.png``."""
+    trace = replay(run, index, steps, frames=True, rerun=rerun)
+    return trace, save_png(rollout_picture(trace), Path(out_dir) / "rollout.png")
+
+
+def _ffmpeg() -> Any:
+    """imageio_ffmpeg, or an error saying how to get it (an optional extra)."""
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        raise RuntimeError(
+            "an mp4 needs the optional imageio-ffmpeg (pip install imageio-ffmpeg); "
+            "--gif writes the same animation without it"
+        ) from None
+    return imageio_ffmpeg
+
+
+def _write_mp4(frames: Sequence[Image.Image], path: Path, fps: int = 8) -> Path:
+    """The frames as an H.264 mp4, through imageio-ffmpeg (optional)."""
+    imageio_ffmpeg = _ffmpeg()
+    w, h = frames[0].size
+    w, h = w - w % 2, h - h % 2  # H.264 wants even sizes
+    tmp = path.with_name(path.stem + ".tmp.mp4")
+    writer = imageio_ffmpeg.write_frames(str(tmp), (w, h), fps=fps, macro_block_size=1)
+    writer.send(None)
+    for f in frames:
+        writer.send(np.ascontiguousarray(np.asarray(f.convert("RGB").resize((w, h)))))
+    writer.close()
+    tmp.replace(path)
+    return path
+
+
 def save_episode(
     run: Run,
     index: int,
@@ -522,10 +747,16 @@ def save_episode(
     out_dir: Path,
     gif: bool = False,
     gif_every: int = 2,
+    mp4: bool = False,
 ) -> tuple[Trace, list[Path]]:
-    """Replay episode `index` of `run` and write ``episode.png`` (and ``episode.gif``, one
-    frame every `gif_every` steps: the true map so far | the Egomap) into `out_dir`."""
+    """Replay episode `index` of `run` and write ``episode.png`` and, with `gif`, the
+    whole episode's animation ``episode.gif`` (one frame every `gif_every` steps: the true
+    map so far | the Egomap); `mp4`: the same frames as ``episode.mp4`` (needs the
+    optional imageio-ffmpeg)."""
+    if mp4:
+        _ffmpeg()  # say it is missing before the replay, not after
     frames: list[Image.Image] = []
+    animate = gif or mp4
 
     def frame(step: int, trace: Trace, snap: EgomapSnapshot | None) -> None:
         if step % gif_every == 0:
@@ -534,7 +765,7 @@ def save_episode(
                 panels.append(egomap_picture(trace, snap, scale=2))
             frames.append(_titled(_row(panels, 300), f"step {step}"))
 
-    trace = replay(run, index, steps, on_step=frame if gif else None)
+    trace = replay(run, index, steps, on_step=frame if animate else None)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = [save_png(episode_picture(trace), out_dir / "episode.png")]
     if gif and frames:
@@ -545,22 +776,28 @@ def save_episode(
         )
         tmp.replace(path)
         written.append(path)
+    if mp4 and frames:
+        written.append(_write_mp4(frames, out_dir / "episode.mp4"))
     return trace, written
 
 
 def save_failures(
-    run: Run, out_dir: Path, limit: int | None = None, steps: Sequence[int | str] = ("last",)
+    run: Run,
+    out_dir: Path,
+    limit: int | None = None,
+    steps: Sequence[int | str] = ("last",),
+    rerun: bool = True,
 ) -> tuple[list[Path], list[dict]]:
     """One picture per failed episode of `run` (``failures/episode_XXXX.png``: the true
     map and the last Egomap) and a contact sheet of them all (``failures.png``); returns
-    the paths and the failed records (with a 'tag')."""
+    the paths and the failed records (with a 'tag'). `rerun=False`: see `replay`."""
     max_steps = int(run.env_config.max_steps)
     failed = [r for _i, r in sorted(run.records.items()) if not r["success"]]
     if limit is not None:
         failed = failed[:limit]
     thumbs, written, rows = [], [], []
     for rec in failed:
-        trace = replay(run, int(rec["index"]), steps)
+        trace = replay(run, int(rec["index"]), steps, rerun=rerun)
         img = episode_picture(trace)
         written.append(save_png(img, out_dir / "failures" / f"episode_{rec['index']:04d}.png"))
         tag = failure_tag(rec, max_steps)
