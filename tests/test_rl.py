@@ -212,3 +212,26 @@ def test_the_classical_planner_can_be_the_imitation_teacher(trivial, tmp_path):
     with pytest.raises(ValueError, match="depth_metres"):
         NeuralTrainer(_config(trivial, tmp_path / "y", 64, "imitation.steps=64",
                               "imitation.teacher=classical"), progress=False)  # fmt: skip
+
+
+def test_hidden_previous_action_while_imitating(trivial, tmp_path):
+    """imitation.hide_prev_action: the warm start never shows a_{t-1} (no copycat shortcut):
+    its checkpoints act the same whatever a_{t-1} was; PPO then learns to tell actions apart."""
+    out = tmp_path / "hide"
+    cfg = _config(trivial, out, 512, "ppo.rollout_steps=32", "imitation.steps=256",
+                  "imitation.hide_prev_action=true", "imitation.lr=0.003", checkpoint_every=2)
+    trainer = NeuralTrainer(cfg, progress=False)
+    seen: list[torch.Tensor] = []
+    trainer.on_update = lambda rec: seen.append(trainer.model.action_embedding.weight.clone())
+    trainer.train()
+    metrics = [json.loads(line) for line in (out / "metrics.jsonl").open()]
+    assert [m["phase"] for m in metrics] == ["imitation"] * 2 + ["ppo"] * 2
+    for emb in seen[:2]:  # after each imitation update: one embedding for every token
+        assert torch.equal(emb, emb[:1].expand_as(emb))
+    assert not torch.equal(seen[0][0], seen[1][0])  # ... which did learn
+    final = seen[-1]
+    assert not torch.equal(final, final[:1].expand_as(final))  # PPO made them differ
+    model, _ = load_weights(out / "weights.pt")  # shipped in fp16
+    assert torch.allclose(model.action_embedding.weight, final, atol=2e-3)
+    with pytest.raises(ConfigError, match="hide_prev_action"):
+        _config(trivial, tmp_path / "x", 64, "imitation.hide_prev_action=maybe")

@@ -40,7 +40,12 @@ class ImitationConfig:
     teacher: "oracle" (the shortest path on the true geodesic field: privileged, its
     choices depend on walls the learner has not seen) or "classical" (the classical
     planner, which sees what the learner sees: depth and odometry; the env needs the
-    depth_metres and odometry sensors)."""
+    depth_metres and odometry sensors).
+    hide_prev_action: the learner sees no previous action while imitating (every token is
+    the start token; all actions' embeddings are kept equal to it), so that it cannot
+    learn to repeat its last action — the "copycat" shortcut of behaviour cloning with
+    history (Wen et al. 2020), which a run without it learned (issue 5). PPO then starts
+    from a policy that ignores a_{t-1} and learns what it is worth."""
 
     steps: int = 0
     teacher: str = "oracle"
@@ -49,8 +54,12 @@ class ImitationConfig:
     lr: float = 1e-3
     bc_coef: float = 1.0
     epochs: int = 2
+    hide_prev_action: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.hide_prev_action, bool):
+            raise ValueError("imitation.hide_prev_action must be true or false, got "
+                             f"{self.hide_prev_action!r}")
         if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 0:
             raise ValueError(f"imitation.steps must be an integer >= 0, got {self.steps!r}")
         for name in ("beta_start", "beta_end"):

@@ -331,6 +331,10 @@ class NeuralTrainer:
                     self._start_episodes(n)
                 imitating = self._imitating(u)
                 beta = self._beta(u) if imitating else 0.0
+                hide = imitating and c.imitation.hide_prev_action
+                if hide:
+                    self._tie_action_embedding()
+                    tokens = torch.full_like(tokens, START_TOKEN)
                 storage.step = 0
                 storage.hidden0.copy_(hidden)
                 stats = np.zeros(5)  # episodes, successes, spl, return, length
@@ -354,7 +358,8 @@ class NeuralTrainer:
                                    device=self.device), done.float().to(self.device),
                                    teacher.to(self.device) if imitating else None)  # fmt: skip
                     teacher = self._teacher(infos)
-                    tokens = torch.where(done, torch.full_like(actions, START_TOKEN), actions + 1)
+                    tokens = torch.where(done | hide, torch.full_like(actions, START_TOKEN),
+                                         actions + 1)  # fmt: skip
                     masks = (~done).float()
                     for i in np.flatnonzero(done.numpy()):
                         fin, ep = infos[i]["final_info"], infos[i]["episode"]
@@ -379,6 +384,8 @@ class NeuralTrainer:
                 )  # fmt: skip
                 if c.update_threads is not None:
                     torch.set_num_threads(c.torch_threads or c.update_threads)
+                if hide:
+                    self._tie_action_embedding()
                 stats = np.asarray(self.dist.sum(stats.tolist()))
                 window.append(stats)
                 self.episodes_done += int(stats[0])
@@ -435,6 +442,14 @@ class NeuralTrainer:
                          meta={**self._meta(), "in_sync": in_sync},
                          half=c.half_weights)  # fmt: skip
         return {**last, "in_sync": in_sync, "world_size": self.dist.world_size}
+
+    @torch.no_grad()
+    def _tie_action_embedding(self) -> None:
+        """Every action's embedding := the start token's (imitation.hide_prev_action): the
+        policy is then the same whatever a_{t-1} was, in every checkpoint of the warm start,
+        and PPO begins from it unchanged."""
+        emb = self.model.action_embedding.weight
+        emb.copy_(emb[START_TOKEN].expand_as(emb))
 
     def _teacher(self, infos: list[dict[str, Any]]) -> torch.Tensor:
         key = "classical_action" if self.config.imitation.teacher == "classical" else (
