@@ -141,7 +141,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         print("\n" + " | ".join(cols))
         for row in table:
             print(" | ".join(row.get(c, "") for c in cols))
-        print(f"report: {res['paths']['md']} (tables, trajectories); runs in {args.out}/runs/")
+        print(f"report: {res['paths']['md']} (tables, trajectories, a rollout, failures); "
+              f"runs in {args.out}/runs/")
         return 0
     if not args.tour:
         missing = ", ".join(str(w) for w in weights if not w.is_file())
