@@ -75,6 +75,24 @@ def test_episodes_takes_the_first_n(tiny, tmp_path):
     assert res["n"] == 5 and res["ran"] == 2 and res["resumed"] == 3
 
 
+def test_spread_takes_n_evenly_spaced_episodes_and_keeps_their_dataset_index(tiny, tmp_path):
+    """--spread: the split's episodes come scene by scene, so the first N would often all be
+    in one scene; N evenly spaced ones are each recorded under its index in the dataset,
+    and each is the same episode, with the same result, as in a run over all of them."""
+    eps = read_dataset(tiny[0])
+    res = run(tiny, tmp_path / "spread", episodes=4, spread=True)
+    recs = list(read_records(tmp_path / "spread" / "episodes.jsonl"))
+    assert res["n"] == 4 and sorted(r["index"] for r in recs) == [0, 3, 6, 9]
+    assert all(r["episode_id"] == eps[r["index"]].episode_id for r in recs)
+    full = {r["episode_id"]: r for r in (run(tiny, tmp_path / "all") and
+                                         read_records(tmp_path / "all" / "episodes.jsonl"))}
+    for r in recs:
+        assert (r["spl"], r["steps"], r["index"]) == (
+            full[r["episode_id"]]["spl"], full[r["episode_id"]]["steps"],
+            full[r["episode_id"]]["index"])  # fmt: skip
+    assert json.loads((tmp_path / "spread" / "summary.json").read_text())["episodes_spread"]
+
+
 def test_killed_evaluation_resumes_to_the_same_numbers(tiny, tmp_path):
     full = run(tiny, tmp_path / "full", config=NOISY)
     out = tmp_path / "killed"

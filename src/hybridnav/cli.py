@@ -202,6 +202,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         scenes=args.scenes,
         out_dir=args.out,
         episodes=args.episodes,
+        spread=args.spread,
         seed=args.seed,
         workers=args.workers,
         data_dir=args.data_dir,
@@ -409,6 +410,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--dataset", default=None, help="a Habitat PointNav .json.gz instead of a split")
     v.add_argument("--scenes", default=None, help="the scenes root of --dataset")
     v.add_argument("--episodes", type=int, default=None, help="the first N episodes (default all)")
+    v.add_argument("--spread", action="store_true",
+                   help="with --episodes N: N episodes evenly spaced over the dataset (all its "
+                        "scenes) instead of the first N")  # fmt: skip
     v.add_argument("--noise", default="none", help="depth noise: none, redwood or redwood+")
     v.add_argument("--actuation", default="none", help="actuation noise: none or locobot")
     v.add_argument("--camera", default="locobot", help="camera preset: locobot or sim-eval")
@@ -492,7 +496,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="the main job: agents on val with Redwood+, table, report")
     d.add_argument("--out", default="out/demo")
-    d.add_argument("--episodes", type=int, default=20, help="val episodes per agent")
+    d.add_argument("--episodes", type=int, default=20,
+                   help="val episodes per agent, evenly spaced over the 14 scenes")
     d.add_argument("--noise", default="redwood+", help="depth noise: none, redwood, redwood+")
     d.add_argument("--workers", type=int, default=2, help="worker processes")
     d.add_argument("--weights", default="weights/neural_cpu.pt", help="π^n weights")

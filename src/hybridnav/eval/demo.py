@@ -129,7 +129,8 @@ def run_demo(
             options["switch_weights"] = switch_weights
         d = out / "runs" / agent
         res = evaluate(agent, config, split=None if dataset else split, dataset=dataset,
-                       scenes=scenes, out_dir=d, episodes=episodes, seed=seed, workers=workers,
+                       scenes=scenes, out_dir=d, episodes=episodes, spread=True, seed=seed,
+                       workers=workers,
                        progress=progress, agent_options=options)  # fmt: skip
         if progress:
             print(f"\n{agent}:\n" + format_table(res["metrics"], ["success", "spl", "spl_succ"]))
@@ -140,14 +141,14 @@ def run_demo(
 
     first = load_run(next(iter(run_dirs.values())))
     pics = []
-    for i in range(min(pictures, episodes)):
+    for i in sorted(first.records)[:pictures]:
         img = trajectories_picture({k: v for k, v in run_dirs.items()
                                     if k in ("classical", "neural", "hybrid")}, i,
                                    first.episodes, first.scenes_root, config)  # fmt: skip
         pics.append(save_png(img, out / f"trajectories_{i:03d}.png"))
     md = paths["md"].read_text()
     md += "\n## Trajectories (the paper's Fig. 4)\n\n" + "\n".join(
-        f"![episode {i}]({p.name})" for i, p in enumerate(pics)) + "\n"  # fmt: skip
+        f"![{p.stem}]({p.name})" for p in pics) + "\n"  # fmt: skip
     if "hybrid" in run_dirs:
         extra, more = _hybrid_pictures(run_dirs["hybrid"], out, failures)
         md += extra

@@ -29,9 +29,18 @@ def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
     split = s.get("split")
     src = f"--split {split}" if split else "--dataset ..."
     cmd = (f"hybridnav evaluate --agent {s['agent']} {src} --camera {env.get('camera')} "
-           f"--noise {env.get('depth_noise', 'none')} --weights weights/{weights_name}")
+           f"--noise {env.get('depth_noise', 'none')}")
+    if env.get("actuation_noise", "none") != "none":
+        cmd += f" --actuation {env['actuation_noise']}"
+    opts = s.get("agent_options", {})
+    if "switch_weights" in opts:  # a hybrid: these weights are its switch
+        cmd += f" --weights {opts.get('weights')} --switch-weights weights/{weights_name}"
+    else:
+        cmd += f" --weights weights/{weights_name}"
     if s.get("episodes_requested"):
         cmd += f" --episodes {s['episodes_requested']}"
+        if s.get("episodes_spread"):
+            cmd += " --spread"
     return {"agent": s["agent"], "split": split, "camera": env.get("camera"),
             "depth_noise": env.get("depth_noise"), "actuation_noise": env.get("actuation_noise"),
             "seed": s.get("seed"), "n": s.get("n"), "metrics": metrics, "command": cmd,

@@ -62,6 +62,7 @@ __all__ = [
     "episode_seed",
     "evaluate",
     "read_records",
+    "select_episodes",
 ]
 
 RECORDS_FILE = "episodes.jsonl"
@@ -99,6 +100,15 @@ def _agent(name: str) -> AgentEntry:
     if name not in AGENTS:
         raise ValueError(f"unknown agent {name!r}; known agents: {', '.join(sorted(AGENTS))}")
     return AGENTS[name]
+
+
+def select_episodes(total: int, n: int | None, spread: bool = False) -> list[int]:
+    """Dataset indices to evaluate: all, the first `n`, or (`spread`) `n` evenly spaced."""
+    if n is None or n >= total:
+        return list(range(total))
+    if not spread:
+        return list(range(n))
+    return sorted({int(round(k * (total - 1) / max(1, n - 1))) for k in range(n)}) if n > 1 else [0]
 
 
 def episode_seed(seed: int, episode_id: str) -> int:
@@ -369,6 +379,7 @@ def evaluate(
     workers: int = 1,
     data_dir: str | Path | None = None,
     resume: bool = True,
+    spread: bool = False,
     n_boot: int = 1000,
     progress: bool = True,
     agent_options: dict[str, Any] | None = None,
@@ -377,7 +388,9 @@ def evaluate(
     or on a Habitat PointNav `dataset` with its `scenes` root; returns the summary.
 
     `env_config` is the task and its noise (default ``EnvConfig()``; the sensors are the
-    agent's). `episodes` takes the first N episodes of the dataset (all if None). `seed`
+    agent's). `episodes` takes the first N episodes of the dataset (all if None), or with
+    `spread` N evenly spaced over it (the split's episodes come scene by scene, so the first
+    N may all be in one scene); records keep each episode's index in the dataset. `seed`
     seeds every episode's env (noise) through `episode_seed`. `workers` > 1 spreads the
     episodes over that many spawned processes. With `resume`, episodes already recorded in
     ``out_dir/episodes.jsonl`` by the same evaluation are not rerun; without, the run starts
@@ -407,7 +420,8 @@ def evaluate(
             f"{source}: episode id {dup!r} appears more than once; results are keyed by "
             "episode id, so ids must be unique"
         )
-    selected = all_eps if episodes is None else all_eps[:episodes]
+    positions = select_episodes(len(all_eps), episodes, spread)
+    selected = [all_eps[i] for i in positions]
     config = env_config
     if entry.sensors is not None:
         config = dataclasses.replace(env_config, sensors=entry.sensors)
@@ -456,13 +470,13 @@ def evaluate(
                 (out / name).unlink()
     _write_json_atomic(config_path, run_config)
 
-    wanted = {ep.episode_id: i for i, ep in enumerate(selected)}
+    wanted = {all_eps[i].episode_id: i for i in positions}
     by_id: dict[str, dict[str, Any]] = {}
     for rec in read_records(records_path, repair=True):
         if rec["episode_id"] in wanted:
             by_id.setdefault(rec["episode_id"], rec)
     resumed = len(by_id)
-    todo = [i for i, ep in enumerate(selected) if ep.episode_id not in by_id]
+    todo = [i for i in positions if all_eps[i].episode_id not in by_id]
 
     from tqdm import tqdm
 
@@ -491,7 +505,7 @@ def evaluate(
             bar.update(1)
 
         try:
-            _run_all(todo, (agent, config, selected, scenes_root, seed, agent_options), workers,
+            _run_all(todo, (agent, config, all_eps, scenes_root, seed, agent_options), workers,
                      on_record)  # fmt: skip
         finally:
             bar.close()
@@ -516,6 +530,7 @@ def evaluate(
         "env_config": _jsonable(dataclasses.asdict(config)),
         "seed": seed,
         "episodes_requested": episodes,
+        "episodes_spread": bool(spread and episodes is not None),
         "n": len(records),
         "n_boot": n_boot,
         "metrics": {k: m.to_dict() for k, m in metrics.items()},
