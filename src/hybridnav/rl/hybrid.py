@@ -26,6 +26,8 @@ class HybridTrainer(NeuralTrainer):
     """Build with a TrainConfig whose `neural_weights` names π^n; `policy` is π^h's shape
     (default: π^n's, and then π^h's visual encoder starts from π^n's)."""
 
+    progress_desc = "train hybrid"
+
     def _build_model(self, camera_hw: tuple[int, int]) -> ActorCritic:
         c = self.config
         if c.neural_weights is None:

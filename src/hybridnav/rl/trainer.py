@@ -91,6 +91,8 @@ def make_train_env(
 class NeuralTrainer:
     """Build with a TrainConfig, then `train()`; `resume=True` continues from the out dir."""
 
+    progress_desc = "train neural"
+
     def __init__(
         self,
         config: TrainConfig,
@@ -309,7 +311,7 @@ class NeuralTrainer:
 
             bar = tqdm(total=self.num_updates * self.steps_per_update, unit="step",
                        initial=self.update * self.steps_per_update, dynamic_ncols=True,
-                       desc="train neural")  # fmt: skip
+                       desc=self.progress_desc)  # fmt: skip
         last: dict[str, Any] = {}
         envs = self._make_envs()
         try:
