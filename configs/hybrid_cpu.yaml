@@ -1,9 +1,11 @@
 # The high-level switch π^h, sized for 2 CPU cores: the architecture of the CPU neural
 # planner (its visual encoder starts from π^n's), trained with PPO on the custom split
-# (which π^n never saw), π^n frozen, π^c fixed, 12 envs per batch as in the paper.
+# (which π^n never saw), π^n frozen, π^c fixed, 12 envs per batch as in the paper. The CPU
+# budget is 100 updates (76,800 steps, ~15 min on 2 cores), so the learning rate is 4x the
+# paper's: a 2-action policy under PPO's clip tolerates it.
 #   hybridnav train hybrid --config configs/hybrid_cpu.yaml --neural weights/neural_cpu.pt
 seed: 0
-total_steps: 500000
+total_steps: 76800
 num_envs: 12
 workers: 2
 split: custom
@@ -35,7 +37,7 @@ ppo:
   rollout_steps: 64
   epochs: 2
   num_minibatches: 2
-  lr: 2.5e-4
+  lr: 1.0e-3
   gamma: 0.99
   gae_lambda: 0.95
   clip: 0.2

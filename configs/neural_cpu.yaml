@@ -3,9 +3,12 @@
 # of 256, and a DAgger warm start before PPO (the shipped checkpoint is trained with PPO
 # after it). The teacher is the classical planner, which sees what the learner sees: a run
 # imitating the privileged oracle learned to ignore the goal and dither (see issue 5).
+# total_steps is what the shipped weights/neural_cpu.pt got (600k DAgger + 40k PPO, ~70 min);
+# that learner repeats its last action (the copycat shortcut): the next run sets
+# imitation.hide_prev_action and trains for longer.
 # `hybridnav train neural --config configs/neural_cpu.yaml`
 seed: 0
-total_steps: 3000000
+total_steps: 640000
 num_envs: 8
 workers: 2
 split: train
