@@ -152,3 +152,29 @@ def test_success_by_scene_type_against_the_episodes(trio, tmp_path):
 def test_no_scene_type_table_without_the_three_planners(runs):
     root, _ = runs
     assert build_report(load_runs([root / "runs"]))["scene_types"] == []
+
+
+def test_report_command_draws_the_pictures_of_runs_on_the_same_episodes(trio, runs, tmp_path,
+                                                                         capsys):  # fmt: skip
+    """`hybridnav report` with classical, neural and hybrid runs on the same episodes draws
+    their paths (Fig. 4), the hybrid's rollout (Fig. 6) and its failures, linked from
+    report.md; runs whose setting has none of the three get no pictures."""
+    from PIL import Image
+
+    root, _ = runs
+    out = tmp_path / "rep"
+    assert main(["report", str(trio["classical"].parent), str(root / "runs" / "classical-none"),
+                 "--out", str(out), "--pictures", "2"]) == 0  # fmt: skip
+    md = (out / "report.md").read_text()
+    links = [line.split("](")[1].rstrip(")") for line in md.splitlines() if line.startswith("![")]
+    trajectories = [k for k in links if "/trajectories_" in k]
+    assert len(trajectories) == 2 + 2  # two settings' groups: the trio's, the classical run's
+    assert any(k.endswith("rollout.png") for k in links)  # only the trio has a hybrid
+    assert sum(k.endswith("rollout.png") for k in links) == 1
+    for k in links:
+        with Image.open(out / k) as im:
+            assert im.width > 100 and im.height > 100
+    assert "pictures)" in capsys.readouterr().out
+    assert main(["report", str(trio["classical"].parent), "--out", str(tmp_path / "t"),
+                 "--pictures", "0"]) == 0  # fmt: skip
+    assert not (tmp_path / "t" / "pictures").exists()

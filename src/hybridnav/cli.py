@@ -358,9 +358,28 @@ def _cmd_report(args: argparse.Namespace) -> int:
     runs = load_runs(args.runs)
     paths = write_report(runs, args.out)
     rep = build_report(runs)
+    n_pics = 0
+    if args.pictures > 0:
+        from hybridnav.eval.demo import report_pictures
+
+        groups: dict[tuple, dict[str, Path]] = {}  # runs on the same episodes and setting
+        for r in runs:
+            if r.agent in ("classical", "neural", "hybrid"):
+                key = (r.noise, r.camera, r.seed, r.summary.get("episodes_digest"), r.n)
+                groups.setdefault(key, {})[r.agent] = r.path
+        md = ""
+        for (noise, camera, seed, _, n), dirs in groups.items():
+            slug = f"{noise}-{camera}-s{seed}-n{n}".replace(" + ", "+").replace(" ", "_")
+            text, files = report_pictures(dirs, Path(args.out) / "pictures" / slug,
+                                          pictures=args.pictures, failures=args.pictures,
+                                          prefix=f"pictures/{slug}/")  # fmt: skip
+            md += f"\n# Pictures: {', '.join(dirs)} · {noise} · {camera} · {n} episodes\n{text}"
+            n_pics += len(files)
+        if md:
+            paths["md"].write_text(paths["md"].read_text() + md)
     print(f"{len(runs)} runs: Table I {len(rep['table1'])} rows, Table II {len(rep['table2'])}, "
           f"Table III {len(rep['table3'])}, scene types {len(rep['scene_types'])}; wrote "
-          f"{paths['md']} (+ .json, *.csv)")
+          f"{paths['md']} (+ .json, *.csv, {n_pics} pictures)")
     if rep["unused"]:
         print("runs in no table: " + ", ".join(rep["unused"]))
     return 0
@@ -492,6 +511,9 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("report", help="the paper's tables from evaluation run folders")
     r.add_argument("runs", nargs="+", help="run folders of `hybridnav evaluate` (or their parent)")
     r.add_argument("--out", default="runs/report", help="folder for report.md, .json, .csv")
+    r.add_argument("--pictures", type=int, default=3,
+                   help="episodes drawn per setting (Fig. 4 paths; a hybrid's Fig. 6 rollout "
+                        "and its failures); 0: tables only")  # fmt: skip
     r.set_defaults(func=_cmd_report)
 
     d = sub.add_parser("demo", help="the main job: agents on val with Redwood+, table, report")

@@ -29,7 +29,7 @@ from hybridnav.eval.runner import evaluate, read_records
 from hybridnav.eval.viz import save_png, topdown_map
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 
-__all__ = ["DEMO_AGENTS", "run_demo", "trajectories_picture"]
+__all__ = ["DEMO_AGENTS", "report_pictures", "run_demo", "trajectories_picture"]
 
 DEMO_AGENTS = ("classical", "neural", "random-switch", "hybrid", "oracle-switch")
 # The single planners' paths in colours of their own; the hybrid's, thicker, in the colour
@@ -137,24 +137,38 @@ def run_demo(
         run_dirs[agent] = d
     runs = load_runs(list(run_dirs.values()))
     paths = write_report(runs, out)
+    md, pics = report_pictures(run_dirs, out, pictures=pictures, failures=failures)
+    paths["md"].write_text(paths["md"].read_text() + md)
+    return {"report": build_report(runs), "paths": paths, "pictures": pics}
+
+
+def report_pictures(
+    run_dirs: dict[str, Path], out: str | Path, pictures: int = 3, failures: int = 3,
+    prefix: str = "",
+) -> tuple[str, list[Path]]:  # fmt: skip
+    """The report's pictures for evaluations on the same episodes (`run_dirs`: agent ->
+    run folder): the first `pictures` episodes' paths of classical / neural / hybrid (Fig.
+    4), and for a hybrid one episode step by step (Fig. 6) and its first `failures`
+    failures. Files go to `out`; returns (Markdown linking them as `prefix` + name, files)."""
     from hybridnav.eval.view import load_run
 
-    first = load_run(next(iter(run_dirs.values())))
+    trio = {k: Path(v) for k, v in run_dirs.items() if k in ("classical", "neural", "hybrid")}
+    if not trio:
+        return "", []
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    first = load_run(next(iter(trio.values())))
     pics = []
     for i in sorted(first.records)[:pictures]:
-        img = trajectories_picture({k: v for k, v in run_dirs.items()
-                                    if k in ("classical", "neural", "hybrid")}, i,
-                                   first.episodes, first.scenes_root, config)  # fmt: skip
+        img = trajectories_picture(trio, i, first.episodes, first.scenes_root, first.env_config)
         pics.append(save_png(img, out / f"trajectories_{i:03d}.png"))
-    md = paths["md"].read_text()
-    md += "\n## Trajectories (the paper's Fig. 4)\n\n" + "\n".join(
-        f"![{p.stem}]({p.name})" for p in pics) + "\n"  # fmt: skip
-    if "hybrid" in run_dirs:
-        extra, more = _hybrid_pictures(run_dirs["hybrid"], out, failures)
+    md = "\n## Trajectories (the paper's Fig. 4)\n\n" + "\n".join(
+        f"![{p.stem}]({prefix}{p.name})" for p in pics) + "\n"  # fmt: skip
+    if "hybrid" in trio:
+        extra, more = _hybrid_pictures(trio["hybrid"], out, failures, prefix)
         md += extra
         pics += more
-    paths["md"].write_text(md)
-    return {"report": build_report(runs), "paths": paths, "pictures": pics}
+    return md, pics
 
 
 def _rollout_episode(records: dict[int, dict[str, Any]]) -> int:
@@ -166,7 +180,9 @@ def _rollout_episode(records: dict[int, dict[str, Any]]) -> int:
     return min(records)
 
 
-def _hybrid_pictures(run_dir: Path, out: Path, failures: int) -> tuple[str, list[Path]]:
+def _hybrid_pictures(
+    run_dir: Path, out: Path, failures: int, prefix: str = ""
+) -> tuple[str, list[Path]]:
     """The hybrid's rollout figure (four steps spread over one episode) and a gallery of
     its first `failures` failures: (the report's Markdown for them, the files written)."""
     from hybridnav.eval.view import failure_tag, load_run, save_failures, save_rollout
@@ -181,7 +197,7 @@ def _hybrid_pictures(run_dir: Path, out: Path, failures: int) -> tuple[str, list
     md = ("\n## The hybrid step by step (the paper's Fig. 6)\n\n"
           f"Episode {i} ({trace.record['episode_id']}): columns are steps, titled with the planner "
           "the switch chose; rows RGB, depth, the true map with the path so far, the "
-          f"Egomap.\n\n![rollout]({fig.name})\n")  # fmt: skip
+          f"Egomap.\n\n![rollout]({prefix}{fig.name})\n")  # fmt: skip
     written = [fig]
     if failures > 0:
         pics, rows = save_failures(run, out / "hybrid_failures", limit=failures, rerun=False)
@@ -197,7 +213,7 @@ def _hybrid_pictures(run_dir: Path, out: Path, failures: int) -> tuple[str, list
                 f"{r['distance_to_goal']:.2f} | {r['steps']} | {r['collisions']} |\n"
                 for r in rows
             )
-            md += f"\n![hybrid failures](hybrid_failures/{pics[-1].name})\n"
+            md += f"\n![hybrid failures]({prefix}hybrid_failures/{pics[-1].name})\n"
         else:
             md += "_no failed episodes_\n"
     return md, written
