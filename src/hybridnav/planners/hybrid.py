@@ -11,7 +11,9 @@ Switches (the `Switch` protocol: reset, decide(obs, a_c, a_n) -> d, observe(d)):
   *decision*), trained with PPO by `hybridnav.rl.hybrid`;
 * `RandomSwitch`: d_t ~ Bernoulli(p), the paper's random baseline;
 * `OracleSwitch` (not in the paper): whichever proposal the true geodesic field prefers —
-  the headroom any learned switch could reach.
+  a greedy, one-step look at the headroom of switching. It is not an upper bound: a step
+  that is locally better can cost later (a turn that breaks the classical planner's plan),
+  and in the demo it scored below the classical planner alone on SPL.
 """
 
 from __future__ import annotations
