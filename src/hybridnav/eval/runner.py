@@ -106,9 +106,10 @@ def select_episodes(total: int, n: int | None, spread: bool = False) -> list[int
     """Dataset indices to evaluate: all, the first `n`, or (`spread`) `n` evenly spaced."""
     if n is None or n >= total:
         return list(range(total))
-    if not spread:
+    if not spread or n == 1:
         return list(range(n))
-    return sorted({int(round(k * (total - 1) / max(1, n - 1))) for k in range(n)}) if n > 1 else [0]
+    step = (total - 1) / (n - 1)  # >= 1, so the rounded indices are distinct
+    return [round(k * step) for k in range(n)]
 
 
 def episode_seed(seed: int, episode_id: str) -> int:
