@@ -1,7 +1,8 @@
 """The README's main job: classical, neural and hybrid agents on val with Redwood+ noise,
 the paper's Table II, and a report with trajectory pictures.
 
-`run_demo` evaluates each agent of `DEMO_AGENTS` on the first `episodes` val episodes
+`run_demo` evaluates each agent of `DEMO_AGENTS` on `episodes` val episodes spread evenly
+over the split (`evaluate(spread=True)`: the split lists its episodes scene by scene)
 (resumable run folders under `out/runs/`), writes `out/report.md` with the tables of
 `hybridnav.eval.report`, and draws for a few episodes the top-down paths of the classical,
 neural and hybrid agents on the same episode, the hybrid's coloured by the planner chosen
