@@ -360,23 +360,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
     rep = build_report(runs)
     n_pics = 0
     if args.pictures > 0:
-        from hybridnav.eval.demo import report_pictures
+        from hybridnav.eval.demo import pictures_for_runs
 
-        groups: dict[tuple, dict[str, Path]] = {}  # runs on the same episodes and setting
-        for r in runs:
-            if r.agent in ("classical", "neural", "hybrid"):
-                key = (r.noise, r.camera, r.seed, r.summary.get("episodes_digest"), r.n)
-                groups.setdefault(key, {})[r.agent] = r.path
-        md = ""
-        for (noise, camera, seed, _, n), dirs in groups.items():
-            slug = f"{noise}-{camera}-s{seed}-n{n}".replace(" + ", "+").replace(" ", "_")
-            text, files = report_pictures(dirs, Path(args.out) / "pictures" / slug,
-                                          pictures=args.pictures, failures=args.pictures,
-                                          prefix=f"pictures/{slug}/")  # fmt: skip
-            md += f"\n# Pictures: {', '.join(dirs)} · {noise} · {camera} · {n} episodes\n{text}"
-            n_pics += len(files)
-        if md:
-            paths["md"].write_text(paths["md"].read_text() + md)
+        md, files = pictures_for_runs(runs, args.out, args.pictures)
+        paths["md"].write_text(paths["md"].read_text() + md)
+        n_pics = len(files)
     print(f"{len(runs)} runs: Table I {len(rep['table1'])} rows, Table II {len(rep['table2'])}, "
           f"Table III {len(rep['table3'])}, scene types {len(rep['scene_types'])}; wrote "
           f"{paths['md']} (+ .json, *.csv, {n_pics} pictures)")

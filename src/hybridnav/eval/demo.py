@@ -30,7 +30,13 @@ from hybridnav.eval.runner import evaluate, read_records
 from hybridnav.eval.viz import save_png, topdown_map
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 
-__all__ = ["DEMO_AGENTS", "report_pictures", "run_demo", "trajectories_picture"]
+__all__ = [
+    "DEMO_AGENTS",
+    "pictures_for_runs",
+    "report_pictures",
+    "run_demo",
+    "trajectories_picture",
+]
 
 DEMO_AGENTS = ("classical", "neural", "random-switch", "hybrid", "oracle-switch")
 # The single planners' paths in colours of their own; the hybrid's, thicker, in the colour
@@ -170,6 +176,25 @@ def report_pictures(
         md += extra
         pics += more
     return md, pics
+
+
+def pictures_for_runs(runs: Sequence[Any], out: str | Path, pictures: int = 3
+                      ) -> tuple[str, list[Path]]:  # fmt: skip
+    """`report_pictures` for every group of classical / neural / hybrid runs (report `Run`s)
+    on the same episodes and setting, into ``out/pictures/<setting>/``; (Markdown, files)."""
+    groups: dict[tuple, dict[str, Path]] = {}
+    for r in runs:
+        if r.agent in ("classical", "neural", "hybrid"):
+            key = (r.noise, r.camera, r.seed, r.summary.get("episodes_digest"), r.n)
+            groups.setdefault(key, {})[r.agent] = r.path
+    md, files = "", []
+    for (noise, camera, seed, _, n), dirs in groups.items():
+        slug = f"{noise}-{camera}-s{seed}-n{n}".replace(" + ", "+").replace(" ", "_")
+        text, written = report_pictures(dirs, Path(out) / "pictures" / slug, pictures=pictures,
+                                        failures=pictures, prefix=f"pictures/{slug}/")
+        md += f"\n# Pictures: {', '.join(dirs)} · {noise} · {camera} · {n} episodes\n{text}"
+        files += written
+    return md, files
 
 
 def _rollout_episode(records: dict[int, dict[str, Any]]) -> int:
