@@ -176,15 +176,17 @@ def test_collision_marks_the_cells_ahead_and_only_after_a_blocked_forward_step()
     pl.reset()
     pl.update(obs)
     flags = []
-    for a in [F, F] + [L] * 9 + [F]:  # moves 0.25, is blocked, turns 90°, moves freely
+    # moves 0.25; is blocked after 0.15 (a short step: actuation noise makes those too, so
+    # not yet a collision); is blocked at once (a collision); turns 90°; moves freely
+    for a in [F, F, F] + [L] * 9 + [F]:
         obs, _r, _t, _tr, info = env.step(a)
         pl.observe(a)
         before = pl.egomap.obstacles.sum()
         pl.update(obs)
         flags.append((pl.collided, info["collided"]))
-        if a == F and info["collided"]:
+        if pl.collided:
             assert pl.egomap.obstacles.sum() > before
-    assert flags == [(False, False), (True, True)] + [(False, False)] * 10
+    assert flags == [(False, False), (False, True), (True, True)] + [(False, False)] * 10
     # The same blocked step, not reported as forward (observe not called): no marking.
     env.reset(seed=0)
     pl2 = ClassicalPlanner(env.camera)
@@ -194,6 +196,39 @@ def test_collision_marks_the_cells_ahead_and_only_after_a_blocked_forward_step()
     pl2.update(obs)
     assert not pl2.collided
     env.close()
+
+
+def test_actuation_noise_is_not_taken_for_collisions():
+    """LoCoBot's base moves 0.30 +- 0.09 m for a 0.25 m command: a short free step is noise,
+    not a wall. Walling those off left the planner turning on the spot; at the old slack
+    (0.05 m) about one free step in eight counted as a collision."""
+    scene = box_room((12.0, 12.0)).build(SceneMeta("plain_room"))
+    ep = _episode("n", (0.8, 0.0, 6.0), -math.pi / 2, (11.2, 0.0, 6.0), scene)
+    counts = {}
+    for slack in (0.05, None):
+        env = _env(scene, [ep], actuation_noise="locobot")
+        obs, _ = env.reset(seed=3)
+        cfg = ClassicalConfig() if slack is None else ClassicalConfig(collision_slack=slack)
+        pl = ClassicalPlanner(env.camera, cfg)
+        pl.reset()
+        pl.update(obs)
+        false_hits = free = 0
+        for _ in range(60):
+            obs, _r, term, trunc, info = env.step(F)
+            pl.observe(F)
+            pl.update(obs)
+            if not info["collided"]:
+                free += 1
+                false_hits += pl.collided
+            if term or trunc:
+                break
+        counts[slack] = (false_hits, free)
+        env.close()
+    assert counts[None][1] >= 20  # enough free steps to tell
+    assert counts[None][0] == 0
+    assert counts[0.05][0] >= 1  # the old threshold did misfire on this very path
+    with pytest.raises(ValueError, match="collision_slack"):
+        ClassicalConfig(collision_slack=0.25)
 
 
 def test_collisions_seen_in_depth_when_odometry_is_the_command():
@@ -209,7 +244,7 @@ def test_collisions_seen_in_depth_when_odometry_is_the_command():
         pl.reset()
         pl.update(obs)
         got = []
-        for a in [F, F] + [L] * 9 + [F]:  # moves 0.25, is blocked, turns 90°, moves freely
+        for a in [F, F, F] + [L] * 9 + [F]:  # 0.25, blocked after 0.15, blocked, turns, free
             obs, _r, _t, _tr, info = env.step(a)
             pl.observe(a)
             pl.update(obs)
@@ -219,8 +254,8 @@ def test_collisions_seen_in_depth_when_odometry_is_the_command():
         est = pl.egomap.pose.position
         err = math.hypot(est[0] - true_local[0], est[2] - true_local[2])
         assert (err < 0.02) if on else (err > 0.08)  # start yaw 0: start frame = world axes
-    assert flags[True] == [(False, False), (True, True)] + [(False, False)] * 10
-    assert [f[0] for f in flags[False]] == [False] * 12  # the odometry alone cannot tell
+    assert flags[True] == [(False, False), (False, True), (True, True)] + [(False, False)] * 10
+    assert [f[0] for f in flags[False]] == [False] * 13  # the odometry alone cannot tell
     env.close()
 
 

@@ -70,6 +70,11 @@ _GOAL_CIRCLE = 2.0  # cells: radius of the field's zero level set around the goa
 _NEIGHBOURS = np.array([(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)])
 
 
+# With dead-reckoning odometry (the command, exact), a forward step whose depth images moved
+# this much less than the step was short: the pose is put where the images say. Whether it
+# was a collision is then `collision_slack`'s call, as for any other odometry.
+_DEPTH_SLACK = 0.05
+
 @dataclass(frozen=True)
 class ClassicalConfig:
     """Planner settings (metres, degrees for turn_angle).
@@ -78,7 +83,12 @@ class ClassicalConfig:
     when the goal estimate is this close (a margin inside the success radius).
     turn_penalty: metres of field drop one turn is worth (ties go to fewer turns).
     collision_slack: a forward step that moved less than `forward_step - collision_slack`
-    collided. stuck_collisions: after this many collisions in a row, turn away for
+    collided. The default (0.2: under 5 cm) holds under actuation noise: LoCoBot's base
+    moves 0.30 ± 0.09 m for a 0.25 m command, and at a slack of 0.05 one free step in eight
+    was taken for a collision and walled off, which left the planner turning on the spot
+    (Success 55 % -> 95 % on 20 val episodes with LoCoBot noise; unchanged without). A
+    blocked step that still moved more is caught by the next one, which moves ~0.
+    stuck_collisions: after this many collisions in a row, turn away for
     `recover_turns` turns. thrash_tolerance: keep turning the same way unless reversing
     is better by more than this. plan_margin: the field is marched on obstacles dilated
     this much more than the steps are checked against, so that it does not lead into
@@ -104,7 +114,7 @@ class ClassicalConfig:
     stop_radius: float = 0.15
     max_turns: int = 18
     turn_penalty: float = 0.005
-    collision_slack: float = 0.05
+    collision_slack: float = 0.2
     stuck_collisions: int = 3
     recover_turns: int = 3
     thrash_tolerance: float = 0.03
@@ -127,6 +137,12 @@ class ClassicalConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"ClassicalConfig.{name} must be a positive number, got {v!r}")
+        if self.collision_slack >= self.forward_step:
+            raise ValueError(
+                f"ClassicalConfig.collision_slack ({self.collision_slack}) must be below "
+                f"forward_step ({self.forward_step}), or no blocked step would count as a "
+                "collision"
+            )
         if self.stop_radius > self.success_radius:
             raise ValueError(
                 f"ClassicalConfig.stop_radius ({self.stop_radius}) must not exceed the "
@@ -281,10 +297,10 @@ class ClassicalPlanner:
             if (
                 cfg.collision_from_depth
                 and self._executed == int(Action.MOVE_FORWARD)
-                and moved >= cfg.forward_step - cfg.collision_slack
+                and moved >= cfg.forward_step - _DEPTH_SLACK
             ):
                 seen = self._depth_advance(depth)
-                if seen is not None and seen < cfg.forward_step - cfg.collision_slack:
+                if seen is not None and seen < cfg.forward_step - _DEPTH_SLACK:
                     # The odometry is the command (dead reckoning), the depth says blocked:
                     # trust the depth, and put the pose where the images say it is.
                     k = max(seen, 0.0) / moved
