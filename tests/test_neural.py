@@ -142,6 +142,31 @@ def test_planner_hidden_state_after_foreign_action_equals_feeding_it_directly():
         q.act(frames[0])
 
 
+def test_goal_reaches_the_recurrent_state_only_with_goal_in_rnn(tmp_path):
+    """The paper's formula reads G_t in the heads; `goal_in_rnn` also feeds it to the GRU
+    (habitat-baselines' way), so that the state can follow how the goal moved."""
+    rng = np.random.default_rng(3)
+    frames = [_obs(rng) for _ in range(4)]
+    batch = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
+    other = dict(batch)
+    other["pointgoal_with_gps_compass"] = batch["pointgoal_with_gps_compass"] + 1.5
+    tokens, masks = torch.zeros(4, 1, dtype=torch.long), torch.ones(4, 1)
+    states = {}
+    for flag in (False, True):
+        torch.manual_seed(4)
+        model = ActorCritic(PolicyConfig(**{**TINY.to_dict(), "goal_in_rnn": flag}), (16, 16))
+        with torch.no_grad():
+            h = [model(*model.prepare(b), tokens, masks, model.initial_hidden(1))[2]
+                 for b in (batch, other)]  # fmt: skip
+        states[flag] = torch.allclose(h[0], h[1], atol=1e-6)
+        if flag:
+            path = save_weights(model, tmp_path / "g.pt", camera={"width": 16, "height": 16,
+                                "hfov_deg": 56.0}, env={"max_depth": 10.0})  # fmt: skip
+            loaded, _ = load_weights(path)
+            assert loaded.config.goal_in_rnn and loaded.rnn_goal_embedding is not None
+    assert states == {False: True, True: False}
+
+
 def test_weights_round_trip_half_and_errors(tmp_path):
     torch.manual_seed(2)
     model = ActorCritic(TINY, (16, 16))

@@ -42,7 +42,13 @@ class PolicyConfig:
     the camera's size); the paper's preset uses 128×128 from the 256×256 sim-eval camera,
     as habitat-baselines halves its input. `egomap`: also (or, without rgb and depth, only)
     the privileged Egomap* (`hybridnav.sim.privileged`), resized to `input_size` and stacked
-    as one more channel — the switch's ablation inputs."""
+    as one more channel — the switch's ablation inputs. `goal_in_rnn`: also feed an
+    embedding of G_t to the GRU, as habitat-baselines' PointNav net does (the paper's formula
+    reads G_t in the heads only, the default). The goal's change from step to step is how the
+    state can tell what the agent just did when a_{t-1} is hidden from it (DAgger with
+    `imitation.hide_prev_action`), and where the path turned relative to the goal; without
+    it, a learner imitating the classical planner could not keep turning one way and
+    dithered (see configs/neural_cpu.yaml)."""
 
     rgb: bool = True
     depth: bool = True
@@ -56,6 +62,7 @@ class PolicyConfig:
     num_layers: int = 2
     embed_size: int = 32
     head_hidden: int = 128
+    goal_in_rnn: bool = False
 
     def __post_init__(self) -> None:
         if not (self.rgb or self.depth or self.egomap):
@@ -177,8 +184,12 @@ class ActorCritic(nn.Module):
         )
         self.action_embedding = nn.Embedding(num_actions + 1, config.embed_size)
         self.goal_embedding = nn.Linear(3, config.embed_size)
-        self.rnn = nn.GRU(config.visual_size + config.embed_size, config.hidden_size,
-                          num_layers=config.num_layers)
+        rnn_in = config.visual_size + config.embed_size
+        self.rnn_goal_embedding = None
+        if config.goal_in_rnn:
+            self.rnn_goal_embedding = nn.Linear(3, config.embed_size)
+            rnn_in += config.embed_size
+        self.rnn = nn.GRU(rnn_in, config.hidden_size, num_layers=config.num_layers)
         for name, p in self.rnn.named_parameters():
             if "weight" in name:
                 nn.init.orthogonal_(p)
@@ -231,9 +242,12 @@ class ActorCritic(nn.Module):
         """Logits (T, N, A), values (T, N) and the final hidden state for a sequence."""
         t_len, n = prev_tokens.shape
         v = self.visual(image).view(t_len, n, -1)
-        x = torch.cat([v, self.action_embedding(prev_tokens)], dim=-1)
-        h, hidden = self._recurrent(x, masks, hidden)
-        logits, values = self._heads(h, goal.view(t_len, n, 3))
+        goal = goal.view(t_len, n, 3)
+        parts = [v, self.action_embedding(prev_tokens)]
+        if self.rnn_goal_embedding is not None:
+            parts.append(self.rnn_goal_embedding(goal))
+        h, hidden = self._recurrent(torch.cat(parts, dim=-1), masks, hidden)
+        logits, values = self._heads(h, goal)
         return logits, values, hidden
 
     @torch.no_grad()
