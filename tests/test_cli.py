@@ -1,12 +1,18 @@
 """The command line end to end: what the README tells a user to run."""
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
 from hybridnav.cli import main
+from hybridnav.eval.runner import read_records
 from hybridnav.scenes.loaders import load_scene
+
+sys.path.insert(0, str(Path(__file__).parent))
+from rl_scenes import write_trivial_task  # noqa: E402
 
 
 def test_generate_then_show(tmp_path, capsys):
@@ -43,3 +49,40 @@ def test_bad_input_is_one_clear_line(tmp_path, capsys):
     assert "train" in capsys.readouterr().err  # lists the valid splits
     assert main(["scenes", "generate", "--split", "val", "--count", "0",
                  "--out", str(tmp_path)]) == 2
+
+
+def test_evaluate_actuation_multiplier_reaches_the_run(tmp_path, capsys):
+    """--actuation-multiplier scales the LoCoBot noise of the run (Habitat Challenge 2020's
+    0.5), is recorded in config.json and shown in the header; bad values are one clear line."""
+    dataset, scenes = write_trivial_task(tmp_path / "task", n=2)
+    base = ["evaluate", "--agent", "oracle", "--dataset", str(dataset), "--scenes", str(scenes),
+            "--quiet"]  # fmt: skip
+    paths = {}
+    for mult in ("0.5", "0"):
+        out = tmp_path / f"x{mult}"
+        assert main([*base, "--actuation", "locobot", "--actuation-multiplier", mult,
+                     "--out", str(out)]) == 0  # fmt: skip
+        header = capsys.readouterr().out.splitlines()[0]
+        assert f"actuation locobot×{mult} ·" in header
+        env = json.loads((out / "config.json").read_text())["env_config"]
+        assert env["actuation_noise"] == "locobot"
+        assert env["actuation_noise_multiplier"] == float(mult)
+        paths[mult] = [r["path_length"] for r in read_records(out / "episodes.jsonl")]
+    # the goal is 4 forward steps ahead: exact without noise, not with half of it
+    assert all(abs(p - 1.0) < 1e-6 for p in paths["0"])
+    assert any(abs(p - 1.0) > 1e-3 for p in paths["0.5"])
+    assert main([*base, "--actuation", "locobot", "--out", str(tmp_path / "x1")]) == 0
+    assert "actuation locobot ·" in capsys.readouterr().out  # the default, 1, is not shown
+    env = json.loads((tmp_path / "x1" / "config.json").read_text())["env_config"]
+    assert env["actuation_noise_multiplier"] == 1.0
+
+    for bad in ("-0.5", "nan", "inf"):
+        assert main([*base, "--actuation", "locobot", "--actuation-multiplier", bad,
+                     "--out", str(tmp_path / "bad")]) == 2  # fmt: skip
+        err = capsys.readouterr().err
+        assert "--actuation-multiplier must be a finite number >= 0" in err
+        assert "Traceback" not in err
+    assert main([*base, "--actuation-multiplier", "0.5", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "needs --actuation locobot" in err and "Traceback" not in err
+    assert not (tmp_path / "bad").exists()  # refused before any work

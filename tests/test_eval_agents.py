@@ -14,6 +14,7 @@ from hybridnav.sim.env import EnvConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
 from rl_scenes import TINY_POLICY, write_trivial_task  # noqa: E402
+from test_view import write_tiny_weights  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -74,6 +75,37 @@ def test_export_writes_a_manifest_from_the_weights_metadata(trained, tmp_path, c
     assert "--weights weights/neural_tiny.pt" in m["evaluations"][0]["command"]
     assert main(["weights", "export", str(tmp_path), "--out", str(tmp_path / "x.pt")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_manifest_command_reproduces_a_scaled_actuation_noise(tmp_path):
+    """A run under Habitat Challenge 2020's ×0.5 LoCoBot noise: the manifest's command carries
+    --actuation-multiplier 0.5, and running it gives the same env config and episodes."""
+    import shlex
+
+    from hybridnav.eval.manifest import export_weights
+
+    dataset, scenes = write_trivial_task(tmp_path / "task", n=2)
+    weights, _ = write_tiny_weights(tmp_path)
+    ev = tmp_path / "ev"
+    assert main(["evaluate", "--agent", "neural", "--dataset", str(dataset), "--scenes",
+                 str(scenes), "--weights", str(weights), "--actuation", "locobot",
+                 "--actuation-multiplier", "0.5", "--out", str(ev), "--quiet"]) == 0  # fmt: skip
+    ship = tmp_path / "ship" / "neural_tiny.pt"
+    m = json.loads(export_weights(weights, ship, [ev]).read_text())["evaluations"][0]
+    assert m["actuation_noise_multiplier"] == 0.5
+    argv = shlex.split(m["command"])
+    assert argv[:2] == ["hybridnav", "evaluate"]
+    assert argv[argv.index("--actuation-multiplier") + 1] == "0.5"
+    argv = argv[1:]
+    argv[argv.index("...")] = f"{dataset}"  # the manifest does not know the dataset's path
+    argv[argv.index("weights/neural_tiny.pt")] = str(ship)
+    again = tmp_path / "again"
+    assert main([*argv, "--scenes", str(scenes), "--out", str(again), "--quiet"]) == 0
+    env = [json.loads((d / "config.json").read_text())["env_config"] for d in (ev, again)]
+    assert env[0] == env[1] and env[1]["actuation_noise_multiplier"] == 0.5
+    walked = [[{k: v for k, v in r.items() if k != "time_s"}  # all but the wall time
+               for r in read_records(d / "episodes.jsonl")] for d in (ev, again)]  # fmt: skip
+    assert walked[0] == walked[1]
 
 
 def test_switch_analysis_replays_the_decisions(trained, tmp_path, capsys):

@@ -178,3 +178,25 @@ def test_report_command_draws_the_pictures_of_runs_on_the_same_episodes(trio, ru
     assert main(["report", str(trio["classical"].parent), "--out", str(tmp_path / "t"),
                  "--pictures", "0"]) == 0  # fmt: skip
     assert not (tmp_path / "t" / "pictures").exists()
+
+
+def test_actuation_multipliers_are_different_settings(tmp_path):
+    """PyRobot's full LoCoBot noise and Habitat Challenge 2020's ×0.5 are never pooled: each
+    multiplier is its own column of Table I and its own row group of Table II."""
+    dataset, scenes = write_trivial_task(tmp_path / "task", n=2)
+    dirs = {}
+    for agent in ("oracle", "classical"):
+        for mult in (0.5, 1.0):
+            dirs[agent, mult] = tmp_path / "runs" / f"{agent}-{mult}"
+            evaluate(agent, EnvConfig(actuation_noise="locobot", actuation_noise_multiplier=mult),
+                     dataset=dataset, scenes=scenes, out_dir=dirs[agent, mult], progress=False,
+                     n_boot=50)  # fmt: skip
+    rep = build_report(load_runs([tmp_path / "runs"]))
+    label = {0.5: "none + locobot×0.5 actuation", 1.0: "none + locobot actuation"}
+    t1 = {row["agent"]: row for row in rep["table1"]}
+    for (agent, mult), d in dirs.items():
+        s = json.loads((d / "summary.json").read_text())["metrics"]["spl"]
+        assert t1[agent][f"{label[mult]}: SPL"].startswith(f"{100 * s['mean']:.1f} [")
+    assert sorted((r["noise"], r["agent"]) for r in rep["table2"]) == [
+        (label[1.0], "classical"), (label[0.5], "classical")]
+    assert rep["unused"] == []

@@ -12,8 +12,12 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from hybridnav.sim.env import EnvConfig
 
 
 def _cmd_scenes_generate(args: argparse.Namespace) -> int:
@@ -185,14 +189,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from hybridnav.eval.metrics import format_table
     from hybridnav.eval.runner import evaluate
-    from hybridnav.sim.env import EnvConfig
 
     if args.dataset is not None and args.split is not None:
         raise ValueError("give either --split or --dataset (with --scenes), not both")
     if args.scenes is not None and args.dataset is None:
         raise ValueError("--scenes goes with --dataset FILE.json.gz (the dataset's scenes root)")
     split = args.split if args.split is not None or args.dataset is not None else "val"
-    config = EnvConfig(camera=args.camera, depth_noise=args.noise, actuation_noise=args.actuation)
+    config = _env_config(args)
     options = _agent_options(args)
     res = evaluate(
         args.agent,
@@ -212,7 +215,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     )
     source = f"split {split}" if args.dataset is None else f"dataset {args.dataset}"
     print(
-        f"agent {args.agent} · {source} · noise {args.noise} · actuation {args.actuation} · "
+        f"agent {args.agent} · {source} · noise {args.noise} · actuation "
+        f"{_actuation_label(args.actuation, config.actuation_noise_multiplier)} · "
         f"camera {args.camera} · seed {args.seed} · {res['n']} episodes"
         + (f" ({res['resumed']} from an earlier run)" if res["resumed"] else "")
     )
@@ -224,6 +228,29 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
               f"episode {m['switches'].mean:.1f}")  # fmt: skip
     print(f"n = {res['n']}; per-episode records in {res['records']}, summary in {res['summary']}")
     return 0
+
+
+def _env_config(args: argparse.Namespace) -> EnvConfig:
+    """The evaluated task's EnvConfig from the flags; a multiplier without a noise model to
+    scale is refused rather than silently ignored."""
+    import math
+
+    from hybridnav.sim.env import EnvConfig
+
+    mult = args.actuation_multiplier
+    if not (math.isfinite(mult) and mult >= 0):
+        raise ValueError(f"--actuation-multiplier must be a finite number >= 0, got {mult} "
+                         "(1 is PyRobot's full LoCoBot noise; Habitat Challenge 2020 uses 0.5)")
+    if str(args.actuation).strip().lower() == "none" and mult != 1.0:
+        raise ValueError(f"--actuation-multiplier {mult:g} scales the actuation noise, so it "
+                         "needs --actuation locobot (or another noise model), not none")
+    return EnvConfig(camera=args.camera, depth_noise=args.noise, actuation_noise=args.actuation,
+                     actuation_noise_multiplier=mult)  # fmt: skip
+
+
+def _actuation_label(actuation: str, multiplier: float) -> str:
+    """`locobot`, or `locobot×0.5` when the noise is scaled."""
+    return actuation + ("" if multiplier == 1.0 else f"×{multiplier:g}")
 
 
 def _agent_options(args: argparse.Namespace) -> dict:
@@ -422,6 +449,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "scenes) instead of the first N")  # fmt: skip
     v.add_argument("--noise", default="none", help="depth noise: none, redwood or redwood+")
     v.add_argument("--actuation", default="none", help="actuation noise: none or locobot")
+    v.add_argument("--actuation-multiplier", type=float, default=1.0, metavar="X",
+                   help="scales the actuation noise (1: PyRobot's LoCoBot noise; Habitat "
+                        "Challenge 2020: 0.5); needs --actuation locobot")  # fmt: skip
     v.add_argument("--camera", default="locobot", help="camera preset: locobot or sim-eval")
     v.add_argument("--out", default="runs/eval", help="run folder (episodes.jsonl, summary.json)")
     v.add_argument("--seed", type=int, default=0, help="seeds every episode's noise")

@@ -32,6 +32,10 @@ def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
            f"--noise {env.get('depth_noise', 'none')}")
     if env.get("actuation_noise", "none") != "none":
         cmd += f" --actuation {env['actuation_noise']}"
+        mult = float(env.get("actuation_noise_multiplier", 1.0))
+        if mult != 1.0:  # e.g. Habitat Challenge 2020's 0.5; written exactly, so it reproduces
+            num = f"{mult:g}" if float(f"{mult:g}") == mult else repr(mult)
+            cmd += f" --actuation-multiplier {num}"
     opts = s.get("agent_options", {})
     if "switch_weights" in opts:  # a hybrid: these weights are its switch
         cmd += f" --weights {opts.get('weights')} --switch-weights weights/{weights_name}"
@@ -43,6 +47,7 @@ def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
             cmd += " --spread"
     return {"agent": s["agent"], "split": split, "camera": env.get("camera"),
             "depth_noise": env.get("depth_noise"), "actuation_noise": env.get("actuation_noise"),
+            "actuation_noise_multiplier": env.get("actuation_noise_multiplier", 1.0),
             "seed": s.get("seed"), "n": s.get("n"), "metrics": metrics, "command": cmd,
             "run": str(run)}  # fmt: skip
 

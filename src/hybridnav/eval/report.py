@@ -66,9 +66,16 @@ class Run:
 
 
 def _setting(env: dict[str, Any]) -> str:
+    """The noise setting, the key runs are grouped by: a scaled actuation noise (Habitat
+    Challenge 2020's ×0.5) is another setting than PyRobot's full one."""
     noise = str(env.get("depth_noise", "none"))
     act = str(env.get("actuation_noise", "none"))
-    return noise if act == "none" else f"{noise} + {act} actuation"
+    if act == "none":
+        return noise
+    mult = float(env.get("actuation_noise_multiplier", 1.0))
+    if mult != 1.0:
+        act += "×" + (f"{mult:g}" if float(f"{mult:g}") == mult else repr(mult))
+    return f"{noise} + {act} actuation"
 
 
 def load_runs(paths: Sequence[str | Path]) -> list[Run]:
