@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hybridnav.cli import main
-from hybridnav.eval.runner import episode_seed, evaluate, read_records
+from hybridnav.eval.runner import code_digest, episode_seed, evaluate, read_records
 from hybridnav.sim.env import EnvConfig
 from hybridnav.sim.episodes import read_dataset, write_dataset
 
@@ -151,6 +151,26 @@ def test_no_resume_starts_afresh_and_a_different_run_is_refused(tiny, tmp_path):
     path.write_text("{not json\n" + "".join(lines))
     with pytest.raises(ValueError, match="line 1 is not an episode record"):
         run(tiny, out, episodes=2, seed=3)
+
+
+def test_records_of_other_code_are_not_resumed_onto(tiny, tmp_path):
+    """A planner fixed since the records were made gives other numbers under the same
+    agent name: resuming must refuse (or, for a cache like the demo's, start over)."""
+    out = tmp_path / "run"
+    first = run(tiny, out, episodes=2)
+    cfg_path = out / "config.json"
+    cfg = json.loads(cfg_path.read_text())
+    assert cfg["code_digest"] == code_digest() and len(cfg["code_digest"]) == 16
+    again = run(tiny, out, episodes=2)  # the same code: a plain resume
+    assert again["resumed"] == 2 and again["ran"] == 0
+    cfg["code_digest"] = "0" * 16  # as written by another version of hybridnav
+    cfg_path.write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="code_digest \\(hybridnav's code changed"):
+        run(tiny, out, episodes=2)
+    res = run(tiny, out, episodes=2, restart_on_mismatch=True)
+    assert res["resumed"] == 0 and res["ran"] == 2
+    assert metric_means(res) == metric_means(first)
+    assert json.loads(cfg_path.read_text())["code_digest"] == code_digest()
 
 
 def test_bad_input_is_a_clear_error(tiny, tmp_path):

@@ -137,8 +137,8 @@ def run_demo(
         d = out / "runs" / agent
         res = evaluate(agent, config, split=None if dataset else split, dataset=dataset,
                        scenes=scenes, out_dir=d, episodes=episodes, spread=True, seed=seed,
-                       workers=workers,
-                       progress=progress, agent_options=options)  # fmt: skip
+                       workers=workers, progress=progress, agent_options=options,
+                       restart_on_mismatch=True)  # fmt: skip
         if progress:
             print(f"\n{agent}:\n" + format_table(res["metrics"], ["success", "spl", "spl_succ"]))
         run_dirs[agent] = d

@@ -225,6 +225,24 @@ def _episodes_digest(episodes: Sequence[Episode]) -> str:
     return h.hexdigest()[:16]
 
 
+_CODE_DIGEST: str | None = None
+
+
+def code_digest() -> str:
+    """A fingerprint of the installed hybridnav source (every .py file of the package).
+    Records made by other code (a planner fixed since, a retuned default) must not be
+    resumed onto: they would mix two agents' numbers under one name."""
+    global _CODE_DIGEST
+    if _CODE_DIGEST is None:
+        root = Path(__file__).resolve().parents[1]
+        h = hashlib.sha256()
+        for f in sorted(root.rglob("*.py")):
+            h.update(f.relative_to(root).as_posix().encode("utf-8") + b"\0")
+            h.update(f.read_bytes())
+        _CODE_DIGEST = h.hexdigest()[:16]
+    return _CODE_DIGEST
+
+
 def _jsonable(obj: Any) -> Any:
     return json.loads(json.dumps(obj, default=str))
 
@@ -384,6 +402,7 @@ def evaluate(
     n_boot: int = 1000,
     progress: bool = True,
     agent_options: dict[str, Any] | None = None,
+    restart_on_mismatch: bool = False,
 ) -> dict[str, Any]:
     """Evaluate `agent` on a split (`split`, built and cached under `data_dir` on first use)
     or on a Habitat PointNav `dataset` with its `scenes` root; returns the summary.
@@ -398,7 +417,9 @@ def evaluate(
     afresh. The summary is what ``out_dir/summary.json`` holds, but for ``metrics`` whose
     values are `MetricSummary`s, plus ``ran`` (episodes run by this call). `agent_options`
     go to the agent's factory (e.g. ``{"weights": "weights/neural_cpu.pt"}``); they and the
-    weights' SHA-256 are part of the run's identity."""
+    weights' SHA-256 are part of the run's identity, as is the code (`code_digest`): records
+    of another evaluation in `out_dir` are an error, or with `restart_on_mismatch` (a cache
+    such as the demo's folders) the run starts afresh."""
     entry = _agent(agent)
     agent_options = dict(agent_options or {})
     env_config = EnvConfig() if env_config is None else env_config
@@ -440,6 +461,7 @@ def evaluate(
             **({"agent_options": describe_options(agent_options)} if agent_options else {}),
             "source": source,
             "episodes_digest": _episodes_digest(all_eps),
+            "code_digest": code_digest(),
             "env_config": env_dict,
             "seed": seed,
         }
@@ -455,17 +477,16 @@ def evaluate(
                 what = "no readable config.json"
             else:
                 keys = [k for k in run_config if old.get(k) != run_config[k]]
-                what = "differences in " + ", ".join(
-                    "episodes_digest (the dataset's episodes changed)"
-                    if k == "episodes_digest"
-                    else k
-                    for k in keys
+                notes = {"episodes_digest": "episodes_digest (the dataset's episodes changed)",
+                         "code_digest": "code_digest (hybridnav's code changed since)"}
+                what = "differences in " + ", ".join(notes.get(k, k) for k in keys)
+            if not restart_on_mismatch:
+                raise ValueError(
+                    f"{out} holds the records of another evaluation ({what}); use another "
+                    "output folder, or --no-resume to overwrite it"
                 )
-            raise ValueError(
-                f"{out} holds the records of another evaluation ({what}); use another output "
-                "folder, or --no-resume to overwrite it"
-            )
-    else:
+            resume = False
+    if not (resume and records_path.exists()):
         for name in (RECORDS_FILE, SUMMARY_FILE):
             with contextlib.suppress(FileNotFoundError):
                 (out / name).unlink()
