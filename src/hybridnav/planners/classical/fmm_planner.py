@@ -86,8 +86,9 @@ class ClassicalConfig:
     collided. The default (0.2: under 5 cm) holds under actuation noise: LoCoBot's base
     moves 0.30 ± 0.09 m for a 0.25 m command, and at a slack of 0.05 one free step in eight
     was taken for a collision and walled off, which left the planner turning on the spot
-    (Success 55 % -> 95 % on 20 val episodes with LoCoBot noise; unchanged without). A
-    blocked step that still moved more is caught by the next one, which moves ~0.
+    (100 val episodes, Redwood+: Success 63 -> 80 % with LoCoBot noise, 83 -> 93 % at
+    Habitat's multiplier 0.5; 40 without actuation noise unchanged). A blocked step that
+    still moved more is caught by the next one, which moves ~0.
     stuck_collisions: after this many collisions in a row, turn away for
     `recover_turns` turns. thrash_tolerance: keep turning the same way unless reversing
     is better by more than this. plan_margin: the field is marched on obstacles dilated
