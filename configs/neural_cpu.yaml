@@ -4,8 +4,9 @@
 # after it). The teacher is the classical planner, which sees what the learner sees: a run
 # imitating the privileged oracle learned to ignore the goal and dither (see issue 5).
 # total_steps is what the shipped weights/neural_cpu.pt got (600k DAgger + 40k PPO, ~70 min);
-# that learner repeats its last action (the copycat shortcut): the next run sets
-# imitation.hide_prev_action and trains for longer.
+# that learner repeats its last action (the copycat shortcut). Runs with
+# imitation.hide_prev_action (and policy.goal_in_rnn) lost the shortcut but not the weakness
+# (0-10 % alone, README "Shipped weights"), so they are not shipped.
 # `hybridnav train neural --config configs/neural_cpu.yaml`
 seed: 0
 total_steps: 640000

@@ -44,11 +44,10 @@ class PolicyConfig:
     the privileged Egomap* (`hybridnav.sim.privileged`), resized to `input_size` and stacked
     as one more channel — the switch's ablation inputs. `goal_in_rnn`: also feed an
     embedding of G_t to the GRU, as habitat-baselines' PointNav net does (the paper's formula
-    reads G_t in the heads only, the default). The goal's change from step to step is how the
-    state can tell what the agent just did when a_{t-1} is hidden from it (DAgger with
-    `imitation.hide_prev_action`), and where the path turned relative to the goal; without
-    it, a learner imitating the classical planner could not keep turning one way and
-    dithered (see configs/neural_cpu.yaml)."""
+    reads G_t in the heads only, the default). The goal's change from step to step then tells
+    the state what the agent just did when a_{t-1} is hidden from it (DAgger with
+    `imitation.hide_prev_action`). In a 169k-step CPU run it did not cure the learner's
+    dithering (README, "Shipped weights"); it is kept as an option, not a default."""
 
     rgb: bool = True
     depth: bool = True
