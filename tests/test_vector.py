@@ -263,6 +263,14 @@ def test_a_killed_worker_is_an_error_not_a_hang():
     vec.close()  # twice is fine
 
 
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="SCHED_BATCH is Linux's")
+def test_workers_run_as_batch_tasks_so_they_do_not_preempt_the_parent(vec2):
+    """Woken by the parent's first "step", a worker would take the parent's core before it
+    sent the others theirs; as SCHED_BATCH tasks they wait for the parent's slice."""
+    assert os.sched_getscheduler(os.getpid()) != os.SCHED_BATCH
+    assert [os.sched_getscheduler(p) for p in vec2.worker_pids] == [os.SCHED_BATCH] * 2
+
+
 def test_close_leaves_no_children_and_rejects_use(vec2):
     with VectorEnv(env_fns(), num_workers=2) as vec:
         pids = vec.worker_pids

@@ -29,7 +29,12 @@ Transport. Box observations (rgb, depth, ...) travel through one shared-memory b
 key that every worker writes its envs' rows into; the rest (rewards, infos, non-Box keys)
 is pickled over a Pipe (integer actions as plain ints, ~20x cheaper to pickle than a numpy
 slice). ``shared_memory=False`` pickles everything (slower for images; see
-benchmarks/env.py). The parent waits on a poll object per worker, made once.
+benchmarks/env.py). The parent waits on a poll object per worker, made once. Workers run
+as SCHED_BATCH tasks (Linux): woken by the parent's first "step" message, a normal task
+would preempt the parent before it had sent the other workers theirs, and those would start
+late; with 8 envs on 2 workers at 160×120 that cost 10–20 % of the batch rate
+(benchmarks/env.py, two A/B pairs; ~2 % at 256×256). ``HYBRIDNAV_WORKER_BATCH=0`` keeps
+the normal policy.
 
 Failures never hang the caller: an exception in an env comes back as `WorkerError` naming the
 worker, the env and its scene, with the worker's traceback; a worker that dies (killed,
@@ -46,6 +51,7 @@ rasteriser in the calling thread (``EnvConfig(render_threads=0)``).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import multiprocessing as mp
@@ -274,6 +280,9 @@ def _write_row(buf: np.ndarray, row: int, value: Any, key: Any, env_index: int) 
 def _worker_main(worker: int, conn: Connection, payload: bytes, first: int) -> None:
     """Entry point of a spawned worker: build the envs, then serve commands until "close"."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    if os.environ.get("HYBRIDNAV_WORKER_BATCH", "1") != "0" and hasattr(os, "SCHED_BATCH"):
+        with contextlib.suppress(OSError):  # a sandbox may forbid it: then only slower
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
     runner: _Runner | None = None
     shms: list[shm_module.SharedMemory] = []
     bufs: dict[Any, np.ndarray] = {}
