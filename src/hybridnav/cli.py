@@ -250,7 +250,9 @@ def _env_config(args: argparse.Namespace) -> EnvConfig:
 
 def _actuation_label(actuation: str, multiplier: float) -> str:
     """`locobot`, or `locobot×0.5` when the noise is scaled."""
-    return actuation + ("" if multiplier == 1.0 else f"×{multiplier:g}")
+    from hybridnav.sim.actuation import format_multiplier
+
+    return actuation + ("" if multiplier == 1.0 else f"×{format_multiplier(multiplier)}")
 
 
 def _agent_options(args: argparse.Namespace) -> dict:

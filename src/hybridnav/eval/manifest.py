@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from hybridnav.planners.neural.weights import load_weights
+from hybridnav.sim.actuation import format_multiplier
 
 __all__ = ["export_weights"]
 
@@ -34,8 +35,7 @@ def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
         cmd += f" --actuation {env['actuation_noise']}"
         mult = float(env.get("actuation_noise_multiplier", 1.0))
         if mult != 1.0:  # e.g. Habitat Challenge 2020's 0.5; written exactly, so it reproduces
-            num = f"{mult:g}" if float(f"{mult:g}") == mult else repr(mult)
-            cmd += f" --actuation-multiplier {num}"
+            cmd += f" --actuation-multiplier {format_multiplier(mult)}"
     opts = s.get("agent_options", {})
     if "switch_weights" in opts:  # a hybrid: these weights are its switch
         cmd += f" --weights {opts.get('weights')} --switch-weights weights/{weights_name}"

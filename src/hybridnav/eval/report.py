@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from hybridnav.sim.actuation import format_multiplier
+
 __all__ = ["Run", "build_report", "load_runs", "scene_rooms", "scene_type_gains", "write_report"]
 
 LOW_LEVEL = ("oracle", "classical", "neural")
@@ -74,7 +76,7 @@ def _setting(env: dict[str, Any]) -> str:
         return noise
     mult = float(env.get("actuation_noise_multiplier", 1.0))
     if mult != 1.0:
-        act += "×" + (f"{mult:g}" if float(f"{mult:g}") == mult else repr(mult))
+        act += "×" + format_multiplier(mult)
     return f"{noise} + {act} actuation"
 
 

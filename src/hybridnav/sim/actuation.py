@@ -42,6 +42,7 @@ __all__ = [
     "MotionNoise",
     "TruncatedGaussian",
     "actuation_noise",
+    "format_multiplier",
 ]
 
 TRUNCATION_SIGMAS = 3.0  # PyRobot truncates every component at ±3σ
@@ -201,6 +202,13 @@ class ActuationNoise:
 
 
 ACTUATION_NOISE_NAMES = ("none", "locobot", "locobot-ilqr", "locobot-movebase")
+
+
+def format_multiplier(multiplier: float) -> str:
+    """The shortest text that reads back as exactly `multiplier` ("0.5", not "0.500000"):
+    run labels, header lines and reproduce commands must not round two settings into one."""
+    short = f"{multiplier:g}"
+    return short if float(short) == multiplier else repr(float(multiplier))
 
 
 def actuation_noise(name: str, multiplier: float = 1.0) -> ActuationNoise | None:
