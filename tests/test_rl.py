@@ -235,3 +235,76 @@ def test_hidden_previous_action_while_imitating(trivial, tmp_path):
     assert torch.allclose(model.action_embedding.weight, final, atol=2e-3)
     with pytest.raises(ConfigError, match="hide_prev_action"):
         _config(trivial, tmp_path / "x", 64, "imitation.hide_prev_action=maybe")
+
+
+def test_dagger_replay_keeps_the_latest_sequences_and_replays_them():
+    """The aggregated dataset: whole env sequences with their start state, oldest out first,
+    images within uint8 rounding of what the policy saw."""
+    from hybridnav.rl.replay import SequenceReplay
+
+    t, n = 4, 3
+    replay = SequenceReplay(2 * n * t, t, (2, 3, 5), (2, 7))  # room for two rollouts
+    gen = torch.Generator().manual_seed(0)
+    stores = []
+    for r in range(3):
+        s = RolloutStorage(t, n, (2, 3, 5), (2, 7))
+        s.image.uniform_(0, 1, generator=gen)
+        s.goal.fill_(float(r))
+        s.hidden0.normal_(generator=gen)
+        s.teacher.random_(0, 4, generator=gen)
+        s.step = t
+        replay.add(s)
+        stores.append(s)
+    assert len(replay) == 2 * n * t  # the first rollout was pushed out
+    mb = replay.sample(64, generator=gen)
+    assert mb.image.shape == (t * 64, 2, 3, 5) and mb.teacher.shape == (t, 64)
+    assert set(mb.goal[:, 0].tolist()) == {1.0, 2.0}
+    for j in range(64):  # every drawn sequence is one env's rollout, intact
+        r = int(mb.goal[j, 0])  # goal rows of sequence j are (T*64) rows j, 64+j, ...
+        img = mb.image.view(t, 64, 2, 3, 5)[:, j]
+        match = [i for i in range(n) if torch.equal(mb.hidden0[:, j], stores[r].hidden0[:, i])]
+        assert len(match) == 1
+        i = match[0]
+        assert torch.equal(mb.teacher[:, j], stores[r].teacher[:, i])
+        assert (img - stores[r].image[:, i]).abs().max() <= 0.5 / 255 + 1e-6
+    state = replay.state_dict()
+    other = SequenceReplay(2 * n * t, t, (2, 3, 5), (2, 7))
+    other.load_state_dict(state, "x")
+    assert torch.equal(other.image, replay.image) and other.next == replay.next
+    with pytest.raises(ValueError, match="does not fit"):
+        SequenceReplay(n * t, t, (2, 3, 5), (2, 7)).load_state_dict(state, "replay.pt")
+
+
+def test_resumed_dagger_with_replay_ends_with_the_same_weights(trivial, tmp_path):
+    """A warm start killed mid-imitation resumes its aggregated dataset too; without the
+    replay the same run ends elsewhere (so the replay is used)."""
+    extra = ("ppo.rollout_steps=16", "imitation.steps=256", "imitation.replay_steps=96",
+             "imitation.replay_batches=2")  # fmt: skip
+    full = NeuralTrainer(_config(trivial, tmp_path / "a", 384, *extra, checkpoint_every=2),
+                         progress=False)  # fmt: skip
+    full.train()
+    assert not list((tmp_path / "a").glob("replay*"))  # gone once imitation is over
+    NeuralTrainer(_config(trivial, tmp_path / "b", 128, *extra, checkpoint_every=2),
+                  progress=False).train()  # fmt: skip
+    assert [p.name for p in (tmp_path / "b").glob("replay*")] == ["replay.rank0.update2.pt"]
+    resumed = NeuralTrainer(_config(trivial, tmp_path / "b", 384, *extra, checkpoint_every=2),
+                            resume=True, progress=False)  # fmt: skip
+    assert len(resumed.replay) == 96
+    resumed.train()
+    a, b = full.model.state_dict(), resumed.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    metrics = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    assert all(0 <= m["replay_agreement"] <= 1 for m in metrics[:4])
+    plain = NeuralTrainer(_config(trivial, tmp_path / "c", 384, *extra[:2], checkpoint_every=2),
+                          progress=False)  # fmt: skip
+    plain.train()
+    assert not all(torch.equal(a[k], plain.model.state_dict()[k]) for k in a)
+    # a replay file lost: the resume says so rather than training on an empty dataset
+    NeuralTrainer(_config(trivial, tmp_path / "d", 128, *extra, checkpoint_every=2),
+                  progress=False).train()  # fmt: skip
+    (tmp_path / "d" / "replay.rank0.update2.pt").unlink()
+    with pytest.raises(FileNotFoundError, match="DAgger dataset"):
+        NeuralTrainer(_config(trivial, tmp_path / "d", 384, *extra, checkpoint_every=2),
+                      resume=True, progress=False)  # fmt: skip
+    with pytest.raises(ConfigError, match="replay_steps"):
+        _config(trivial, tmp_path / "x", 64, "ppo.rollout_steps=16", "imitation.replay_steps=8")

@@ -45,7 +45,11 @@ class ImitationConfig:
     the start token; all actions' embeddings are kept equal to it), so that it cannot
     learn to repeat its last action — the "copycat" shortcut of behaviour cloning with
     history (Wen et al. 2020), which a run without it learned (issue 5). PPO then starts
-    from a policy that ignores a_{t-1} and learns what it is worth."""
+    from a policy that ignores a_{t-1} and learns what it is worth.
+    replay_steps: DAgger's aggregated dataset: the last this many labelled env steps (per
+    process) are kept, and `replay_batches` minibatches drawn from them are trained on after
+    each update's epochs on the fresh rollout (0: the fresh rollout only; see
+    `hybridnav.rl.replay`)."""
 
     steps: int = 0
     teacher: str = "oracle"
@@ -55,6 +59,8 @@ class ImitationConfig:
     bc_coef: float = 1.0
     epochs: int = 2
     hide_prev_action: bool = False
+    replay_steps: int = 0
+    replay_batches: int = 8
 
     def __post_init__(self) -> None:
         if not isinstance(self.hide_prev_action, bool):
@@ -74,6 +80,10 @@ class ImitationConfig:
             raise ValueError(f"imitation.bc_coef must be > 0, got {self.bc_coef!r}")
         if isinstance(self.epochs, bool) or not isinstance(self.epochs, int) or self.epochs < 1:
             raise ValueError(f"imitation.epochs must be an integer >= 1, got {self.epochs!r}")
+        for name in ("replay_steps", "replay_batches"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"imitation.{name} must be an integer >= 0, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -130,6 +140,11 @@ class TrainConfig:
             raise ValueError(
                 f"ppo.num_minibatches ({self.ppo.num_minibatches}) must not exceed num_envs "
                 f"({self.num_envs}): a minibatch is whole env sequences"
+            )
+        if 0 < self.imitation.replay_steps < self.ppo.rollout_steps:
+            raise ValueError(
+                f"imitation.replay_steps ({self.imitation.replay_steps}) must be 0 or at least "
+                f"ppo.rollout_steps ({self.ppo.rollout_steps}): it keeps whole rollout sequences"
             )
 
     def to_dict(self) -> dict[str, Any]:

@@ -25,9 +25,10 @@ import torch
 from torch import nn
 
 from hybridnav.configs import check_keys
+from hybridnav.rl.replay import SequenceReplay
 from hybridnav.rl.rollouts import RolloutStorage
 
-__all__ = ["PPOConfig", "ppo_update"]
+__all__ = ["PPOConfig", "ppo_update", "replay_update"]
 
 
 @dataclass(frozen=True)
@@ -148,3 +149,46 @@ def ppo_update(
             totals["clip_fraction"] += float(clipped)
             count += 1
     return {k: v / count for k, v in totals.items()}
+
+
+def replay_update(
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    replay: SequenceReplay,
+    *,
+    batches: int,
+    sequences: int,
+    max_grad_norm: float,
+    bc_coef: float = 1.0,
+    generator: torch.Generator | None = None,
+    reduce_grads: Callable[[nn.Module], None] | None = None,
+    device: torch.device | str = "cpu",
+) -> dict[str, float]:
+    """`batches` imitation steps on DAgger's aggregated dataset, each on `sequences` whole
+    sequences drawn from `replay`: cross-entropy to the teacher only (the critic learns from
+    the fresh rollout, whose returns belong to the current policy). Mean loss and the
+    learner's agreement with its teacher (argmax) on the replayed labels."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    loss_sum = agree = labels = 0.0
+    for _ in range(batches):
+        mb = replay.sample(sequences, generator, device)
+        _, _, _, logits = model.evaluate_actions(
+            mb.image, mb.goal, mb.prev_tokens, mb.masks, mb.hidden0, mb.actions
+        )
+        labelled = mb.teacher >= 0
+        if bool(labelled.any()):
+            loss = nn.functional.cross_entropy(logits[labelled], mb.teacher[labelled])
+        else:  # still a (zero) step, so that DD-PPO's processes all-reduce in lock-step
+            loss = logits.sum() * 0.0
+        optimizer.zero_grad(set_to_none=False)
+        (bc_coef * loss).backward()
+        if reduce_grads is not None:
+            reduce_grads(model)
+        nn.utils.clip_grad_norm_(params, max_grad_norm)
+        optimizer.step()
+        loss_sum += loss.item()
+        with torch.no_grad():
+            agree += float((logits[labelled].argmax(-1) == mb.teacher[labelled]).sum())
+            labels += float(labelled.sum())
+    return {"replay_bc_loss": loss_sum / max(1, batches),
+            "replay_agreement": agree / labels if labels else float("nan")}  # fmt: skip

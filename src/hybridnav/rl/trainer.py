@@ -38,7 +38,8 @@ from hybridnav.planners.neural.policy import START_TOKEN, ActorCritic
 from hybridnav.planners.neural.weights import FORMAT, VERSION, atomic_torch_save, save_weights
 from hybridnav.rl.config import TrainConfig
 from hybridnav.rl.ddppo import DistContext, init_distributed
-from hybridnav.rl.ppo import ppo_update
+from hybridnav.rl.ppo import ppo_update, replay_update
+from hybridnav.rl.replay import SequenceReplay
 from hybridnav.rl.rollouts import RolloutStorage
 from hybridnav.rl.teacher import TeacherInfo
 from hybridnav.sim.env import PointNavEnv
@@ -66,9 +67,11 @@ def make_train_env(
     teacher: bool = True,
     classical: bool = False,
     egomap: bool = False,
+    scores: bool = False,
 ) -> gym.Env:
     """One training env (module-level so that spawned workers can build it): with the
-    oracle's labels (`teacher`), or with the classical planner's proposals (`classical`)."""
+    oracle's labels (`teacher`), or with the classical planner's proposals (`classical`, and
+    the oracle switch's action `scores` for the switch's warm start)."""
     from hybridnav.rl.config import TrainConfig  # the EnvConfig round trip through a dict
 
     cfg = TrainConfig.from_dict({"env": env_config}).env
@@ -84,7 +87,7 @@ def make_train_env(
     if classical:
         from hybridnav.rl.proposals import ClassicalProposals
 
-        return ClassicalProposals(env)
+        return ClassicalProposals(env, scores=scores)
     return TeacherInfo(env, enabled=teacher)
 
 
@@ -131,6 +134,7 @@ class NeuralTrainer:
         self.update = 0
         self.wall_s = 0.0
         self.episodes_done = 0
+        self.replay = self._build_replay()
         if resume:
             self._load_checkpoint()
         elif (self.out / CHECKPOINT).exists():
@@ -170,6 +174,18 @@ class NeuralTrainer:
                 raise ValueError(f"imitation.teacher classical needs the env sensors {missing}")
             return {"teacher": False, "classical": True, "egomap": self.config.policy.egomap}
         return {"teacher": im.steps > 0, "egomap": self.config.policy.egomap}
+
+    def _teacher_off(self, envs: VectorEnv) -> None:
+        """The warm start is over: the envs stop labelling."""
+        envs.call("set_teacher", False)
+
+    def _labels(
+        self, teacher: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
+        gen: torch.Generator,
+    ) -> torch.Tensor:  # fmt: skip
+        """The imitation labels of the current step, just before the teacher's actions are
+        mixed in (here: the envs' labels as they came)."""
+        return teacher
 
     def _start_episodes(self, n: int) -> None:
         """Every env starts a new episode (at a checkpoint boundary)."""
@@ -247,10 +263,33 @@ class NeuralTrainer:
             "commands": list(self.commands),
         }
 
+    def _build_replay(self) -> SequenceReplay | None:
+        c = self.config
+        if c.imitation.steps == 0 or c.imitation.replay_steps == 0:
+            return None
+        h, w = c.policy.input_size or (self.camera["height"], self.camera["width"])
+        return SequenceReplay(c.imitation.replay_steps, c.ppo.rollout_steps,
+                              (c.policy.channels, h, w),
+                              (c.policy.num_layers, c.policy.hidden_size))  # fmt: skip
+
+    def _replay_path(self, update: int) -> Path:
+        """Each process's DAgger dataset at a checkpoint, named by its update: written before
+        the checkpoint and the older ones removed after it, so a kill at any point leaves the
+        one that the checkpoint on disk needs."""
+        return self.out / f"replay.rank{self.dist.rank}.update{update}.pt"
+
     def _save_checkpoint(self) -> None:
+        keep = None
+        if self.replay is not None and self._imitating(self.update - 1):
+            keep = self._replay_path(self.update)
+            atomic_torch_save(self.replay.state_dict(), keep)
         if self.dist.is_main:
             atomic_torch_save(self._checkpoint_obj(), self.out / CHECKPOINT)
         self.dist.barrier()
+        if self.replay is not None:  # older datasets (all of them once imitation is over)
+            for p in self.out.glob(f"replay.rank{self.dist.rank}.update*.pt"):
+                if p != keep:
+                    p.unlink(missing_ok=True)
 
     def _load_checkpoint(self) -> None:
         path = self.out / CHECKPOINT
@@ -275,6 +314,14 @@ class NeuralTrainer:
         self.wall_s = float(obj.get("wall_s", 0.0))
         self.episodes_done = int(obj.get("episodes_done", 0))
         self.commands = list(obj.get("meta", {}).get("commands", [])) + self.commands
+        if self.replay is not None and self._imitating(self.update):
+            path = self._replay_path(self.update)
+            if not path.exists():
+                raise FileNotFoundError(
+                    f"--resume: {path} (the DAgger dataset of the checkpoint's update) is "
+                    f"missing; it cannot be rebuilt, so start the run afresh"
+                )
+            self.replay.load_state_dict(torch.load(path, weights_only=True), path)
 
     def _truncate_metrics(self) -> None:
         """Drop metrics lines past the checkpoint (an update logged after it, then killed)."""
@@ -322,7 +369,7 @@ class NeuralTrainer:
                 t0 = time.perf_counter()
                 gen = torch.Generator().manual_seed(_seed(c.seed, self.dist.rank, u))
                 if teacher_on and not self._imitating(u):  # labels no longer needed
-                    envs.call("set_teacher", False)
+                    self._teacher_off(envs)
                     teacher_on = False
                 if u % c.checkpoint_every == 0 or obs is None:
                     obs, infos = envs.reset(seed=_seed(c.seed, self.dist.rank, u, 1))
@@ -349,6 +396,7 @@ class NeuralTrainer:
                         if self.device.type != "cpu" else gen)  # fmt: skip
                     actions = actions.cpu()
                     if imitating:
+                        teacher = self._labels(teacher, obs, infos, gen)
                         mix = (torch.rand(n, generator=gen) < beta) & (teacher >= 0)
                         actions = torch.where(mix, teacher, actions)
                     env_actions = self._env_actions(actions, obs, infos, gen)
@@ -384,6 +432,15 @@ class NeuralTrainer:
                     generator=gen, reduce_grads=self.dist.reduce_grads,
                     epochs=c.imitation.epochs if imitating else None,
                 )  # fmt: skip
+                if imitating and self.replay is not None:
+                    self.replay.add(storage)
+                    losses.update(replay_update(
+                        self.model, self.optimizer, self.replay,
+                        batches=c.imitation.replay_batches,
+                        sequences=max(1, n // c.ppo.num_minibatches),
+                        max_grad_norm=c.ppo.max_grad_norm, bc_coef=c.imitation.bc_coef,
+                        generator=gen, reduce_grads=self.dist.reduce_grads, device=self.device,
+                    ))  # fmt: skip
                 if c.update_threads is not None:
                     torch.set_num_threads(c.torch_threads or c.update_threads)
                 if hide:
