@@ -166,6 +166,50 @@ def test_tiny_switch_training_learns_to_trust_the_better_planner(trivial, neural
     assert all(not p.requires_grad for p in trainer.neural.parameters())
 
 
+def test_switch_warm_start_imitates_the_oracle_switch(trivial, neural_weights, env, tmp_path):
+    """DAgger from the oracle switch: labels only where the proposals differ and the true
+    geodesic field prefers one, exactly the oracle switch's choice; with beta ~ 1 it drives
+    (the rollouts succeed) and the switch learns its labels; PPO follows."""
+    from hybridnav.planners.hybrid import proposal_scores
+    from hybridnav.planners.oracle import OracleController
+    from hybridnav.rl.proposals import ClassicalProposals
+
+    dataset, scenes = trivial
+    cfg = load_train_config(
+        None,
+        [*TINY_POLICY, "env.sensors=[depth, pointgoal_with_gps_compass, depth_metres, odometry]",
+         "ppo.rollout_steps=32", "imitation.steps=1024", "imitation.lr=0.003",
+         "imitation.epochs=4"],
+        seed=0, total_steps=1280, num_envs=4, workers=0, split=None, dataset=str(dataset),
+        scenes=str(scenes), out_dir=str(tmp_path / "h"), checkpoint_every=100, torch_threads=1,
+        neural_weights=str(neural_weights),
+    )  # fmt: skip
+    trainer = HybridTrainer(cfg, progress=False)
+    # the labels, against scores computed here on the same env state
+    wrapped = ClassicalProposals(env, scores=True)
+    obs, info = wrapped.reset(seed=3)
+    controller = OracleController(env.config.agent_config, success_radius=env.config.success_radius)
+    assert np.array_equal(info["action_scores"], proposal_scores(controller, env))
+    trainer._start_episodes(1)
+    batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+    label = int(trainer._labels(torch.tensor([-1]), batch, [info], torch.Generator())[0])
+    a_c, a_n = (int(a[0]) for a in trainer._pending)
+    sc, sn = info["action_scores"][a_c], info["action_scores"][a_n]
+    assert label == (NEURAL if sn < sc else CLASSICAL if sc < sn else -1)
+    trainer._start_episodes(4)
+    trainer.train()
+    metrics = [json.loads(x) for x in (tmp_path / "h" / "metrics.jsonl").open()]
+    assert [m["phase"] for m in metrics] == ["imitation"] * 8 + ["ppo"] * 2
+    assert metrics[0]["success"] >= 0.8  # the oracle switch drives at beta ~ 1
+    assert metrics[7]["bc_loss"] < 0.7 * metrics[0]["bc_loss"], [m["bc_loss"] for m in metrics]
+    with pytest.raises(ValueError, match="oracle switch"):
+        HybridTrainer(load_train_config(
+            None, [*TINY_POLICY, "imitation.steps=64", "imitation.teacher=classical",
+                   "env.sensors=[depth, pointgoal_with_gps_compass, depth_metres, odometry]"],
+            split=None, dataset=str(dataset), scenes=str(scenes), out_dir=str(tmp_path / "x"),
+            workers=0, num_envs=2, torch_threads=1, neural_weights=str(neural_weights)))
+
+
 def test_hybrid_trainer_refuses_bad_configs(trivial, tmp_path):
     dataset, scenes = trivial
     base = dict(split=None, dataset=str(dataset), scenes=str(scenes), out_dir=str(tmp_path),

@@ -44,6 +44,7 @@ __all__ = [
     "RandomSwitch",
     "Switch",
     "load_hybrid",
+    "proposal_scores",
     "switch_model_from",
 ]
 
@@ -112,12 +113,34 @@ class LearnedSwitch:
         self.planner.observe(decision)
 
 
-class OracleSwitch:
-    """Executes whichever proposal leads closer to the goal on the true geodesic field.
+def proposal_scores(
+    controller: OracleController, env: PointNavEnv, turn_cost: float = 0.01
+) -> np.ndarray:
+    """How good each of the four actions is now, on the true geodesic field (lower is better):
+    the oracle switch's criterion, also the label of the switch's imitation warm start.
 
     A forward step is scored by the distance where it ends (a collision costs extra); a
     turn by the best distance reachable by turning that way and stepping; STOP by 0 inside
-    the success radius and +inf outside. Equal proposals keep the last decision."""
+    the success radius and +inf outside."""
+    d, ahead = controller.lookahead(env.grid, env.agent.pose, env.goal)
+    pen = controller.collision_penalty
+    scores = np.full(4, math.inf)
+    if d <= env.config.success_radius:
+        scores[Action.STOP] = 0.0
+    v, collided, _ = ahead[0]
+    scores[Action.MOVE_FORWARD] = v + (pen if collided else 0.0)
+    for action, side in ((Action.TURN_LEFT, 1), (Action.TURN_RIGHT, -1)):
+        scores[action] = min(
+            (dist + (pen if hit else 0.0) + turn_cost * abs(k)
+             for k, (dist, hit, _) in ahead.items() if k * side > 0),
+            default=math.inf,
+        )  # fmt: skip
+    return scores
+
+
+class OracleSwitch:
+    """Executes whichever proposal leads closer to the goal on the true geodesic field
+    (`proposal_scores`). Equal proposals keep the last decision."""
 
     def __init__(self, env: PointNavEnv, turn_cost: float = 0.01) -> None:
         cfg = env.config
@@ -129,27 +152,12 @@ class OracleSwitch:
     def reset(self, episode: Episode | None = None) -> None:
         self._last = NEURAL
 
-    def _score(self, action: int, d: float, ahead: dict) -> float:
-        pen = self.controller.collision_penalty
-        if action == Action.STOP:
-            return 0.0 if d <= self.env.config.success_radius else math.inf
-        if action == Action.MOVE_FORWARD:
-            v, collided, _ = ahead[0]
-            return v + (pen if collided else 0.0)
-        side = 1 if action == Action.TURN_LEFT else -1
-        best = math.inf
-        for k, (v, collided, _) in ahead.items():
-            if k * side > 0:
-                best = min(best, v + (pen if collided else 0.0) + self.turn_cost * abs(k))
-        return best
-
     def decide(self, obs: Observation, classical_action: int, neural_action: int) -> int:
         if classical_action == neural_action:
             return self._last
         env = self.env
-        d, ahead = self.controller.lookahead(env.grid, env.agent.pose, env.goal)
-        sc = self._score(int(classical_action), d, ahead)
-        sn = self._score(int(neural_action), d, ahead)
+        scores = proposal_scores(self.controller, env, self.turn_cost)
+        sc, sn = scores[int(classical_action)], scores[int(neural_action)]
         if sc == sn:
             return self._last
         return NEURAL if sn < sc else CLASSICAL

@@ -5,16 +5,23 @@ actions are the decisions d_t; the hooks of `NeuralTrainer` turn decisions into 
 a_t = d_t·a^n_t + (1 − d_t)·a^c_t, where a^c_t comes from the classical planner running in
 each env (`ClassicalProposals`) and a^n_t from the frozen π^n, batched here, whose recurrent
 state is fed the executed a_t. Train it on the **custom** split: π^n never saw it.
+
+Optional warm start (`imitation.steps > 0`, teacher "oracle"): DAgger from the oracle switch
+(`hybridnav.planners.hybrid.OracleSwitch`). Where the two proposals differ and the true
+geodesic field prefers one (`proposal_scores`, computed in the envs), that planner is the
+label; elsewhere there is none. PPO alone settles on "always classical" (README, Table II),
+although the oracle switch shows the headroom of trusting π^n at the right steps.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
 from hybridnav.planners.classical import CLASSICAL_SENSORS
-from hybridnav.planners.hybrid import NEURAL, switch_model_from
+from hybridnav.planners.hybrid import CLASSICAL, NEURAL, switch_model_from
 from hybridnav.planners.neural.policy import START_TOKEN, ActorCritic
 from hybridnav.planners.neural.weights import load_weights
 from hybridnav.rl.trainer import NeuralTrainer
@@ -33,8 +40,9 @@ class HybridTrainer(NeuralTrainer):
         if c.neural_weights is None:
             raise ValueError("training the switch needs neural_weights: the frozen π^n "
                              "(e.g. --neural weights/neural_cpu.pt)")  # fmt: skip
-        if c.imitation.steps:
-            raise ValueError("the switch has no teacher: set imitation.steps to 0")
+        if c.imitation.steps and c.imitation.teacher != "oracle":
+            raise ValueError("the switch's teacher is the oracle switch: set imitation.teacher "
+                             "to oracle (or imitation.steps to 0)")  # fmt: skip
         missing = [s for s in CLASSICAL_SENSORS if s not in c.env.sensors]
         if missing:
             raise ValueError(f"the classical planner needs the env sensors {missing}; add them "
@@ -50,18 +58,23 @@ class HybridTrainer(NeuralTrainer):
         return switch_model_from(neural, c.policy)
 
     def _wrapper(self) -> dict[str, Any]:
-        return {"teacher": False, "classical": True, "egomap": self.config.policy.egomap}
+        return {"teacher": False, "classical": True, "egomap": self.config.policy.egomap,
+                "scores": self.config.imitation.steps > 0}  # fmt: skip
 
-    def _start_episodes(self, n: int) -> None:
-        self._n_hidden = self.neural.initial_hidden(n, self.device)
-        self._n_tokens = torch.full((n,), START_TOKEN, dtype=torch.long)
-        self._n_masks = torch.zeros(n)
-        self._update_counts = [0, 0]  # decisions for the neural planner, all decisions
+    def _teacher_off(self, envs: Any) -> None:
+        envs.call("set_scores", False)  # the classical proposals go on
 
-    def _env_actions(
-        self, actions: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
-        gen: torch.Generator,
-    ) -> torch.Tensor:  # fmt: skip
+    def _teacher(self, infos: list[dict[str, Any]]) -> torch.Tensor:
+        return torch.full((len(infos),), -1, dtype=torch.long)  # labelled in `_labels`
+
+    def _proposals(
+        self, obs: Any, infos: list[dict[str, Any]], gen: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(a^c, a^n) for the current observation; π^n's step is taken once per env step."""
+        if self._pending is not None:
+            a_c, a_n = self._pending
+            self._pending = None
+            return a_c, a_n
         a_c = torch.tensor([int(i["classical_action"]) for i in infos], dtype=torch.long)
         if bool((a_c < 0).any()):
             raise RuntimeError("an env gave no classical proposal for its current observation")
@@ -70,9 +83,37 @@ class HybridTrainer(NeuralTrainer):
             image, goal, self._n_tokens.to(self.device), self._n_masks.to(self.device),
             self._n_hidden, generator=gen if self.device.type == "cpu" else None,
         )  # fmt: skip
+        return a_c, a_n.cpu()
+
+    def _labels(
+        self, teacher: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
+        gen: torch.Generator,
+    ) -> torch.Tensor:  # fmt: skip
+        """The oracle switch's decision where the proposals differ and it prefers one."""
+        a_c, a_n = self._pending = self._proposals(obs, infos, gen)
+        scores = torch.as_tensor(np.stack([i["action_scores"] for i in infos]))
+        sc = scores.gather(1, a_c[:, None]).squeeze(1)
+        sn = scores.gather(1, a_n[:, None]).squeeze(1)
+        labels = torch.full_like(a_c, -1)
+        labels[sn < sc] = NEURAL
+        labels[sc < sn] = CLASSICAL
+        return labels
+
+    def _start_episodes(self, n: int) -> None:
+        self._n_hidden = self.neural.initial_hidden(n, self.device)
+        self._n_tokens = torch.full((n,), START_TOKEN, dtype=torch.long)
+        self._n_masks = torch.zeros(n)
+        self._update_counts = [0, 0]  # decisions for the neural planner, all decisions
+        self._pending = None  # (a^c, a^n) already computed for the current step
+
+    def _env_actions(
+        self, actions: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
+        gen: torch.Generator,
+    ) -> torch.Tensor:  # fmt: skip
+        a_c, a_n = self._proposals(obs, infos, gen)
         self._update_counts[0] += int((actions == NEURAL).sum())
         self._update_counts[1] += len(actions)
-        return torch.where(actions == NEURAL, a_n.cpu(), a_c)
+        return torch.where(actions == NEURAL, a_n, a_c)
 
     def _update_metrics(self) -> dict[str, Any]:
         """The share of this update's steps given to the neural planner (all processes)."""
