@@ -4,6 +4,8 @@
 # budget is 100 updates (76,800 steps, ~15 min on 2 cores), so the learning rate is 4x the
 # paper's: a 2-action policy under PPO's clip tolerates it.
 #   hybridnav train hybrid --config configs/hybrid_cpu.yaml --neural weights/neural_cpu.pt
+# `--set imitation.steps=N` warm-starts the switch by DAgger from the oracle switch first
+# (README, "Measured": with the shipped π^n it then trusts π^n more and scores less).
 seed: 0
 total_steps: 76800
 num_envs: 12

@@ -6,7 +6,8 @@
 # total_steps is what the shipped weights/neural_cpu.pt got (600k DAgger + 40k PPO, ~70 min);
 # that learner repeats its last action (the copycat shortcut). Runs with
 # imitation.hide_prev_action (and policy.goal_in_rnn) lost the shortcut but not the weakness
-# (0-10 % alone, README "Shipped weights"), so they are not shipped.
+# (0-10 % alone, README "Shipped weights"), so they are not shipped; nor is one that
+# also replayed DAgger's aggregated dataset (imitation.replay_steps: 5-15 % alone).
 # `hybridnav train neural --config configs/neural_cpu.yaml`
 seed: 0
 total_steps: 640000
