@@ -268,3 +268,44 @@ def test_switch_with_egomap_star_trains_and_evaluates(trivial, neural_weights, t
     agent = load_hybrid(env, neural_weights, "learned", tmp_path / "h" / "weights.pt")
     info = run_episode(env, agent, episode=env.episodes[2], seed=0)
     assert info["steps"] == len(agent.decisions) > 0
+
+
+def test_switch_that_reads_the_proposals(trivial, neural_weights, env, tmp_path):
+    """policy.proposals: π^h's heads also read (a^c, a^n); the trainer and the agent give
+    them, a switch given other proposals decides otherwise, and π^n cannot have it."""
+    from hybridnav.eval.agents import switch_input
+    from hybridnav.planners.hybrid import load_hybrid
+    from hybridnav.planners.neural import load_weights
+
+    dataset, scenes = trivial
+    cfg = load_train_config(
+        None,
+        [*TINY_POLICY, "policy.proposals=true",
+         "env.sensors=[depth, pointgoal_with_gps_compass, depth_metres, odometry]",
+         "ppo.rollout_steps=16", "imitation.steps=32"],
+        total_steps=64, num_envs=2, workers=0, split=None, dataset=str(dataset),
+        scenes=str(scenes), out_dir=str(tmp_path / "h"), torch_threads=1,
+        neural_weights=str(neural_weights),
+    )  # fmt: skip
+    trainer = HybridTrainer(cfg, progress=False)
+    trainer.train()
+    model, info = load_weights(tmp_path / "h" / "weights.pt")
+    assert info["policy"]["proposals"] and switch_input(info["policy"]) == "depth+proposals"
+    obs, _ = env.reset(seed=0)
+    batch = {k: np.repeat(np.asarray(v)[None], 16, axis=0) for k, v in obs.items()}
+    batch["proposals"] = np.array([[c, n] for c in range(4) for n in range(4)])
+    image, goal = model.prepare(batch)
+    logits, _, _ = model(image, goal, torch.zeros(1, 16, dtype=torch.long), torch.zeros(1, 16),
+                         model.initial_hidden(16))  # fmt: skip
+    assert logits[0].std(dim=0).min() > 0  # the same view, other proposals: other odds
+    with pytest.raises(KeyError, match="proposals"):
+        model.prepare({k: v for k, v in batch.items() if k != "proposals"})
+    agent = load_hybrid(env, neural_weights, "learned", tmp_path / "h" / "weights.pt")
+    run = run_episode(env, agent, episode=env.episodes[1], seed=0)
+    assert run["steps"] == len(agent.decisions) > 0
+    with pytest.raises(ValueError, match="switch"):
+        from hybridnav.rl.trainer import NeuralTrainer
+
+        NeuralTrainer(load_train_config(None, [*TINY_POLICY, "policy.proposals=true"],
+                                        split=None, dataset=str(dataset), scenes=str(scenes),
+                                        out_dir=str(tmp_path / "n"), workers=0, num_envs=2))

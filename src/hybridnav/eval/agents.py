@@ -85,12 +85,13 @@ def make_oracle_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
 
 
 def switch_input(policy: dict[str, Any]) -> str:
-    """The switch's input variant, as the ablation names it: rgb-d, rgb-d+egomap*, egomap*."""
+    """The switch's input variant, as the ablation names it: rgb-d, rgb-d+egomap*, egomap*
+    (and "+proposals" where it also reads the planners' proposals, not in the paper)."""
     seen = "-".join(x for x, on in (("rgb", policy.get("rgb")), ("d", policy.get("depth"))) if on)
     seen = {"rgb-d": "rgb-d", "rgb": "rgb", "d": "depth"}.get(seen, seen)
     if policy.get("egomap"):
-        return f"{seen}+egomap*" if seen else "egomap*"
-    return seen
+        seen = f"{seen}+egomap*" if seen else "egomap*"
+    return f"{seen}+proposals" if policy.get("proposals") else seen
 
 
 def describe_options(options: dict[str, Any]) -> dict[str, Any]:

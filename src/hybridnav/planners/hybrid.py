@@ -27,7 +27,7 @@ import numpy as np
 
 from hybridnav.planners.base import Observation, Planner
 from hybridnav.planners.neural.planner import NeuralPlanner
-from hybridnav.planners.neural.policy import ActorCritic
+from hybridnav.planners.neural.policy import PROPOSALS_KEY, ActorCritic
 from hybridnav.planners.oracle import OracleController
 from hybridnav.sim.agent import Action
 from hybridnav.sim.episodes import Episode
@@ -107,6 +107,8 @@ class LearnedSwitch:
             from hybridnav.sim.privileged import EGOMAP_KEY, egomap_star
 
             obs = {**obs, EGOMAP_KEY: egomap_star(self.env.grid, self.env.agent.pose)}
+        if self.planner.model.config.proposals:
+            obs = {**obs, PROPOSALS_KEY: np.array([classical_action, neural_action])}
         return self.planner.act(obs)
 
     def observe(self, decision: int) -> None:

@@ -22,7 +22,7 @@ import torch
 
 from hybridnav.planners.classical import CLASSICAL_SENSORS
 from hybridnav.planners.hybrid import CLASSICAL, NEURAL, switch_model_from
-from hybridnav.planners.neural.policy import START_TOKEN, ActorCritic
+from hybridnav.planners.neural.policy import PROPOSALS_KEY, START_TOKEN, ActorCritic
 from hybridnav.planners.neural.weights import load_weights
 from hybridnav.rl.trainer import NeuralTrainer
 
@@ -70,11 +70,10 @@ class HybridTrainer(NeuralTrainer):
     def _proposals(
         self, obs: Any, infos: list[dict[str, Any]], gen: torch.Generator
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(a^c, a^n) for the current observation; π^n's step is taken once per env step."""
+        """(a^c, a^n) for the current observation; π^n's step is taken once per env step
+        (by whichever of the switch's input, its labels or the env actions asks first)."""
         if self._pending is not None:
-            a_c, a_n = self._pending
-            self._pending = None
-            return a_c, a_n
+            return self._pending
         a_c = torch.tensor([int(i["classical_action"]) for i in infos], dtype=torch.long)
         if bool((a_c < 0).any()):
             raise RuntimeError("an env gave no classical proposal for its current observation")
@@ -83,14 +82,24 @@ class HybridTrainer(NeuralTrainer):
             image, goal, self._n_tokens.to(self.device), self._n_masks.to(self.device),
             self._n_hidden, generator=gen if self.device.type == "cpu" else None,
         )  # fmt: skip
-        return a_c, a_n.cpu()
+        self._pending = (a_c, a_n.cpu())
+        return self._pending
+
+    def _policy_obs(
+        self, obs: Any, infos: list[dict[str, Any]], gen: torch.Generator
+    ) -> Any:  # fmt: skip
+        """With `policy.proposals` the switch also reads (a^c, a^n)."""
+        if not self.config.policy.proposals:
+            return obs
+        a_c, a_n = self._proposals(obs, infos, gen)
+        return {**obs, PROPOSALS_KEY: torch.stack([a_c, a_n], dim=1).numpy()}
 
     def _labels(
         self, teacher: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
         gen: torch.Generator,
     ) -> torch.Tensor:  # fmt: skip
         """The oracle switch's decision where the proposals differ and it prefers one."""
-        a_c, a_n = self._pending = self._proposals(obs, infos, gen)
+        a_c, a_n = self._proposals(obs, infos, gen)
         scores = torch.as_tensor(np.stack([i["action_scores"] for i in infos]))
         sc = scores.gather(1, a_c[:, None]).squeeze(1)
         sn = scores.gather(1, a_n[:, None]).squeeze(1)
@@ -122,6 +131,7 @@ class HybridTrainer(NeuralTrainer):
         return {"neural_share": k / n if n else None}
 
     def _after_step(self, env_actions: torch.Tensor, done: torch.Tensor) -> None:
+        self._pending = None  # a new observation
         self._n_tokens = torch.where(done, torch.full_like(env_actions, START_TOKEN),
                                      env_actions + 1)  # fmt: skip
         self._n_masks = (~done).float()

@@ -35,6 +35,7 @@ class SequenceReplay:
         seq_len: int,
         image_shape: tuple[int, ...],
         hidden_shape: tuple[int, int],  # (num_layers, hidden_size)
+        goal_size: int = 3,
     ) -> None:
         if seq_len < 1 or capacity_steps < seq_len:
             raise ValueError(
@@ -45,7 +46,7 @@ class SequenceReplay:
         self.seq_len = seq_len
         c, t = self.capacity, seq_len
         self.image = torch.zeros(c, t, *image_shape, dtype=torch.uint8)
-        self.goal = torch.zeros(c, t, 3)
+        self.goal = torch.zeros(c, t, goal_size)
         self.prev_tokens = torch.zeros(c, t, dtype=torch.long)
         self.masks = torch.zeros(c, t)
         self.hidden0 = torch.zeros(c, *hidden_shape)
@@ -85,7 +86,7 @@ class SequenceReplay:
         zeros = torch.zeros(t, n, device=device)
         return Minibatch(
             image=image.reshape(t * n, *image.shape[2:]).to(device),
-            goal=self.goal[idx].transpose(0, 1).reshape(t * n, 3).to(device),
+            goal=self.goal[idx].transpose(0, 1).reshape(t * n, -1).to(device),
             prev_tokens=self.prev_tokens[idx].T.to(device),
             masks=self.masks[idx].T.to(device),
             hidden0=self.hidden0[idx].transpose(0, 1).contiguous().to(device),

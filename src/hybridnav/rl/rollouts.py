@@ -71,12 +71,13 @@ class RolloutStorage:
         image_shape: tuple[int, ...],
         hidden_shape: tuple[int, int],  # (num_layers, hidden_size)
         device: torch.device | str = "cpu",
+        goal_size: int = 3,
     ) -> None:
         t, n = steps, num_envs
         self.steps, self.num_envs = t, n
         z = lambda *s, dt=torch.float32: torch.zeros(*s, dtype=dt, device=device)  # noqa: E731
         self.image = z(t, n, *image_shape)
-        self.goal = z(t, n, 3)
+        self.goal = z(t, n, goal_size)
         self.prev_tokens = z(t, n, dt=torch.long)
         self.masks = z(t, n)
         self.hidden0 = z(hidden_shape[0], n, hidden_shape[1])
@@ -138,7 +139,7 @@ class RolloutStorage:
             t = self.steps
             yield Minibatch(
                 image=self.image[:, idx].reshape(t * len(idx), *self.image.shape[2:]),
-                goal=self.goal[:, idx].reshape(t * len(idx), 3),
+                goal=self.goal[:, idx].reshape(t * len(idx), self.goal.shape[-1]),
                 prev_tokens=self.prev_tokens[:, idx],
                 masks=self.masks[:, idx],
                 hidden0=self.hidden0[:, idx],

@@ -163,6 +163,9 @@ class NeuralTrainer:
 
     # -- what a subclass (the hybrid's trainer) changes ----------------------------------------
     def _build_model(self, camera_hw: tuple[int, int]) -> ActorCritic:
+        if self.config.policy.proposals:
+            raise ValueError("policy.proposals is for the switch, which reads the planners' "
+                             "proposals: train it with `hybridnav train hybrid`")  # fmt: skip
         return ActorCritic(self.config.policy, camera_hw)
 
     def _wrapper(self) -> dict[str, Any]:
@@ -174,6 +177,12 @@ class NeuralTrainer:
                 raise ValueError(f"imitation.teacher classical needs the env sensors {missing}")
             return {"teacher": False, "classical": True, "egomap": self.config.policy.egomap}
         return {"teacher": im.steps > 0, "egomap": self.config.policy.egomap}
+
+    def _policy_obs(
+        self, obs: Any, infos: list[dict[str, Any]], gen: torch.Generator
+    ) -> Any:  # fmt: skip
+        """What the policy being trained reads of the current step (here: the observation)."""
+        return obs
 
     def _teacher_off(self, envs: VectorEnv) -> None:
         """The warm start is over: the envs stop labelling."""
@@ -270,7 +279,8 @@ class NeuralTrainer:
         h, w = c.policy.input_size or (self.camera["height"], self.camera["width"])
         return SequenceReplay(c.imitation.replay_steps, c.ppo.rollout_steps,
                               (c.policy.channels, h, w),
-                              (c.policy.num_layers, c.policy.hidden_size))  # fmt: skip
+                              (c.policy.num_layers, c.policy.hidden_size),
+                              goal_size=c.policy.goal_size)  # fmt: skip
 
     def _replay_path(self, update: int) -> Path:
         """Each process's DAgger dataset at a checkpoint, named by its update: written before
@@ -350,7 +360,8 @@ class NeuralTrainer:
             self.camera["height"], self.camera["width"])))  # fmt: skip
         n = c.num_envs
         storage = RolloutStorage(c.ppo.rollout_steps, n, image_shape,
-                                 (c.policy.num_layers, c.policy.hidden_size), self.device)
+                                 (c.policy.num_layers, c.policy.hidden_size), self.device,
+                                 goal_size=c.policy.goal_size)  # fmt: skip
         window: deque[np.ndarray] = deque(maxlen=_WINDOW)
         bar = None
         if self.progress and self.dist.is_main:
@@ -389,7 +400,7 @@ class NeuralTrainer:
                 stats = np.zeros(5)  # episodes, successes, spl, return, length
                 self.model.eval()
                 for _ in range(c.ppo.rollout_steps):
-                    image, goal = self.model.prepare(obs)
+                    image, goal = self.model.prepare(self._policy_obs(obs, infos, gen))
                     d_tokens, d_masks = tokens.to(self.device), masks.to(self.device)
                     actions, logp, values, hidden = self.model.act(
                         image, goal, d_tokens, d_masks, hidden, generator=None
@@ -415,7 +426,7 @@ class NeuralTrainer:
                         fin, ep = infos[i]["final_info"], infos[i]["episode"]
                         stats += (1, float(fin["success"]), float(fin["spl"]), ep["r"], ep["l"])
                 with torch.no_grad():
-                    image, goal = self.model.prepare(obs)
+                    image, goal = self.model.prepare(self._policy_obs(obs, infos, gen))
                     _, _, last_values, _ = self.model.act(
                         image, goal, tokens.to(self.device), masks.to(self.device), hidden,
                         deterministic=True)  # fmt: skip

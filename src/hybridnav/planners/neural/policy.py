@@ -34,6 +34,7 @@ __all__ = ["ActorCritic", "PolicyConfig", "START_TOKEN", "prepare_observations"]
 NUM_ACTIONS = 4
 START_TOKEN = 0  # previous-action token at the start of an episode; action a is a + 1
 GOAL_KEY = "pointgoal_with_gps_compass"
+PROPOSALS_KEY = "proposals"  # (a^c_t, a^n_t), for a switch with `proposals`
 
 
 @dataclass(frozen=True)
@@ -47,7 +48,10 @@ class PolicyConfig:
     reads G_t in the heads only, the default). The goal's change from step to step then tells
     the state what the agent just did when a_{t-1} is hidden from it (DAgger with
     `imitation.hide_prev_action`). In a 169k-step CPU run it did not cure the learner's
-    dithering (README, "Shipped weights"); it is kept as an option, not a default."""
+    dithering (README, "Shipped weights"); it is kept as an option, not a default.
+    `proposals` (switches only; not in the paper): the heads also read the two planners'
+    proposals (a^c_t, a^n_t), one-hot beside G_t, so that π^h can refuse one proposal of a
+    planner it otherwise trusts (a STOP short of the goal); the paper's π^h sees neither."""
 
     rgb: bool = True
     depth: bool = True
@@ -62,6 +66,7 @@ class PolicyConfig:
     embed_size: int = 32
     head_hidden: int = 128
     goal_in_rnn: bool = False
+    proposals: bool = False
 
     def __post_init__(self) -> None:
         if not (self.rgb or self.depth or self.egomap):
@@ -89,6 +94,11 @@ class PolicyConfig:
     @property
     def channels(self) -> int:
         return 3 * self.rgb + self.depth + self.egomap
+
+    @property
+    def goal_size(self) -> int:
+        """The width of the vector beside the image: G_t, and the proposals' one-hots."""
+        return 3 + 2 * NUM_ACTIONS * self.proposals
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -148,6 +158,13 @@ def prepare_observations(
         raise KeyError(f"the policy needs the {GOAL_KEY!r} sensor; add it to the env's sensors")
     g = torch.as_tensor(np.asarray(obs[GOAL_KEY]), device=device, dtype=torch.float32)
     goal = torch.stack([g[:, 0], torch.cos(g[:, 1]), torch.sin(g[:, 1])], dim=1)
+    if config.proposals:
+        if PROPOSALS_KEY not in obs:
+            raise KeyError(f"this switch reads the planners' proposals: give obs[{PROPOSALS_KEY!r}]"
+                           " = (a_c, a_n) (the hybrid agent and its trainer do)")  # fmt: skip
+        p = torch.as_tensor(np.asarray(obs[PROPOSALS_KEY]), device=device, dtype=torch.long)
+        hot = F.one_hot(p.view(-1, 2), NUM_ACTIONS).to(torch.float32).flatten(1)
+        goal = torch.cat([goal, hot], dim=1)
     return image.contiguous(), goal
 
 
@@ -182,11 +199,11 @@ class ActorCritic(nn.Module):
             output_size=config.visual_size,
         )
         self.action_embedding = nn.Embedding(num_actions + 1, config.embed_size)
-        self.goal_embedding = nn.Linear(3, config.embed_size)
+        self.goal_embedding = nn.Linear(config.goal_size, config.embed_size)
         rnn_in = config.visual_size + config.embed_size
         self.rnn_goal_embedding = None
         if config.goal_in_rnn:
-            self.rnn_goal_embedding = nn.Linear(3, config.embed_size)
+            self.rnn_goal_embedding = nn.Linear(config.goal_size, config.embed_size)
             rnn_in += config.embed_size
         self.rnn = nn.GRU(rnn_in, config.hidden_size, num_layers=config.num_layers)
         for name, p in self.rnn.named_parameters():
@@ -233,7 +250,7 @@ class ActorCritic(nn.Module):
     def forward(
         self,
         image: torch.Tensor,  # (T*N, C, h, w)
-        goal: torch.Tensor,  # (T*N, 3)
+        goal: torch.Tensor,  # (T*N, goal_size)
         prev_tokens: torch.Tensor,  # (T, N)
         masks: torch.Tensor,  # (T, N)
         hidden: torch.Tensor,  # (L, N, H)
@@ -241,7 +258,7 @@ class ActorCritic(nn.Module):
         """Logits (T, N, A), values (T, N) and the final hidden state for a sequence."""
         t_len, n = prev_tokens.shape
         v = self.visual(image).view(t_len, n, -1)
-        goal = goal.view(t_len, n, 3)
+        goal = goal.view(t_len, n, -1)
         parts = [v, self.action_embedding(prev_tokens)]
         if self.rnn_goal_embedding is not None:
             parts.append(self.rnn_goal_embedding(goal))
