@@ -189,6 +189,14 @@ def test_bad_input_is_a_clear_error(tiny, tmp_path):
         evaluate("oracle", dataset=dataset, scenes=scenes, out_dir=tmp_path, workers=0)
     with pytest.raises(ValueError, match="sampled on the fly"):
         evaluate("oracle", split="train", out_dir=tmp_path, data_dir=tmp_path / "data")
+    # an agent that cannot be built in the worker processes: their own error, not a
+    # "process pool broken" from deep inside concurrent.futures
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(Exception, match=r"junk\.pt could not be read") as err:
+        evaluate("neural", dataset=dataset, scenes=scenes, out_dir=tmp_path / "w", workers=2,
+                 progress=False, agent_options={"weights": str(junk)})  # fmt: skip
+    assert type(err.value).__name__ == "WeightsError"
 
 
 def test_cli_evaluate_end_to_end(tiny, tmp_path, capsys):

@@ -314,14 +314,23 @@ class _Runner:
 
 
 _WORKER: _Runner | None = None
+_WORKER_FAILURE: BaseException | None = None
 
 
 def _worker_init(*args: Any) -> None:
-    global _WORKER
-    _WORKER = _Runner(*args)
+    """Build the worker's agent; a failure (missing weights, a bad option) is kept and
+    raised by the worker's first episode, so that the parent sees the error itself and not
+    a pool broken by a dead initializer."""
+    global _WORKER, _WORKER_FAILURE
+    try:
+        _WORKER = _Runner(*args)
+    except Exception as e:  # re-raised by `_worker_run`
+        _WORKER_FAILURE = e
 
 
 def _worker_run(index: int) -> dict[str, Any]:
+    if _WORKER_FAILURE is not None:
+        raise _WORKER_FAILURE
     assert _WORKER is not None
     return _WORKER.run(index)
 
