@@ -18,11 +18,13 @@ from hybridnav.planners.hybrid import (
     HybridAgent,
     OracleSwitch,
     RandomSwitch,
+    preferred_planner,
 )
 from hybridnav.planners.neural import ActorCritic, NeuralPlanner, save_weights
 from hybridnav.planners.neural.policy import PolicyConfig
 from hybridnav.rl.config import load_train_config
 from hybridnav.rl.hybrid import HybridTrainer
+from hybridnav.sim.agent import Action
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 from hybridnav.sim.episodes import read_dataset
 
@@ -140,6 +142,31 @@ def test_oracle_switch_is_at_least_as_good_as_either_planner(env, neural_weights
     oracle = success(None)
     assert oracle >= success(None, "classical") and oracle >= success(None, "neural")
     assert oracle >= 0.8
+
+
+def test_oracle_switch_margin_leans_on_the_classical_planner(env, neural_weights):
+    """With a margin, π^n's proposal is taken only where it is better by more than it: an
+    infinite-like margin drives exactly as the classical planner alone."""
+    assert preferred_planner(1.0, 0.5, 0.0) == NEURAL
+    assert preferred_planner(1.0, 0.5, 0.6) == CLASSICAL
+    assert preferred_planner(1.0, 0.5, 0.5, tie=CLASSICAL) == CLASSICAL
+    assert preferred_planner(float("inf"), float("inf"), 0.1, tie=NEURAL) == NEURAL
+    ep = env.episodes[0]
+    alone = _Recorder(ClassicalPlanner.for_env(env))
+    alone.agent.last_proposals = ()  # a plain planner: record its actions only
+    run_episode(env, alone, episode=ep, seed=0)
+    rec = _Recorder(_hybrid(env, neural_weights, OracleSwitch(env, margin=1e6)))
+    run_episode(env, rec, episode=ep, seed=0)
+    assert [r[-1] for r in rec.rows] == [r[-1] for r in alone.rows]
+    assert all(d == CLASSICAL for _, _, d, _ in rec.rows)
+    # the goal is straight ahead: a forward step beats a turn by about 0.01-0.02 m
+    obs, _ = env.reset(seed=0, options={"episode": ep})
+    turn, forward = int(Action.TURN_LEFT), int(Action.MOVE_FORWARD)
+    picks = [OracleSwitch(env, margin=m).decide(obs, turn, forward) for m in (0.0, 0.005, 0.1)]
+    assert picks == [NEURAL, NEURAL, CLASSICAL]
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="margin"):
+            OracleSwitch(env, margin=bad)
 
 
 def test_tiny_switch_training_learns_to_trust_the_better_planner(trivial, neural_weights,

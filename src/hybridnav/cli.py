@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -260,6 +261,12 @@ def _agent_options(args: argparse.Namespace) -> dict:
     from hybridnav.eval.agents import DEFAULT_NEURAL_WEIGHTS, DEFAULT_SWITCH_WEIGHTS
 
     learned = ("neural", "hybrid", "random-switch", "oracle-switch")
+    margin = getattr(args, "oracle_margin", None)
+    if margin is not None:
+        if args.agent != "oracle-switch":
+            raise ValueError(f"--oracle-margin is for the oracle-switch agent, not {args.agent}")
+        if not (math.isfinite(margin) and margin >= 0):
+            raise ValueError(f"--oracle-margin must be a distance >= 0 (metres), got {margin}")
     if args.agent not in learned:
         if args.weights or args.switch_weights or args.deterministic:
             raise ValueError(f"--weights / --switch-weights / --deterministic are for the "
@@ -274,6 +281,8 @@ def _agent_options(args: argparse.Namespace) -> dict:
         if args.agent != "neural":
             raise ValueError("--deterministic is for the neural agent")
         options["deterministic"] = True
+    if margin is not None:
+        options["margin"] = margin
     return options
 
 
@@ -469,6 +478,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="π^h weights for the hybrid agent (default weights/hybrid_cpu.pt)")
     v.add_argument("--deterministic", action="store_true",
                    help="neural agent: argmax actions instead of sampling")
+    v.add_argument("--oracle-margin", type=float, default=None, metavar="M",
+                   help="oracle-switch agent: take π^n's proposal only where it is better by "
+                        "more than M metres on the true geodesic field (default 0)")  # fmt: skip
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_cmd_evaluate)
 

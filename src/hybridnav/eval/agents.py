@@ -79,9 +79,9 @@ def make_random_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
 
 
 def make_oracle_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
-                       seed: int = 0) -> Planner:  # fmt: skip
+                       seed: int = 0, margin: float = 0.0) -> Planner:  # fmt: skip
     torch_threads()
-    return load_hybrid(env, weights, "oracle", seed=seed)
+    return load_hybrid(env, weights, "oracle", seed=seed, oracle_margin=margin)
 
 
 def switch_input(policy: dict[str, Any]) -> str:

@@ -44,6 +44,7 @@ __all__ = [
     "RandomSwitch",
     "Switch",
     "load_hybrid",
+    "preferred_planner",
     "proposal_scores",
     "switch_model_from",
 ]
@@ -140,15 +141,32 @@ def proposal_scores(
     return scores
 
 
+def preferred_planner(sc: float, sn: float, margin: float = 0.0, tie: int = NEURAL) -> int:
+    """The decision for proposals scored `sc` (classical) and `sn` (neural), lower better:
+    NEURAL where ``sn + margin < sc``, CLASSICAL where ``sn + margin > sc``, else `tie`."""
+    if sn + margin < sc:
+        return NEURAL
+    if sn + margin > sc:
+        return CLASSICAL
+    return tie
+
+
 class OracleSwitch:
     """Executes whichever proposal leads closer to the goal on the true geodesic field
-    (`proposal_scores`). Equal proposals keep the last decision."""
+    (`proposal_scores`). Equal proposals keep the last decision.
 
-    def __init__(self, env: PointNavEnv, turn_cost: float = 0.01) -> None:
+    `margin` (metres, ≥ 0) biases it towards the classical planner: π^n's proposal is taken
+    only where it scores better by more than `margin`. A switch that hands over only where
+    it matters leaves fewer of π^n's mistakes to imitate (and makes fewer itself)."""
+
+    def __init__(self, env: PointNavEnv, turn_cost: float = 0.01, margin: float = 0.0) -> None:
         cfg = env.config
+        if not (math.isfinite(margin) and margin >= 0.0):
+            raise ValueError(f"the oracle switch's margin must be finite and ≥ 0, got {margin}")
         self.env = env
         self.controller = OracleController(cfg.agent_config, success_radius=cfg.success_radius)
         self.turn_cost = float(turn_cost)
+        self.margin = float(margin)
         self._last = NEURAL
 
     def reset(self, episode: Episode | None = None) -> None:
@@ -160,9 +178,7 @@ class OracleSwitch:
         env = self.env
         scores = proposal_scores(self.controller, env, self.turn_cost)
         sc, sn = scores[int(classical_action)], scores[int(neural_action)]
-        if sc == sn:
-            return self._last
-        return NEURAL if sn < sc else CLASSICAL
+        return preferred_planner(sc, sn, self.margin, self._last)
 
     def observe(self, decision: int) -> None:
         self._last = int(decision)
@@ -250,9 +266,11 @@ def load_hybrid(
     switch: str = "learned",
     switch_weights: str | Path | None = None,
     seed: int = 0,
+    oracle_margin: float = 0.0,
 ) -> HybridAgent:
     """The HybridAgent for `env` with the classical planner, π^n from `neural_weights` and a
-    switch: "learned" (π^h from `switch_weights`), "random" or "oracle"."""
+    switch: "learned" (π^h from `switch_weights`), "random" or "oracle" (`OracleSwitch`
+    with `oracle_margin`)."""
     from hybridnav.planners.classical import ClassicalPlanner
     from hybridnav.planners.neural.weights import load_weights
 
@@ -261,7 +279,7 @@ def load_hybrid(
     if switch == "random":
         sw: Switch = RandomSwitch(0.5, seed=seed)
     elif switch == "oracle":
-        sw = OracleSwitch(env)
+        sw = OracleSwitch(env, margin=oracle_margin)
     elif switch == "learned":
         if switch_weights is None:
             raise ValueError("the learned switch needs switch weights (weights/hybrid_cpu.pt)")
