@@ -199,3 +199,36 @@ def test_policy_config_rejects_impossible_values():
         PolicyConfig(hidden_size=0)
     with pytest.raises(ValueError, match="unknown policy config keys"):
         PolicyConfig.from_dict({"hiden_size": 3})
+
+
+def test_depth_scan_sees_what_groupnorm_cannot(tmp_path):
+    """The trunk (bias-free convolutions, GroupNorm) maps a depth image and the same image 5x
+    farther to the same features; `depth_scan` — the nearest depth per vertical strip —
+    tells them apart, reads dropout zeros as far, and survives the weights file."""
+    torch.manual_seed(5)
+    cfg = PolicyConfig(**{**TINY.to_dict(), "rgb": False, "depth_scan": 4})
+    model = ActorCritic(cfg, (16, 16))
+    near = 0.05 + 0.1 * torch.rand(1, 1, 16, 16)
+    far = near * 5
+    with torch.no_grad():
+        assert torch.allclose(model.visual(near), model.visual(far), atol=1e-5)
+        scan_near, scan_far = model.depth_scan(near), model.depth_scan(far)
+    assert torch.allclose(scan_near[0], near[0, 0].reshape(16, 4, 4).amin(dim=(0, 2)))
+    assert torch.allclose(scan_far, 5 * scan_near, atol=1e-6)
+    holed = near.clone()
+    holed[..., :4] = 0.0  # the first strip has no return
+    assert model.depth_scan(holed)[0, 0] == 1.0
+    goal, tokens, masks = torch.zeros(1, 3), torch.zeros(1, 1, dtype=torch.long), torch.ones(1, 1)
+    with torch.no_grad():
+        h = [model(x, goal, tokens, masks, model.initial_hidden(1))[2] for x in (near, far)]
+    assert not torch.allclose(h[0], h[1], atol=1e-4)  # the GRU now knows how far the wall is
+    path = save_weights(model, tmp_path / "s.pt", camera={"width": 16, "height": 16,
+                        "hfov_deg": 56.0}, env={"max_depth": 10.0})  # fmt: skip
+    loaded, _ = load_weights(path)
+    assert loaded.config.depth_scan == 4 and loaded.scan_embedding is not None
+    with pytest.raises(ValueError, match="needs the depth input"):
+        PolicyConfig(depth=False, depth_scan=4)
+    with pytest.raises(ValueError, match="depth_scan must be an integer"):
+        PolicyConfig(depth_scan=-1)
+    with pytest.raises(ValueError, match="more strips than the image is wide"):
+        ActorCritic(PolicyConfig(**{**TINY.to_dict(), "depth_scan": 17}), (16, 16))

@@ -51,7 +51,13 @@ class PolicyConfig:
     dithering (README, "Shipped weights"); it is kept as an option, not a default.
     `proposals` (switches only; not in the paper): the heads also read the two planners'
     proposals (a^c_t, a^n_t), one-hot beside G_t, so that π^h can refuse one proposal of a
-    planner it otherwise trusts (a STOP short of the goal); the paper's π^h sees neither."""
+    planner it otherwise trusts (a STOP short of the goal); the paper's π^h sees neither.
+    `depth_scan` (not in the paper; 0: off): the nearest depth in each of that many vertical
+    strips of the image — a virtual laser scan — embedded beside v(o_t) in the GRU's input.
+    Why: a bias-free convolution followed by GroupNorm is blind to the scale of its input,
+    so the trunk sees a wall at 0.3 m and one at 3 m alike (exactly so for depth alone,
+    `test_depth_scan_sees_what_groupnorm_cannot`); the scan keeps the distances. Depth 0
+    (no return: a dark surface's dropout) counts as far, not as touching."""
 
     rgb: bool = True
     depth: bool = True
@@ -67,10 +73,16 @@ class PolicyConfig:
     head_hidden: int = 128
     goal_in_rnn: bool = False
     proposals: bool = False
+    depth_scan: int = 0
 
     def __post_init__(self) -> None:
         if not (self.rgb or self.depth or self.egomap):
             raise ValueError("PolicyConfig needs rgb, depth or egomap as input")
+        k = self.depth_scan
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+            raise ValueError(f"PolicyConfig.depth_scan must be an integer >= 0, got {k!r}")
+        if k and not self.depth:
+            raise ValueError("PolicyConfig.depth_scan needs the depth input (depth: true)")
         if self.input_size is not None:
             size = tuple(int(v) for v in self.input_size)
             if len(size) != 2 or min(size) < 1:
@@ -201,6 +213,15 @@ class ActorCritic(nn.Module):
         self.action_embedding = nn.Embedding(num_actions + 1, config.embed_size)
         self.goal_embedding = nn.Linear(config.goal_size, config.embed_size)
         rnn_in = config.visual_size + config.embed_size
+        self.scan_embedding = None
+        if config.depth_scan:
+            if config.depth_scan > w:
+                raise ValueError(f"PolicyConfig.depth_scan ({config.depth_scan}) is more strips "
+                                 f"than the image is wide ({w} pixels)")  # fmt: skip
+            self.scan_embedding = nn.Sequential(
+                nn.Linear(config.depth_scan, config.embed_size), nn.ReLU()
+            )
+            rnn_in += config.embed_size
         self.rnn_goal_embedding = None
         if config.goal_in_rnn:
             self.rnn_goal_embedding = nn.Linear(config.goal_size, config.embed_size)
@@ -242,6 +263,13 @@ class ActorCritic(nn.Module):
             outs.append(out)
         return torch.cat(outs, dim=0), hidden
 
+    def depth_scan(self, image: torch.Tensor) -> torch.Tensor:
+        """(N, depth_scan): the nearest normalised depth in each vertical strip of the
+        prepared images (N, C, h, w); 0 (no return) reads as 1 (far)."""
+        d = image[:, 3 * self.config.rgb]
+        d = torch.where(d > 0, d, torch.ones_like(d))
+        return -F.adaptive_max_pool2d(-d[:, None], (1, self.config.depth_scan)).flatten(1)
+
     def _heads(self, h: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         z = torch.cat([h, self.goal_embedding(goal)], dim=-1)
         return self.actor(z), self.critic(z).squeeze(-1)
@@ -260,6 +288,8 @@ class ActorCritic(nn.Module):
         v = self.visual(image).view(t_len, n, -1)
         goal = goal.view(t_len, n, -1)
         parts = [v, self.action_embedding(prev_tokens)]
+        if self.scan_embedding is not None:
+            parts.append(self.scan_embedding(self.depth_scan(image)).view(t_len, n, -1))
         if self.rnn_goal_embedding is not None:
             parts.append(self.rnn_goal_embedding(goal))
         h, hidden = self._recurrent(torch.cat(parts, dim=-1), masks, hidden)
