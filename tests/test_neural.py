@@ -232,3 +232,27 @@ def test_depth_scan_sees_what_groupnorm_cannot(tmp_path):
         PolicyConfig(depth_scan=-1)
     with pytest.raises(ValueError, match="more strips than the image is wide"):
         ActorCritic(PolicyConfig(**{**TINY.to_dict(), "depth_scan": 17}), (16, 16))
+
+
+def test_odometry_tells_a_blocked_step_from_a_free_one():
+    """With `odometry`, the same view and goal after a blocked forward step (no motion) and
+    after a free one (0.25 m) give other odds; without it they cannot."""
+    rng = np.random.default_rng(6)
+    frame = {k: v[None] for k, v in _obs(rng).items()}
+    blocked = {**frame, "odometry": np.zeros((1, 3), np.float32)}
+    moved = {**frame, "odometry": np.array([[0.0, -0.25, 0.0]], np.float32)}
+    tokens, masks = torch.zeros(1, 1, dtype=torch.long), torch.ones(1, 1)
+    same = {}
+    for flag in (False, True):
+        torch.manual_seed(7)
+        model = ActorCritic(PolicyConfig(**{**TINY.to_dict(), "odometry": flag}), (16, 16))
+        assert model.config.goal_size == 3 + 2 * flag
+        with torch.no_grad():
+            logits = [model(*model.prepare(o), tokens, masks, model.initial_hidden(1))[0]
+                      for o in (blocked, moved)]  # fmt: skip
+        same[flag] = torch.allclose(logits[0], logits[1], atol=1e-7)
+    assert same == {False: True, True: False}
+    with pytest.raises(KeyError, match="odometry"):
+        model.prepare(frame)
+    with pytest.raises(ValueError, match="odometry must be true or false"):
+        PolicyConfig(odometry=1)

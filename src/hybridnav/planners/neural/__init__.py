@@ -4,7 +4,8 @@ from hybridnav.planners.neural.planner import NeuralPlanner
 from hybridnav.planners.neural.policy import ActorCritic, PolicyConfig, prepare_observations
 from hybridnav.planners.neural.weights import WeightsError, load_weights, save_weights
 
-NEURAL_SENSORS = ("rgb", "depth", "pointgoal_with_gps_compass")
+# odometry: read only by weights trained with `policy.odometry`
+NEURAL_SENSORS = ("rgb", "depth", "pointgoal_with_gps_compass", "odometry")
 
 __all__ = [
     "NEURAL_SENSORS",

@@ -35,6 +35,8 @@ NUM_ACTIONS = 4
 START_TOKEN = 0  # previous-action token at the start of an episode; action a is a + 1
 GOAL_KEY = "pointgoal_with_gps_compass"
 PROPOSALS_KEY = "proposals"  # (a^c_t, a^n_t), for a switch with `proposals`
+ODOMETRY_KEY = "odometry"  # the env sensor: (dx, dz, dyaw) of the last step
+_METRES_SCALE, _RADIANS_SCALE = 4.0, 18.0 / math.pi  # one unit: a 0.25 m step, a 10° turn
 
 
 @dataclass(frozen=True)
@@ -57,7 +59,13 @@ class PolicyConfig:
     Why: a bias-free convolution followed by GroupNorm is blind to the scale of its input,
     so the trunk sees a wall at 0.3 m and one at 3 m alike (exactly so for depth alone,
     `test_depth_scan_sees_what_groupnorm_cannot`); the scan keeps the distances. Depth 0
-    (no return: a dark surface's dropout) counts as far, not as touching."""
+    (no return: a dark surface's dropout) counts as far, not as touching.
+    `odometry` (not in the paper; off by default): how far the last step moved and how far
+    it turned, as the robot's odometry measured them (the env's ``odometry`` sensor), join
+    G_t. Why: a blocked forward step leaves the image unchanged, and a learner that does not
+    see a_{t-1} (`imitation.hide_prev_action`) cannot tell it bumped into something outside
+    its 56° view; wheel odometry tells it, as it tells a real robot. Unsigned, so that it
+    does not hand back a_{t-1}'s turn direction (the copycat shortcut)."""
 
     rgb: bool = True
     depth: bool = True
@@ -74,10 +82,13 @@ class PolicyConfig:
     goal_in_rnn: bool = False
     proposals: bool = False
     depth_scan: int = 0
+    odometry: bool = False
 
     def __post_init__(self) -> None:
         if not (self.rgb or self.depth or self.egomap):
             raise ValueError("PolicyConfig needs rgb, depth or egomap as input")
+        if not isinstance(self.odometry, bool):
+            raise ValueError(f"PolicyConfig.odometry must be true or false, got {self.odometry!r}")
         k = self.depth_scan
         if isinstance(k, bool) or not isinstance(k, int) or k < 0:
             raise ValueError(f"PolicyConfig.depth_scan must be an integer >= 0, got {k!r}")
@@ -109,8 +120,9 @@ class PolicyConfig:
 
     @property
     def goal_size(self) -> int:
-        """The width of the vector beside the image: G_t, and the proposals' one-hots."""
-        return 3 + 2 * NUM_ACTIONS * self.proposals
+        """The width of the vector beside the image: G_t, the proposals' one-hots, the
+        odometry."""
+        return 3 + 2 * NUM_ACTIONS * self.proposals + 2 * self.odometry
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -177,6 +189,15 @@ def prepare_observations(
         p = torch.as_tensor(np.asarray(obs[PROPOSALS_KEY]), device=device, dtype=torch.long)
         hot = F.one_hot(p.view(-1, 2), NUM_ACTIONS).to(torch.float32).flatten(1)
         goal = torch.cat([goal, hot], dim=1)
+    if config.odometry:
+        if ODOMETRY_KEY not in obs:
+            raise KeyError(f"the policy reads the {ODOMETRY_KEY!r} sensor; add it to the env's "
+                           "sensors")  # fmt: skip
+        odo = torch.as_tensor(np.asarray(obs[ODOMETRY_KEY]), device=device, dtype=torch.float32)
+        odo = odo.view(-1, 3)
+        moved = torch.hypot(odo[:, 0], odo[:, 1]) * _METRES_SCALE
+        turned = odo[:, 2].abs() * _RADIANS_SCALE
+        goal = torch.cat([goal, moved[:, None], turned[:, None]], dim=1)
     return image.contiguous(), goal
 
 
