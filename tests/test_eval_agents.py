@@ -157,3 +157,37 @@ def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path
     md = (tmp_path / "demo" / "report.md").read_text()
     assert "Table II" in md and "trajectories_000.png" in md
     assert (tmp_path / "demo" / "trajectories_000.png").stat().st_size > 1000
+
+
+def test_collision_analysis_replays_the_bumps(trained, tmp_path, capsys):
+    """`analyze --collisions` replays a noisy hybrid run: its tallies add up to the recorded
+    steps and collisions, split by the planner that chose each step, and records that the
+    replay does not reproduce are refused."""
+    root, dataset, scenes, weights, _ = trained
+    ev = tmp_path / "rs"
+    evaluate("random-switch", EnvConfig(actuation_noise="locobot"), dataset=dataset,
+             scenes=scenes, out_dir=ev, progress=False, n_boot=50,
+             agent_options={"weights": str(weights), "seed": 2})  # fmt: skip
+    recs = read_records(ev / "episodes.jsonl")
+    assert main(["analyze", str(ev), "--collisions", "--out", str(tmp_path / "an")]) == 0
+    assert "forward right after a collision" in capsys.readouterr().out
+    res = json.loads((tmp_path / "an" / "collisions.json").read_text())["planners"]
+    steps = sum(len(r["actions"]) for r in recs)
+    forward = sum(r["actions"].count("1") for r in recs)
+    assert res["all"]["steps"] == steps == res["classical"]["steps"] + res["neural"]["steps"]
+    assert res["all"]["forward_share"]["n"] == steps
+    assert res["all"]["forward_collides"]["n"] == forward
+    assert res["all"]["collisions"] == sum(r["collisions"] for r in recs) > 0
+    assert res["all"]["collisions"] == res["classical"]["collisions"] + res["neural"]["collisions"]
+    assert res["all"]["forward_collides"]["rate"] * forward <= res["all"]["collisions"]
+    neural = sum(r["decisions"].count("1") for r in recs)
+    assert res["neural"]["steps"] == neural
+    after = res["all"]["actions_after_collision"]
+    assert sum(after.values()) == res["all"]["forward_after_collision"]["n"]
+    # a record the replay cannot reproduce is an error, not a quietly different tally
+    lines = (ev / "episodes.jsonl").read_text().splitlines()
+    first = json.loads(lines[0])
+    first["collisions"] += 1
+    (ev / "episodes.jsonl").write_text("\n".join([json.dumps(first), *lines[1:]]) + "\n")
+    assert main(["analyze", str(ev), "--collisions", "--out", str(tmp_path / "an2")]) == 2
+    assert "evaluate again" in capsys.readouterr().err

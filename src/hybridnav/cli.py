@@ -382,6 +382,14 @@ def _cmd_weights_export(args: argparse.Namespace) -> int:
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from hybridnav.eval.analysis import switch_in_view, write_switch_analysis
 
+    if args.collisions:
+        from hybridnav.eval.collisions import collision_behaviour, write_collision_behaviour
+
+        res = collision_behaviour(args.run, args.data_dir, max_episodes=args.episodes)
+        paths = write_collision_behaviour(res, args.out or Path(args.run) / "analysis")
+        print(paths["md"].read_text().rstrip())
+        print(f"{res['episodes']} episodes; wrote {paths['md']}, {paths['json']}")
+        return 0
     res = switch_in_view(args.run, args.data_dir, min_fraction=args.min_fraction,
                          max_episodes=args.episodes)  # fmt: skip
     paths = write_switch_analysis(res, args.out or Path(args.run) / "analysis")
@@ -532,11 +540,15 @@ def build_parser() -> argparse.ArgumentParser:
     we.set_defaults(func=_cmd_weights_export)
 
     an = sub.add_parser("analyze", help="what the switch learned: its choices by what is in view")
-    an.add_argument("run", help="evaluation folder of a hybrid / random-switch / oracle-switch")
+    an.add_argument("run", help="evaluation folder of a hybrid / random-switch / oracle-switch "
+                    "(any agent with --collisions)")
     an.add_argument("--out", default=None, help="output folder (default RUN/analysis)")
     an.add_argument("--min-fraction", type=float, default=0.02,
                     help="share of the image a class must cover to count as in view")
     an.add_argument("--episodes", type=int, default=None, help="the first N episodes only")
+    an.add_argument("--collisions", action="store_true",
+                    help="instead: what the agent does after bumping into something (any "
+                         "agent; per planner for a hybrid)")  # fmt: skip
     an.add_argument("--data-dir", default=None, help="where default splits are cached")
     an.set_defaults(func=_cmd_analyze)
 
