@@ -12,6 +12,7 @@ from hybridnav.eval.metrics import (
     SPL_TOLERANCE,
     aggregate,
     bootstrap_ci,
+    bootstrap_ratio_ci,
     episode_metrics,
     format_table,
     soft_spl,
@@ -190,3 +191,22 @@ def test_format_table_shows_intervals():
     assert success[1] == f"{m['success'].mean:.3f}" and success[-1] == "3"
     assert f"[{m['spl'].lo:.3f}, {m['spl'].hi:.3f}]" in lines[3]
     assert lines[4].split()[-1] == "2"  # SPL^succ over the two successes
+
+
+def test_ratio_interval_pools_episodes_by_their_steps():
+    """The rate is pooled (a long episode weighs more), resampled by whole episodes. Two
+    episodes, 9 of 10 steps and 0 of 1: half the resamples hold one of each and pool to
+    9/11 (their mean of rates would be 0.45), so the middle 20 % of the resamples is 9/11;
+    the 95 % interval spans the all-short (0) and all-long (0.9) resamples."""
+    num, den = np.array([9.0, 0.0]), np.array([10.0, 1.0])
+    assert bootstrap_ratio_ci(num, den, n_boot=4000, seed=1, level=0.2) == pytest.approx(
+        (9 / 11, 9 / 11))
+    assert bootstrap_ratio_ci(num, den, n_boot=4000, seed=1) == pytest.approx((0.0, 0.9))
+    assert bootstrap_ratio_ci(num, den, n_boot=200, seed=3) == bootstrap_ratio_ci(
+        num, den, n_boot=200, seed=3)
+    # an episode with no steps of the kind counts for nothing, not as a zero rate
+    assert bootstrap_ratio_ci([3.0, 0.0], [4.0, 0.0], n_boot=200) == (0.75, 0.75)
+    with pytest.raises(ValueError, match="positive sum"):
+        bootstrap_ratio_ci([0.0], [0.0])
+    with pytest.raises(ValueError, match="one shape"):
+        bootstrap_ratio_ci([1.0, 2.0], [1.0])

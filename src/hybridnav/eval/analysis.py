@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from hybridnav.eval.metrics import bootstrap_ratio_ci
 from hybridnav.scenes.scene import Material, SemanticClass
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 
@@ -88,7 +89,6 @@ def switch_in_view(
             per_ep.append(tally)
     finally:
         env.close()
-    rng = np.random.default_rng(seed)
     labels = sorted({k for t in per_ep for k in t})
     out: dict[str, Any] = {"run": str(run_dir), "episodes": len(per_ep),
                            "min_fraction": min_fraction, "labels": {}}  # fmt: skip
@@ -98,10 +98,7 @@ def switch_in_view(
         if steps.sum() == 0:
             continue
         rate = float(neural.sum() / steps.sum())
-        idx = rng.integers(0, len(per_ep), size=(n_boot, len(per_ep)))
-        s, k = steps[idx].sum(axis=1), neural[idx].sum(axis=1)
-        boots = k[s > 0] / s[s > 0]
-        lo, hi = (np.percentile(boots, [2.5, 97.5]) if boots.size else (rate, rate))
+        lo, hi = bootstrap_ratio_ci(neural, steps, n_boot=n_boot, seed=seed)
         out["labels"][label] = {"steps": int(steps.sum()), "episodes": int((steps > 0).sum()),
                                 "neural_rate": rate, "lo": float(lo), "hi": float(hi)}  # fmt: skip
     return out

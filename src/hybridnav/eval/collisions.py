@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from hybridnav.eval.metrics import bootstrap_ratio_ci
 from hybridnav.sim.agent import Action
 from hybridnav.sim.env import PointNavEnv
 
@@ -29,17 +30,13 @@ _FIELDS = ("steps", "collided", "forward", "forward_collided", "after_collision"
            "forward_after_collision")
 
 
-def _ratio_ci(num: np.ndarray, den: np.ndarray, rng: np.random.Generator,
-              n_boot: int) -> dict[str, float | int | None]:  # fmt: skip
-    """The pooled rate num/den with a bootstrap interval over episodes."""
+def _rate(num: np.ndarray, den: np.ndarray, n_boot: int, seed: int) -> dict[str, Any]:
+    """The pooled rate num/den over episodes, with its interval (None where den is 0)."""
     total = float(den.sum())
     if total == 0:
         return {"n": 0, "rate": None, "lo": None, "hi": None}
-    idx = rng.integers(0, len(den), size=(n_boot, len(den)))
-    d, k = den[idx].sum(axis=1), num[idx].sum(axis=1)
-    boots = k[d > 0] / d[d > 0]
-    lo, hi = np.percentile(boots, [2.5, 97.5])
-    return {"n": int(total), "rate": float(num.sum()) / total, "lo": float(lo), "hi": float(hi)}
+    lo, hi = bootstrap_ratio_ci(num, den, n_boot=n_boot, seed=seed)
+    return {"n": int(total), "rate": float(num.sum()) / total, "lo": lo, "hi": hi}
 
 
 def collision_behaviour(
@@ -100,17 +97,16 @@ def collision_behaviour(
                 )
     finally:
         env.close()
-    rng = np.random.default_rng(seed)
     out: dict[str, Any] = {"run": str(run_dir), "episodes": len(recs), "planners": {}}
     for g in groups:
         c = counts[g]
         out["planners"][g] = {
             "steps": int(c["steps"].sum()),
             "collisions": int(c["collided"].sum()),
-            "forward_share": _ratio_ci(c["forward"], c["steps"], rng, n_boot),
-            "forward_collides": _ratio_ci(c["forward_collided"], c["forward"], rng, n_boot),
-            "forward_after_collision": _ratio_ci(c["forward_after_collision"],
-                                                 c["after_collision"], rng, n_boot),  # fmt: skip
+            "forward_share": _rate(c["forward"], c["steps"], n_boot, seed),
+            "forward_collides": _rate(c["forward_collided"], c["forward"], n_boot, seed),
+            "forward_after_collision": _rate(c["forward_after_collision"],
+                                             c["after_collision"], n_boot, seed),  # fmt: skip
             "actions_after_collision": after[g],
         }
     return out

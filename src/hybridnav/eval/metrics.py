@@ -36,6 +36,7 @@ __all__ = [
     "MetricSummary",
     "aggregate",
     "bootstrap_ci",
+    "bootstrap_ratio_ci",
     "episode_metrics",
     "format_table",
     "soft_spl",
@@ -211,12 +212,33 @@ def bootstrap_ci(
     return _percentiles(means, level)
 
 
+def bootstrap_ratio_ci(
+    num: np.ndarray | Sequence[float],
+    den: np.ndarray | Sequence[float],
+    n_boot: int = 1000,
+    seed: int = 0,
+    level: float = 0.95,
+) -> tuple[float, float]:
+    """Percentile-bootstrap interval of the pooled rate sum(num) / sum(den), one (num, den)
+    pair per episode (seeded). Why episodes and not steps: the steps of one episode are not
+    independent, so whole episodes are resampled."""
+    k, d = np.asarray(num, dtype=float), np.asarray(den, dtype=float)
+    if k.ndim != 1 or k.shape != d.shape or k.size == 0:
+        raise ValueError(f"num and den must be non-empty 1-D arrays of one shape, got "
+                         f"{k.shape} and {d.shape}")  # fmt: skip
+    if (d < 0).any() or d.sum() <= 0:
+        raise ValueError("den must be non-negative with a positive sum")
+    x = np.divide(k, d, out=np.zeros_like(k), where=d > 0)
+    means = _boot_means({"x": x}, {"x": d}, n_boot, seed)["x"]  # weighted by den: pooled
+    return _percentiles(means, level)
+
+
 def _boot_means(
     cols: Mapping[str, np.ndarray], weights: Mapping[str, np.ndarray] | None, n_boot: int, seed: int
 ) -> dict[str, np.ndarray]:
     """Means of every column over the same `n_boot` resamples (vectorised, chunked).
-    `weights[name]` (0/1) makes that column a mean over the weighted episodes only
-    (NaN where a resample holds none)."""
+    `weights[name]` (non-negative) makes that column a weighted mean, over the weighted
+    episodes only (NaN where a resample holds none)."""
     if isinstance(n_boot, bool) or not isinstance(n_boot, int) or n_boot < 1:
         raise ValueError(f"n_boot must be a positive integer, got {n_boot!r}")
     n = len(next(iter(cols.values())))
