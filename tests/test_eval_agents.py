@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
 import pytest
 
 from hybridnav.cli import main
+from hybridnav.eval.collisions import nearest_in_view
 from hybridnav.eval.runner import evaluate, read_records
+from hybridnav.geometry import Pose2D
+from hybridnav.scenes.primitives import box_room
+from hybridnav.scenes.scene import SceneMeta, SemanticClass
 from hybridnav.sim.env import EnvConfig
+from hybridnav.sim.render import CameraSpec, Renderer
 
 sys.path.insert(0, str(Path(__file__).parent))
 from rl_scenes import TINY_POLICY, write_trivial_task  # noqa: E402
@@ -184,6 +190,10 @@ def test_collision_analysis_replays_the_bumps(trained, tmp_path, capsys):
     assert res["neural"]["steps"] == neural
     after = res["all"]["actions_after_collision"]
     assert sum(after.values()) == res["all"]["forward_after_collision"]["n"]
+    # every collision's frame was rendered again and judged in view or not
+    assert res["all"]["collisions_out_of_view"]["n"] == res["all"]["collisions"]
+    q = res["all"]["nearest_in_view_at_collision_m"]
+    assert 0 < q["q1"] <= q["median"] <= q["q3"]
     # a record the replay cannot reproduce is an error, not a quietly different tally
     lines = (ev / "episodes.jsonl").read_text().splitlines()
     first = json.loads(lines[0])
@@ -191,3 +201,28 @@ def test_collision_analysis_replays_the_bumps(trained, tmp_path, capsys):
     (ev / "episodes.jsonl").write_text("\n".join([json.dumps(first), *lines[1:]]) + "\n")
     assert main(["analyze", str(ev), "--collisions", "--out", str(tmp_path / "an2")]) == 2
     assert "evaluate again" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("height", [0.3, 1.5])
+def test_a_low_obstacle_close_ahead_is_out_of_the_frame(height):
+    """What `analyze --collisions` calls out of view: a box 0.45 m ahead of the robot is in
+    the frame when tall; when 0.3 m high it is not in the LoCoBot preset's frame at all (the
+    nearest thing seen is the floor, from `floor_visible_from` on), and only its far edge is
+    in the wider sim-eval frame."""
+    b = box_room((4.0, 3.0))
+    b.add_box((1.45, 0.0, 1.2), (1.8, height, 1.8), SemanticClass.TABLE)
+    scene = b.build(SceneMeta("low_box"))
+    pose = Pose2D((1.0, 0.0, 1.5), -math.pi / 2)  # facing +x, the box straight ahead
+    seen = {}
+    for preset in ("locobot", "sim-eval"):
+        cam = CameraSpec.preset(preset)
+        with Renderer(cam) as r:
+            seen[preset] = nearest_in_view(r, scene, pose), cam.floor_visible_from
+    if height > 0.88:  # its face, at the optical axis
+        assert seen["locobot"][0] == pytest.approx(0.45, abs=0.02)
+        assert seen["sim-eval"][0] == pytest.approx(0.45, abs=0.02)
+    else:
+        assert seen["locobot"][0] == pytest.approx(seen["locobot"][1], abs=0.05)
+        assert seen["locobot"][1] > 2.1
+        # sim-eval: the box's top shows from (0.88 - 0.3) / tan(39.5°) = 0.70 m on
+        assert 0.66 < seen["sim-eval"][0] < 0.8 < seen["sim-eval"][1]

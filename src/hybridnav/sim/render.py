@@ -144,6 +144,15 @@ class CameraSpec:
         """Vertical field of view, radians (square pixels)."""
         return 2.0 * math.atan(math.tan(self.hfov / 2.0) * self.height / self.width)
 
+    @property
+    def floor_visible_from(self) -> float:
+        """The nearest floor distance in view, metres (a level camera): anything lower than
+        the camera and closer than about this is out of the frame, whatever it is. Why it
+        matters: at 0.88 m the LoCoBot preset (vertical FOV 43.6°) sees no floor nearer than
+        2.2 m, so a planner without memory cannot see the low obstacle it is about to hit
+        (`hybridnav analyze RUN --collisions` counts such collisions)."""
+        return float(self.sensor_height) / math.tan(self.vfov / 2.0)
+
     def intrinsics(self) -> tuple[float, float, float, float]:
         """(fx, fy, cx, cy) in pixels; pixel (u, v) has its centre at (u + 0.5, v + 0.5),
         v growing downwards. What depth back-projection (the egomap) needs."""
