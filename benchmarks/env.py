@@ -25,7 +25,8 @@ ratio the median of the per-round ratios:
   such surfaces: the material effects apply in every noise setting);
 * ``vector_in_process``: the same through ``VectorEnv(in_process=True)``;
 * ``workers``: VectorEnv with 2 workers x 1 env, 2 x 2 and 2 x 4 (a trainer's 8 envs on two
-  cores: the per-step messaging is shared by more env steps), shared memory or pickled;
+  cores: the per-step messaging is shared by more env steps), shared memory or pickled, and
+  ``_parent``: 2 blocks of 1 or 4 envs of which the parent steps one (`parent_steps=True`);
 * ``independent``: two processes each stepping its own env with nothing between them,
   the ceiling for two workers on this machine at that moment.
 """
@@ -187,6 +188,9 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
         "2x1_pickle": VectorEnv([fn] * 2, num_workers=2, shared_memory=False),
         "2x2_shm": VectorEnv([fn] * 4, num_workers=2),
         "2x4_shm": VectorEnv([fn] * 8, num_workers=2),  # a trainer's 8 envs on 2 cores
+        # the parent steps block 0 itself: one worker process, two blocks
+        "2x1_parent": VectorEnv([fn] * 2, num_workers=2, parent_steps=True),
+        "2x4_parent": VectorEnv([fn] * 8, num_workers=2, parent_steps=True),
     }
     for v in vecs.values():
         v.reset(seed=seed)

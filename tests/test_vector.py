@@ -230,6 +230,33 @@ def test_a_factory_that_raises_fails_the_constructor():
     assert set(mp.active_children()) <= before  # both workers, the good one too, are gone
 
 
+def test_parent_steps_its_own_block_with_the_same_stream_and_errors():
+    """`parent_steps=True`: block 0 runs in this process and block 1 in one worker; the
+    batch stream is that of two workers, and an error in either block names its env and
+    scene (the parent's block as "in-process")."""
+    acts = actions(MAX_STEPS + 3)
+    with deadline(60), VectorEnv(env_fns(), num_workers=2) as ref:
+        s_ref = rollout(ref, 5, acts)
+    with deadline(60), VectorEnv(env_fns(), num_workers=2, parent_steps=True) as mixed:
+        pids = mixed.worker_pids
+        assert len(pids) == 1 and mixed.parent_steps and "parent + 1 worker" in repr(mixed)
+        assert_same_stream(s_ref, rollout(mixed, 5, acts))
+        dist = mixed.get_attr("distance_to_goal")
+        assert len(dist) == 2 and dist == mixed.call("distance_to_goal")
+    assert_all_gone(pids)
+    bad = functools.partial(PointNavEnv, CFG, episodes=_episodes_with_a_bad_one(SCENE_B),
+                            scenes=[SCENE_B])  # fmt: skip
+    good = functools.partial(PointNavEnv, CFG, scenes=[SCENE_A])
+    for fns, where, env in (([bad, good], "in-process", 0), ([good, bad], "worker 1", 1)):
+        with deadline(60), VectorEnv(fns, num_workers=2, parent_steps=True) as vec:
+            vec.reset(seed=0)
+            with pytest.raises(WorkerError) as err:
+                vec.step([STOP, STOP] if env == 0 else [FWD, STOP])
+            assert (err.value.env_index, err.value.scene) == (env, "room_b.glb")
+            msg = str(err.value)
+            assert where in msg and f"env {env}" in msg and "not on the navigable area" in msg
+
+
 def test_in_process_errors_are_worker_errors_too():
     fns = [functools.partial(PointNavEnv, CFG, episodes=_episodes_with_a_bad_one(SCENE_A),
                              scenes=[SCENE_A])]  # fmt: skip

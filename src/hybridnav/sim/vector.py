@@ -277,6 +277,88 @@ def _write_row(buf: np.ndarray, row: int, value: Any, key: Any, env_index: int) 
 # -- worker process -------------------------------------------------------------------------
 
 
+def _error_payload(f: _EnvFailure | None, exc: BaseException) -> dict[str, Any]:
+    """What a worker sends back about an exception (the parent builds the WorkerError)."""
+    text = f.text if f is not None else "".join(traceback.format_exception(exc))
+    inner = f.exc if f is not None else exc
+    return {
+        "local": None if f is None else f.local,
+        "scene": None if f is None else f.scene,
+        "type": type(inner).__name__,
+        "message": str(inner),
+        "traceback": text,
+    }
+
+
+def _serve(runner: _Runner, bufs: Mapping[Any, np.ndarray], first: int, cmd: str, arg: Any) -> Any:
+    """The reply to one command on a block of envs, the same in a worker and in the parent:
+    Box observations go into the shared rows `bufs` (from row `first` on), the rest back."""
+    if cmd in ("reset", "step"):
+        if cmd == "reset":
+            obs, infos = runner.reset(*arg)
+            rest: tuple = (infos,)
+        else:
+            obs, *rest = runner.step(arg)
+        pipe_obs = []
+        for j, o in enumerate(obs):
+            for key, buf in bufs.items():
+                _write_row(buf, first + j, _get(o, key), key, first + j)
+            if None in bufs:
+                o = None
+            elif bufs:
+                o = {k: v for k, v in o.items() if k not in bufs}
+            pipe_obs.append(o)
+        return (pipe_obs, *rest, list(runner.scenes))
+    if cmd == "call":
+        return runner.call(*arg)
+    if cmd == "get_attr":
+        return runner.get_attr(arg)
+    raise RuntimeError(f"unknown worker command {cmd!r}")  # pragma: no cover - a VectorEnv bug
+
+
+class _ParentBlock:
+    """Block 0 of the envs, stepped by the parent itself (``VectorEnv(parent_steps=True)``).
+
+    Why: in lock-step the parent only waits while the workers step; on 2 cores two workers
+    and a parent that wakes for every batch make three processes for two cores. With this
+    block the parent steps envs too and one process fewer is scheduled. It speaks the
+    workers' protocol: a message is kept and run when its reply is asked for, i.e. after the
+    messages to the real workers are out, so that it runs while they do."""
+
+    def __init__(self, fns: Sequence[EnvFn]) -> None:
+        self._msg: tuple | None = None
+        try:
+            self.runner: _Runner | None = _Runner(fns)
+            self._reply: tuple = ("ok", self.runner.spaces())
+        except _EnvFailure as f:
+            self.runner = None
+            self._reply = ("error", _error_payload(f, f.exc))
+        self.bufs: dict[Any, np.ndarray] = {}
+
+    def send(self, msg: tuple) -> None:
+        self._msg = msg
+
+    def recv(self) -> tuple:
+        msg, self._msg = self._msg, None
+        if msg is None:  # the start-up reply
+            return self._reply
+        cmd, arg = msg
+        try:
+            if cmd == "attach":
+                self.bufs = dict(arg)
+                return ("ok", None)
+            return ("ok", _serve(self.runner, self.bufs, 0, cmd, arg))
+        except _EnvFailure as f:
+            return ("error", _error_payload(f, f.exc))
+        except Exception as e:
+            return ("error", _error_payload(None, e))
+
+    def close(self) -> None:
+        if self.runner is not None:
+            self.runner.close()
+            self.runner = None
+
+
 def _worker_main(worker: int, conn: Connection, payload: bytes, first: int) -> None:
     """Entry point of a spawned worker: build the envs, then serve commands until "close"."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
@@ -288,20 +370,7 @@ def _worker_main(worker: int, conn: Connection, payload: bytes, first: int) -> N
     bufs: dict[Any, np.ndarray] = {}
 
     def fail(f: _EnvFailure | None, exc: BaseException) -> None:
-        text = f.text if f is not None else "".join(traceback.format_exception(exc))
-        inner = f.exc if f is not None else exc
-        conn.send(
-            (
-                "error",
-                {
-                    "local": None if f is None else f.local,
-                    "scene": None if f is None else f.scene,
-                    "type": type(inner).__name__,
-                    "message": str(inner),
-                    "traceback": text,
-                },
-            )
-        )
+        conn.send(("error", _error_payload(f, exc)))
 
     try:
         try:
@@ -325,32 +394,12 @@ def _worker_main(worker: int, conn: Connection, payload: bytes, first: int) -> N
                         shms.append(shm)
                         bufs[key] = np.ndarray(shape, dtype, buffer=shm.buf)
                     reply: Any = None
-                elif cmd in ("reset", "step"):
-                    if cmd == "reset":
-                        obs, infos = runner.reset(*arg)
-                        rest: tuple = (infos,)
-                    else:
-                        obs, *rest = runner.step(arg)
-                    pipe_obs = []
-                    for j, o in enumerate(obs):
-                        for key, buf in bufs.items():
-                            _write_row(buf, first + j, _get(o, key), key, first + j)
-                        if None in bufs:
-                            o = None
-                        elif bufs:
-                            o = {k: v for k, v in o.items() if k not in bufs}
-                        pipe_obs.append(o)
-                    reply = (pipe_obs, *rest, list(runner.scenes))
-                elif cmd == "call":
-                    reply = runner.call(*arg)
-                elif cmd == "get_attr":
-                    reply = runner.get_attr(arg)
                 elif cmd == "close":
                     runner.close()
                     conn.send(("ok", None))
                     return
-                else:  # pragma: no cover - a VectorEnv bug
-                    raise RuntimeError(f"unknown worker command {cmd!r}")
+                else:
+                    reply = _serve(runner, bufs, first, cmd, arg)
                 conn.send(("ok", reply))
             except _EnvFailure as f:
                 fail(f, f.exc)
@@ -425,9 +474,11 @@ class VectorEnv:
     `num_workers`: processes (default: one per CPU core, at most one per env); envs are split
     into contiguous blocks, so worker w hosts envs ``worker_envs[w]``. `in_process=True` or
     ``num_workers=0`` steps the envs in this process (same interface; for debugging and
-    single-env runs). `shared_memory`: Box observations through shared memory (faster for
-    images). `timeout`: seconds to wait for a worker's reply (None: as long as it lives;
-    start-up gets at least 120 s).
+    single-env runs). `parent_steps=True`: this process steps block 0 itself, while the
+    other ``num_workers - 1`` blocks run in spawned workers (one process fewer for the same
+    split; results are the same). `shared_memory`: Box observations through shared memory
+    (faster for images). `timeout`: seconds to wait for a worker's reply (None: as long as it
+    lives; start-up gets at least 120 s).
     """
 
     def __init__(
@@ -436,6 +487,7 @@ class VectorEnv:
         num_workers: int | None = None,
         in_process: bool = False,
         *,
+        parent_steps: bool = False,
         shared_memory: bool = True,
         timeout: float | None = 600.0,
     ) -> None:
@@ -456,6 +508,7 @@ class VectorEnv:
         self.num_envs = n
         self.num_workers = num_workers
         self.in_process = num_workers == 0
+        self.parent_steps = bool(parent_steps) and not self.in_process
         self.timeout = timeout
         self.closed = False
         self._broken: str | None = None
@@ -463,8 +516,8 @@ class VectorEnv:
         self._has_reset = False
         self._scenes: list[str | None] = [None] * n
         self.env_seeds: list[int | None] = [None] * n
-        self._procs: list[mp.process.BaseProcess] = []
-        self._conns: list[Connection] = []
+        self._procs: list[mp.process.BaseProcess | None] = []  # None: block 0 in the parent
+        self._conns: list[Connection | _ParentBlock] = []
         self._pollers: list[Any] = []  # select.poll per worker, where the OS has poll
         self._shms: list[shm_module.SharedMemory] = []
         self._bufs: dict[Any, np.ndarray] = {}
@@ -494,6 +547,10 @@ class VectorEnv:
     def _start(self, fns: list[EnvFn], use_shm: bool) -> tuple[gym.Space, gym.Space]:
         ctx = mp.get_context("spawn")
         for w, block in enumerate(self.worker_envs):
+            if w == 0 and self.parent_steps:  # built below, once the workers are starting
+                self._procs.append(None)
+                self._conns.append(None)
+                continue
             try:
                 payload = _pickler.dumps([fns[i] for i in block])
             except Exception as e:
@@ -513,9 +570,14 @@ class VectorEnv:
             child.close()
             self._procs.append(proc)
             self._conns.append(parent)
+        if self.parent_steps:
+            self._conns[0] = _ParentBlock([fns[i] for i in self.worker_envs[0]])
         if hasattr(select, "poll"):
             # wait() builds a selector per call (~15 us); a poll object per worker is made once
             for conn, proc in zip(self._conns, self._procs, strict=True):
+                if proc is None:
+                    self._pollers.append(None)
+                    continue
                 poller = select.poll()
                 poller.register(conn.fileno(), select.POLLIN)
                 poller.register(proc.sentinel, select.POLLIN)
@@ -540,7 +602,9 @@ class VectorEnv:
                 layout[key] = (shm.name, full, dtype)
             if layout:
                 for w in range(self.num_workers):
-                    self._send(w, ("attach", layout), "attaching shared memory")
+                    local = self._procs[w] is None  # the parent's block writes its rows directly
+                    msg = ("attach", {k: self._bufs[k] for k in layout} if local else layout)
+                    self._send(w, msg, "attaching shared memory")
                 for w in range(self.num_workers):
                     self._recv(w, "attaching shared memory", startup)
         return obs_space, act_space
@@ -557,7 +621,9 @@ class VectorEnv:
         timeout = self.timeout if timeout == -1.0 else timeout
         deadline = None if timeout is None else time.monotonic() + timeout
         poller = self._pollers[w] if self._pollers else None
-        while True:
+        if isinstance(conn, _ParentBlock):  # runs the block's command here and now
+            status, payload = conn.recv()
+        while not isinstance(conn, _ParentBlock):
             left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
             if poller is not None:  # one syscall on a registered poll object
                 events = poller.poll(None if left is None else math.ceil(left * 1000.0))
@@ -606,7 +672,10 @@ class VectorEnv:
     def _env_error(
         self, w: int, env: int | None, scene: str | None, typ: str, message: str, tb: str
     ) -> WorkerError:
-        where = "in-process" if self.in_process else f"worker {w}"
+        if self.in_process or self._procs[w] is None:
+            where = "in-process"
+        else:
+            where = f"worker {w}"
         what = f"env {env}" if env is not None else f"envs {list(self.worker_envs[w])}"
         if scene is None and env is not None:
             scene = self._scenes[env]
@@ -789,7 +858,7 @@ class VectorEnv:
     @property
     def worker_pids(self) -> list[int]:
         """Process ids of the workers (empty in-process)."""
-        return [p.pid for p in self._procs]
+        return [p.pid for p in self._procs if p is not None]
 
     @property
     def scene_ids(self) -> list[str | None]:
@@ -807,6 +876,11 @@ class VectorEnv:
             self._runner = None
         procs, conns = getattr(self, "_procs", []), getattr(self, "_conns", [])
         deadline = time.monotonic() + _JOIN_S
+        for conn in conns:
+            if isinstance(conn, _ParentBlock):
+                conn.close()
+        conns = [c for c, p in zip(conns, procs, strict=False) if p is not None]
+        procs = [p for p in procs if p is not None]
         for proc, conn in zip(procs, conns, strict=False):
             # Every live worker gets "close", even after a WorkerError (one that raised is
             # back in its loop); one with a reply in flight is drained first so that it is
@@ -861,7 +935,12 @@ class VectorEnv:
             pass
 
     def __repr__(self) -> str:
-        where = "in-process" if self.in_process else f"{self.num_workers} workers"
+        if self.in_process:
+            where = "in-process"
+        elif self.parent_steps:
+            where = f"the parent + {self.num_workers - 1} workers"
+        else:
+            where = f"{self.num_workers} workers"
         return f"VectorEnv({self.num_envs} envs, {where})"
 
     # -- in-process helpers -----------------------------------------------------------------
