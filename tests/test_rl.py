@@ -136,6 +136,19 @@ def test_resumed_run_ends_with_the_same_weights(trivial, tmp_path):
     assert not all(torch.equal(a[k], other.model.state_dict()[k]) for k in a)
 
 
+def test_parent_stepping_its_block_trains_the_same_weights(trivial, tmp_path):
+    """`parent_steps`: the trainer's process steps 2 of the 4 envs, one worker the other 2;
+    the weights are those of a run stepping all four in-process."""
+    extra = ("ppo.rollout_steps=16",)
+    local = NeuralTrainer(_config(trivial, tmp_path / "l", 128, *extra), progress=False)
+    local.train()
+    mixed = NeuralTrainer(_config(trivial, tmp_path / "m", 128, *extra, workers=2,
+                                  parent_steps=True), progress=False)  # fmt: skip
+    mixed.train()
+    a, b = local.model.state_dict(), mixed.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_resume_refuses_a_changed_config_and_fresh_run_refuses_an_existing_dir(trivial, tmp_path):
     NeuralTrainer(_config(trivial, tmp_path / "r", 64, "ppo.rollout_steps=16"),
                   progress=False).train()  # fmt: skip
@@ -191,6 +204,8 @@ def test_config_errors_name_the_key(tmp_path):
         load_train_config(None, ["ppo.lr"])
     with pytest.raises(ConfigError, match="depth_noise"):
         load_train_config(None, ["env.depth_noise=redwod"])
+    with pytest.raises(ConfigError, match="parent_steps must be true or false"):
+        load_train_config(None, ["parent_steps=yes please"])
     cfg = load_train_config("configs/neural_cpu.yaml", ["ppo.lr=1e-4"], seed=7)
     assert cfg.ppo.lr == 1e-4 and cfg.seed == 7 and cfg.policy.base_width == 8
 

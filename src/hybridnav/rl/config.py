@@ -90,7 +90,9 @@ class ImitationConfig:
 class TrainConfig:
     """One training run. Episodes: the default `split` (train: sampled on the fly over its
     scenes), or `dataset` (a Habitat json.gz) with its `scenes` root. num_envs: envs per
-    trainer process, in `workers` env processes (0: in the trainer's process).
+    trainer process, in `workers` env processes (0: in the trainer's process);
+    parent_steps: the trainer's process steps the first of those `workers` blocks itself
+    (`VectorEnv(parent_steps=True)`: one process fewer on the cores, the same results).
     total_steps: env steps over all processes. torch_threads: PyTorch threads while the
     env workers step (1 on a 2-core machine: more fight the workers for the cores);
     update_threads: while updating, when the workers are idle (None: torch_threads).
@@ -103,6 +105,7 @@ class TrainConfig:
     total_steps: int = 1_000_000
     num_envs: int = 8
     workers: int = 2
+    parent_steps: bool = False
     split: str | None = "train"
     dataset: str | None = None
     scenes: str | None = None
@@ -130,6 +133,8 @@ class TrainConfig:
             0 <= self.workers <= self.num_envs
         ):
             raise ValueError(f"workers must be an integer in 0..num_envs, got {self.workers!r}")
+        if not isinstance(self.parent_steps, bool):
+            raise ValueError(f"parent_steps must be true or false, got {self.parent_steps!r}")
         if self.dataset is None and self.split is None:
             raise ValueError("give a split (e.g. train) or a dataset with its scenes root")
         if self.dataset is not None and self.scenes is None:

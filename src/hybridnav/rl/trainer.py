@@ -240,7 +240,8 @@ class NeuralTrainer:
     def _make_envs(self) -> VectorEnv:
         kwargs = self._env_kwargs()
         return VectorEnv((make_train_env, kwargs), num_workers=self.config.workers or 0,
-                         in_process=self.config.workers == 0)  # fmt: skip
+                         in_process=self.config.workers == 0,
+                         parent_steps=self.config.parent_steps)  # fmt: skip
 
     # -- checkpoints ----------------------------------------------------------------------------
     def _checkpoint_obj(self) -> dict[str, Any]:
@@ -310,8 +311,8 @@ class NeuralTrainer:
         # defaults) are no difference.
         saved = TrainConfig.from_dict(obj.get("config", {})).to_dict()
         now = self.config.to_dict()
-        keep = ("total_steps", "out_dir", "workers", "device", "torch_threads", "update_threads",
-                "data_dir")  # fmt: skip
+        keep = ("total_steps", "out_dir", "workers", "parent_steps", "device", "torch_threads",
+                "update_threads", "data_dir")  # fmt: skip
         diff = sorted(k for k in now if k not in keep and saved.get(k) != now[k])
         if diff:
             raise ValueError(
