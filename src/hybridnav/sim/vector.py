@@ -36,6 +36,11 @@ late; with 8 envs on 2 workers at 160×120 that cost 10–20 % of the batch rate
 (benchmarks/env.py, two A/B pairs; ~2 % at 256×256). ``HYBRIDNAV_WORKER_BATCH=0`` keeps
 the normal policy.
 
+The parent's own block. ``parent_steps=True`` keeps block 0 in the calling process: it is
+stepped there after the other workers have their messages, so the parent works instead of
+waiting, and one process fewer shares the cores (on 2 cores: the parent and one worker).
+Its results are the same; its errors are `WorkerError`s that say "in-process".
+
 Failures never hang the caller: an exception in an env comes back as `WorkerError` naming the
 worker, the env and its scene, with the worker's traceback; a worker that dies (killed,
 segfault, out of memory) is seen through its process sentinel while waiting for its reply
