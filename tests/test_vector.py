@@ -237,6 +237,8 @@ def test_parent_steps_its_own_block_with_the_same_stream_and_errors():
     acts = actions(MAX_STEPS + 3)
     with deadline(60), VectorEnv(env_fns(), num_workers=2) as ref:
         s_ref = rollout(ref, 5, acts)
+    has_shm = os.path.isdir("/dev/shm")  # Linux: where shared memory blocks are seen
+    shm_before = set(os.listdir("/dev/shm")) if has_shm else set()
     with deadline(60), VectorEnv(env_fns(), num_workers=2, parent_steps=True) as mixed:
         pids = mixed.worker_pids
         assert len(pids) == 1 and mixed.parent_steps and "parent + 1 worker" in repr(mixed)
@@ -244,6 +246,8 @@ def test_parent_steps_its_own_block_with_the_same_stream_and_errors():
         dist = mixed.get_attr("distance_to_goal")
         assert len(dist) == 2 and dist == mixed.call("distance_to_goal")
     assert_all_gone(pids)
+    if has_shm:  # the shared buffers the parent's block wrote into are freed too
+        assert set(os.listdir("/dev/shm")) <= shm_before
     bad = functools.partial(PointNavEnv, CFG, episodes=_episodes_with_a_bad_one(SCENE_B),
                             scenes=[SCENE_B])  # fmt: skip
     good = functools.partial(PointNavEnv, CFG, scenes=[SCENE_A])

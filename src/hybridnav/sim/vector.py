@@ -359,6 +359,7 @@ class _ParentBlock:
             return ("error", _error_payload(None, e))
 
     def close(self) -> None:
+        self.bufs = {}  # views of the shared memory: it cannot be closed while they live
         if self.runner is not None:
             self.runner.close()
             self.runner = None
