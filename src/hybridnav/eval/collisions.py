@@ -4,10 +4,11 @@ Why: Success and SPL say that a learned planner fails, not how. A planner that c
 it is blocked keeps pushing forward into the obstacle (a blocked step leaves its view as it
 was); one that notices turns away. This replays an evaluation's recorded actions in the
 same env (same seed: the same trajectory, actuation noise included; no network runs again,
-and no image is rendered) and tallies, per episode, the forward steps that collided and the
-action taken right after each collision. For a hybrid run, every count is split by the
-planner that chose the step. Intervals are a bootstrap over *episodes*. A replay whose
-collisions differ from the recorded ones is an error, never a silently different number.
+and only the frames before collisions are rendered, see below) and tallies, per episode,
+the forward steps that collided and the action taken right after each collision. For a
+hybrid run, every count is split by the planner that chose the step. Intervals are a
+bootstrap over *episodes*. A replay whose collisions differ from the recorded ones is an
+error, never a silently different number.
 
 It also asks whether the agent *could have seen* what it hit: the frame it acted on is
 rendered again (noiseless depth, only before steps that collided) and a collision counts as
