@@ -623,13 +623,25 @@ class VectorEnv:
             raise self._dead_error(w, doing) from None
 
     def _recv(self, w: int, doing: str, timeout: float | None = -1.0) -> Any:
+        conn = self._conns[w]
+        if isinstance(conn, _ParentBlock):  # runs the block's command here and now
+            status, payload = conn.recv()
+        else:
+            status, payload = self._wait_reply(w, doing, timeout)
+        if status == "error":
+            p = payload
+            local = p["local"]
+            env = None if local is None else self.worker_envs[w].start + local
+            raise self._env_error(w, env, p["scene"], p["type"], p["message"], p["traceback"])
+        return payload
+
+    def _wait_reply(self, w: int, doing: str, timeout: float | None) -> tuple[str, Any]:
+        """Worker w's next (status, payload), seeing its death and the timeout."""
         conn, proc = self._conns[w], self._procs[w]
         timeout = self.timeout if timeout == -1.0 else timeout
         deadline = None if timeout is None else time.monotonic() + timeout
         poller = self._pollers[w] if self._pollers else None
-        if isinstance(conn, _ParentBlock):  # runs the block's command here and now
-            status, payload = conn.recv()
-        while not isinstance(conn, _ParentBlock):
+        while True:
             left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
             if poller is not None:  # one syscall on a registered poll object
                 events = poller.poll(None if left is None else math.ceil(left * 1000.0))
@@ -638,10 +650,9 @@ class VectorEnv:
                 ready = wait([conn, proc.sentinel], timeout=left)
             if conn in ready or (ready and conn.poll(0)):
                 try:
-                    status, payload = conn.recv()
+                    return conn.recv()
                 except (EOFError, OSError):
                     raise self._dead_error(w, doing) from None
-                break
             if ready:  # only the sentinel: the process has ended
                 raise self._dead_error(w, doing)
             if deadline is not None and time.monotonic() >= deadline:
@@ -654,12 +665,6 @@ class VectorEnv:
                     env_index=self._sole_env(w),
                     scene=self._worker_scene_id(w),
                 )
-        if status == "error":
-            p = payload
-            local = p["local"]
-            env = None if local is None else self.worker_envs[w].start + local
-            raise self._env_error(w, env, p["scene"], p["type"], p["message"], p["traceback"])
-        return payload
 
     def _sole_env(self, w: int) -> int | None:
         block = self.worker_envs[w]
