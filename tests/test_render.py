@@ -338,8 +338,12 @@ def test_skipped_outputs_are_none_and_out_reuses_buffers(room: Scene) -> None:
         assert f.rgb is None and f.semantic is None and f.material is None
         assert f.depth_opaque is None and f.depth.shape == (120, 160)
         full = r.render(eye, 0.3, outputs=ALL)
+        rgb = full.rgb
+        # rgb is its own C-contiguous array (not a view of the RGBA readback), so that a
+        # consumer's copy of it is one memcpy
+        assert rgb.flags.c_contiguous and rgb.base is None and rgb.shape == (120, 160, 3)
         again = r.render(eye, -0.4, outputs=ALL, out=full)
-        assert again is full
+        assert again is full and again.rgb is rgb
         fresh = r.render(eye, -0.4, outputs=ALL)
         for k in ALL:
             np.testing.assert_array_equal(getattr(again, k), getattr(fresh, k))

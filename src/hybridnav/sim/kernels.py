@@ -12,6 +12,9 @@
 * The material effects from the renderer's "sensor" image (`noise.SensorMaterials`).
 * The renderer's frustum culling and draw order (`render.Renderer._cull`), ~10x faster
   than its ~15 small NumPy calls, with the same chunks in the same order.
+* RGBA -> contiguous RGB for the renderer's colour readback: NumPy copies the strided
+  ``rgba[..., :3]`` view ~40x slower (365 vs 9 us at 160x120), and every consumer of an
+  observation (a worker's shared-memory row, the policy's tensor) would pay that copy.
 
 Importing this module imports numba (~0.3 s), so its users import it lazily and keep a
 NumPy path where numba is missing. Compiled code is cached on disk (``cache=True``): a
@@ -29,6 +32,7 @@ __all__ = [
     "jitter_offsets",
     "jitter_positions",
     "redwood_pixels",
+    "rgba_to_rgb",
     "sensor_split",
 ]
 
@@ -239,3 +243,15 @@ def cull_chunks(
         # between chunks break the same way
         key[k] = (g0 * g0 + g2 * g2 + g1 * g1) * sign[c] + sort_base[c]
     return visible[np.argsort(key, kind="mergesort")]
+
+
+@njit(**_OPTS)
+def rgba_to_rgb(rgba: np.ndarray, rgb: np.ndarray) -> None:
+    """The first three channels of C-contiguous (H, W, 4) uint8 `rgba` into C-contiguous
+    (H, W, 3) `rgb`."""
+    s = rgba.reshape(-1)
+    d = rgb.reshape(-1)
+    for i in range(d.size // 3):
+        d[3 * i] = s[4 * i]
+        d[3 * i + 1] = s[4 * i + 1]
+        d[3 * i + 2] = s[4 * i + 2]

@@ -190,8 +190,8 @@ class Frame:
     rgb: (H, W, 3) uint8. depth: (H, W) float32 metres along the optical axis to the
     first surface, glass included; 0 where nothing was hit. depth_opaque: the same with
     glass ignored. semantic / material: (H, W) uint8 ids of the first surface's face
-    (`SemanticClass` / `Material`); 0 where nothing was hit. The arrays may be strided
-    views (rgb of an (H, W, 4) buffer; semantic and material of one (H, W, 2) buffer).
+    (`SemanticClass` / `Material`); 0 where nothing was hit. rgb is C-contiguous;
+    semantic and material may be strided views of one (H, W, 2) buffer.
 
     sensor: (H, W, 2) float32, what an IR depth sensor's material effects need in one
     target (`hybridnav.sim.noise.sensor_depth` reads it): channel 0 is depth, negated
@@ -503,6 +503,7 @@ class Renderer:
         self._thread: int | None = None
         self._last_pose: tuple | None = None
         self._drawn: tuple | None = None  # (pose, framebuffers) of what the targets now hold
+        self._rgba: np.ndarray | None = None  # the colour readback, before alpha is dropped
         proj = projection_matrix(camera, flip_y=True)
         self._proj_coeffs = (proj[0, 0], proj[1, 1], proj[2, 2], proj[2, 3])
 
@@ -578,7 +579,8 @@ class Renderer:
         # GL objects never cross a process boundary: a pickled renderer (e.g. sent to a
         # spawned worker) arrives without a context and makes its own.
         state = {k: v for k, v in self.__dict__.items() if not k.startswith("_gl_")}
-        state.update(_ctx=None, _pid=None, _thread=None, _last_pose=None, _drawn=None)
+        state.update(_ctx=None, _pid=None, _thread=None, _last_pose=None, _drawn=None,
+                     _rgba=None)
         state["_scene_dirty"] = self._scene is not None
         return state
 
@@ -935,10 +937,22 @@ class Renderer:
         if "rgb" in wanted:
             # RGBA comes out of the driver as a copy; RGB goes through a per-pixel
             # conversion, 6x slower on llvmpipe (31 vs 5 us at 160x120). So read RGBA and
-            # hand out a view of its first three channels.
-            rgba = _base(out.rgb, (h, w, 4), np.uint8)
+            # drop the alpha in one compiled pass (9 us): a (H, W, 3) view of the RGBA
+            # would cost every consumer's copy of it 40x that (a worker's shared-memory
+            # row: 0.3 ms of a 5 ms env step, benchmarks/env.py).
+            rgba = self._rgba
+            if rgba is None or rgba.shape != (h, w, 4):
+                rgba = self._rgba = np.empty((h, w, 4), np.uint8)
             fbo.read_into(rgba, components=4, attachment=0, dtype="f1")
-            out.rgb = rgba[..., :3]
+            rgb = out.rgb
+            if rgb is None or rgb.shape != (h, w, 3) or not rgb.flags.c_contiguous:
+                rgb = out.rgb = np.empty((h, w, 3), np.uint8)
+            kernels = _kernels()
+            if kernels is not None:
+                kernels.rgba_to_rgb(rgba, rgb)
+            else:  # one strided pass per channel: 8x faster than copying the 3-channel view
+                for c in range(3):
+                    rgb[..., c] = rgba[..., c]
         else:
             out.rgb = None
         if "sensor" in wanted:
