@@ -323,3 +323,25 @@ def test_resumed_dagger_with_replay_ends_with_the_same_weights(trivial, tmp_path
                       resume=True, progress=False)  # fmt: skip
     with pytest.raises(ConfigError, match="replay_steps"):
         _config(trivial, tmp_path / "x", 64, "ppo.rollout_steps=16", "imitation.replay_steps=8")
+
+
+def test_a_policy_reading_the_memory_ring_trains_and_evaluates_with_it(trivial, tmp_path):
+    """`policy.memory_ring`: the trainer's envs carry the ring (`MemoryRingSensor`), and the
+    weights drive through `NeuralPlanner.for_env`, which keeps its own ring."""
+    sensors = "env.sensors=[depth, pointgoal_with_gps_compass, odometry]"
+    cfg = _config(trivial, tmp_path / "ring", 2048, sensors, "policy.memory_ring=8",
+                  "ppo.rollout_steps=32", "imitation.steps=2048", "imitation.lr=0.003",
+                  "imitation.epochs=4", checkpoint_every=100)  # fmt: skip
+    trainer = NeuralTrainer(cfg, progress=False)
+    assert trainer.model.ring_embedding is not None
+    trainer.train()
+    model, _ = load_weights(tmp_path / "ring" / "weights.pt")
+    assert model.config.memory_ring == 8
+    dataset, scenes = trivial
+    env = PointNavEnv(EnvConfig(sensors=("depth", "pointgoal_with_gps_compass", "odometry")),
+                      episodes=read_dataset(dataset), scenes_root=scenes)  # fmt: skip
+    planner = NeuralPlanner.for_env(env, tmp_path / "ring" / "weights.pt", deterministic=True)
+    wins = [run_episode(env, planner, episode=ep, seed=0)["success"] for ep in env.episodes]
+    env.close()
+    assert planner.ring is not None and planner.ring.last.shape == (8,)
+    assert np.mean(wins) >= 0.8

@@ -59,7 +59,8 @@ class HybridTrainer(NeuralTrainer):
 
     def _wrapper(self) -> dict[str, Any]:
         return {"teacher": False, "classical": True, "egomap": self.config.policy.egomap,
-                "scores": self.config.imitation.steps > 0}  # fmt: skip
+                "scores": self.config.imitation.steps > 0,
+                "memory_ring": self.neural.config.memory_ring}  # fmt: skip
 
     def _teacher_off(self, envs: Any) -> None:
         envs.call("set_scores", False)  # the classical proposals go on

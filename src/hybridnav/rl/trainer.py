@@ -68,10 +68,12 @@ def make_train_env(
     classical: bool = False,
     egomap: bool = False,
     scores: bool = False,
+    memory_ring: int = 0,
 ) -> gym.Env:
     """One training env (module-level so that spawned workers can build it): with the
     oracle's labels (`teacher`), or with the classical planner's proposals (`classical`, and
-    the oracle switch's action `scores` for the switch's warm start)."""
+    the oracle switch's action `scores` for the switch's warm start); `memory_ring`: that
+    many sectors of `MemoryRingSensor`, for a π^n that reads them."""
     from hybridnav.rl.config import TrainConfig  # the EnvConfig round trip through a dict
 
     cfg = TrainConfig.from_dict({"env": env_config}).env
@@ -84,6 +86,10 @@ def make_train_env(
         from hybridnav.sim.privileged import PrivilegedEgomap
 
         env = PrivilegedEgomap(env)
+    if memory_ring:
+        from hybridnav.planners.neural.memory import MemoryRingSensor
+
+        env = MemoryRingSensor(env, memory_ring)
     if classical:
         from hybridnav.rl.proposals import ClassicalProposals
 
@@ -175,8 +181,10 @@ class NeuralTrainer:
             missing = [s for s in ("depth_metres", "odometry") if s not in self.config.env.sensors]
             if missing:
                 raise ValueError(f"imitation.teacher classical needs the env sensors {missing}")
-            return {"teacher": False, "classical": True, "egomap": self.config.policy.egomap}
-        return {"teacher": im.steps > 0, "egomap": self.config.policy.egomap}
+            return {"teacher": False, "classical": True, "egomap": self.config.policy.egomap,
+                    "memory_ring": self.config.policy.memory_ring}  # fmt: skip
+        return {"teacher": im.steps > 0, "egomap": self.config.policy.egomap,
+                "memory_ring": self.config.policy.memory_ring}  # fmt: skip
 
     def _policy_obs(
         self, obs: Any, infos: list[dict[str, Any]], gen: torch.Generator

@@ -18,12 +18,14 @@ import numpy as np
 import torch
 
 from hybridnav.planners.base import Observation
-from hybridnav.planners.neural.policy import START_TOKEN, ActorCritic
+from hybridnav.planners.neural.memory import MemoryRing
+from hybridnav.planners.neural.policy import MEMORY_KEY, START_TOKEN, ActorCritic
 from hybridnav.planners.neural.weights import load_weights
 from hybridnav.sim.episodes import Episode
 
 if TYPE_CHECKING:
     from hybridnav.sim.env import PointNavEnv
+    from hybridnav.sim.render import CameraSpec
 
 __all__ = ["NeuralPlanner"]
 
@@ -34,6 +36,9 @@ class NeuralPlanner:
     deterministic: take argmax actions instead of sampling (sampling is what it was trained
     with and is the default). seed: the sampling stream, re-derived per episode from
     (seed, episode id) so an episode's actions do not depend on what ran before it.
+    A network that reads the memory ring (`PolicyConfig.memory_ring`) gets it from a
+    `MemoryRing` this planner keeps, when the observation does not carry one; `for_env`
+    builds it for the env's camera and depth range (else see `attach_ring`).
     """
 
     def __init__(
@@ -50,7 +55,17 @@ class NeuralPlanner:
         self.info = info or {}
         self._device = next(model.parameters()).device
         self._generator = torch.Generator(device=self._device)
+        self.ring: MemoryRing | None = None
+        self._ring_started = False
         self.reset()
+
+    def attach_ring(self, camera: CameraSpec, min_depth: float, max_depth: float,
+                    forward_step: float) -> None:  # fmt: skip
+        """Keep the network's memory ring here, for this camera and depth range."""
+        sectors = self.model.config.memory_ring
+        if sectors:
+            self.ring = MemoryRing(camera, sectors, min_depth=min_depth, max_depth=max_depth,
+                                   forward_step=forward_step)  # fmt: skip
 
     @classmethod
     def from_weights(cls, path: str | Path, **kwargs: Any) -> NeuralPlanner:
@@ -75,6 +90,8 @@ class NeuralPlanner:
                 f"weights {weights} saw depth normalised over 0–{max_depth} m but the env's "
                 f"max_depth is {env.config.max_depth} m; use the same max_depth"
             )
+        cfg = env.config
+        planner.attach_ring(env.camera, cfg.min_depth, cfg.max_depth, cfg.forward_step)
         return planner
 
     # -- Planner protocol ---------------------------------------------------------------------
@@ -88,11 +105,16 @@ class NeuralPlanner:
         self._generator.manual_seed(int(ss.generate_state(1, np.uint32)[0]))
         self.last_probs: np.ndarray | None = None
         self.last_value: float | None = None
+        if self.ring is not None:
+            self.ring.reset()
+        self._ring_started = False
 
     def act(self, obs: Observation) -> int:
         if self._pending:
             raise RuntimeError("NeuralPlanner.act called twice without observe(executed_action)")
         batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+        if self.model.config.memory_ring and MEMORY_KEY not in obs:
+            batch[MEMORY_KEY] = self._ring_reading(obs)[None]
         image, goal = self.model.prepare(batch)
         with torch.no_grad():
             logits, values, self.hidden = self.model(
@@ -119,3 +141,17 @@ class NeuralPlanner:
         self._prev_token = a + 1
         self._mask = 1.0
         self._pending = False
+        if self.ring is not None:
+            self.ring.observe(a)
+
+    def _ring_reading(self, obs: Observation) -> np.ndarray:
+        if self.ring is None:
+            raise ValueError("this network reads a memory ring: build the planner with "
+                             "NeuralPlanner.for_env(env, weights), or call attach_ring")
+        for key in ("depth", "odometry"):
+            if key not in obs:
+                raise KeyError(f"the memory ring needs the {key!r} sensor; add it to the env's "
+                               "sensors")  # fmt: skip
+        first = not self._ring_started
+        self._ring_started = True
+        return self.ring.update(obs["depth"], None if first else obs["odometry"])

@@ -36,6 +36,7 @@ START_TOKEN = 0  # previous-action token at the start of an episode; action a is
 GOAL_KEY = "pointgoal_with_gps_compass"
 PROPOSALS_KEY = "proposals"  # (a^c_t, a^n_t), for a switch with `proposals`
 ODOMETRY_KEY = "odometry"  # the env sensor: (dx, dz, dyaw) of the last step
+MEMORY_KEY = "memory_ring"  # `hybridnav.planners.neural.memory`'s input
 _METRES_SCALE, _RADIANS_SCALE = 4.0, 18.0 / math.pi  # one unit: a 0.25 m step, a 10° turn
 
 
@@ -65,7 +66,12 @@ class PolicyConfig:
     G_t. Why: a blocked forward step leaves the image unchanged, and a learner that does not
     see a_{t-1} (`imitation.hide_prev_action`) cannot tell it bumped into something outside
     its 56° view; wheel odometry tells it, as it tells a real robot. Unsigned, so that it
-    does not hand back a_{t-1}'s turn direction (the copycat shortcut)."""
+    does not hand back a_{t-1}'s turn direction (the copycat shortcut).
+    `memory_ring` (not in the paper; 0: off): that many sectors of the robot's own map of
+    what is around it (`hybridnav.planners.neural.memory`: the nearest obstacle mapped in
+    each direction, from its depth and odometry), embedded into both the GRU's input and the
+    heads. Why: half of a CPU-trained learner's collisions are with what is beside its body,
+    out of view; the ring remembers it for the network."""
 
     rgb: bool = True
     depth: bool = True
@@ -83,12 +89,18 @@ class PolicyConfig:
     proposals: bool = False
     depth_scan: int = 0
     odometry: bool = False
+    memory_ring: int = 0
 
     def __post_init__(self) -> None:
         if not (self.rgb or self.depth or self.egomap):
             raise ValueError("PolicyConfig needs rgb, depth or egomap as input")
         if not isinstance(self.odometry, bool):
             raise ValueError(f"PolicyConfig.odometry must be true or false, got {self.odometry!r}")
+        m = self.memory_ring
+        if isinstance(m, bool) or not isinstance(m, int) or m < 0:
+            raise ValueError(f"PolicyConfig.memory_ring must be an integer >= 0, got {m!r}")
+        if m and not self.depth:
+            raise ValueError("PolicyConfig.memory_ring needs the depth input (depth: true)")
         k = self.depth_scan
         if isinstance(k, bool) or not isinstance(k, int) or k < 0:
             raise ValueError(f"PolicyConfig.depth_scan must be an integer >= 0, got {k!r}")
@@ -121,8 +133,8 @@ class PolicyConfig:
     @property
     def goal_size(self) -> int:
         """The width of the vector beside the image: G_t, the proposals' one-hots, the
-        odometry."""
-        return 3 + 2 * NUM_ACTIONS * self.proposals + 2 * self.odometry
+        odometry, the memory ring (last)."""
+        return 3 + 2 * NUM_ACTIONS * self.proposals + 2 * self.odometry + self.memory_ring
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -198,6 +210,16 @@ def prepare_observations(
         moved = torch.hypot(odo[:, 0], odo[:, 1]) * _METRES_SCALE
         turned = odo[:, 2].abs() * _RADIANS_SCALE
         goal = torch.cat([goal, moved[:, None], turned[:, None]], dim=1)
+    if config.memory_ring:
+        if MEMORY_KEY not in obs:
+            raise KeyError(f"the policy reads the {MEMORY_KEY!r} input; wrap the env in "
+                           "hybridnav.planners.neural.memory.MemoryRingSensor (NeuralPlanner "
+                           "keeps its own ring)")  # fmt: skip
+        ring = torch.as_tensor(np.asarray(obs[MEMORY_KEY]), device=device, dtype=torch.float32)
+        ring = ring.reshape(-1, config.memory_ring)
+        if not torch.isfinite(ring).all():
+            raise ValueError(f"obs[{MEMORY_KEY!r}] contains NaN or inf")
+        goal = torch.cat([goal, ring], dim=1)
     return image.contiguous(), goal
 
 
@@ -243,6 +265,14 @@ class ActorCritic(nn.Module):
                 nn.Linear(config.depth_scan, config.embed_size), nn.ReLU()
             )
             rnn_in += config.embed_size
+        self.ring_embedding = None
+        head_extra = 0
+        if config.memory_ring:
+            self.ring_embedding = nn.Sequential(
+                nn.Linear(config.memory_ring, config.embed_size), nn.ReLU()
+            )
+            rnn_in += config.embed_size
+            head_extra = config.embed_size
         self.rnn_goal_embedding = None
         if config.goal_in_rnn:
             self.rnn_goal_embedding = nn.Linear(config.goal_size, config.embed_size)
@@ -253,7 +283,7 @@ class ActorCritic(nn.Module):
                 nn.init.orthogonal_(p)
             else:
                 nn.init.zeros_(p)
-        head_in = config.hidden_size + config.embed_size
+        head_in = config.hidden_size + config.embed_size + head_extra
         self.actor = _head(head_in, config.head_hidden, num_actions, gain=0.01)
         self.critic = _head(head_in, config.head_hidden, 1, gain=1.0)
 
@@ -291,8 +321,15 @@ class ActorCritic(nn.Module):
         d = torch.where(d > 0, d, torch.ones_like(d))
         return -F.adaptive_max_pool2d(-d[:, None], (1, self.config.depth_scan)).flatten(1)
 
+    def _ring(self, goal: torch.Tensor) -> torch.Tensor:
+        """The memory ring's embedding, from the last entries of the goal vector."""
+        return self.ring_embedding(goal[..., -self.config.memory_ring :])
+
     def _heads(self, h: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        z = torch.cat([h, self.goal_embedding(goal)], dim=-1)
+        parts = [h, self.goal_embedding(goal)]
+        if self.ring_embedding is not None:
+            parts.append(self._ring(goal))
+        z = torch.cat(parts, dim=-1)
         return self.actor(z), self.critic(z).squeeze(-1)
 
     # -- the two ways PPO calls it --------------------------------------------------------------
@@ -311,6 +348,8 @@ class ActorCritic(nn.Module):
         parts = [v, self.action_embedding(prev_tokens)]
         if self.scan_embedding is not None:
             parts.append(self.scan_embedding(self.depth_scan(image)).view(t_len, n, -1))
+        if self.ring_embedding is not None:
+            parts.append(self._ring(goal))
         if self.rnn_goal_embedding is not None:
             parts.append(self.rnn_goal_embedding(goal))
         h, hidden = self._recurrent(torch.cat(parts, dim=-1), masks, hidden)
