@@ -8,6 +8,7 @@ import math
 import multiprocessing as mp
 import os
 import signal
+import subprocess
 import time
 
 import gymnasium as gym
@@ -369,6 +370,41 @@ def test_plain_box_observations_and_a_reply_timeout():
         with deadline(30), pytest.raises(WorkerError, match=r"worker 1 .*within 0.5 s") as err:
             vec.step([1, 1])  # env 1 now sleeps 5 s
         assert time.monotonic() - t0 < 3 and err.value.worker == 1
+    finally:
+        vec.close()
+    assert_all_gone(pids)
+
+
+class Busy(Sleepy):
+    """Sleepy, but a step takes `cpu` seconds of its own CPU time: the work still to do
+    after a SIGSTOP stays to do after SIGCONT (a sleep's end would have passed)."""
+
+    def __init__(self, cpu: float) -> None:
+        super().__init__(0.0)
+        self.cpu = cpu
+
+    def step(self, action):
+        end = time.process_time() + self.cpu
+        while time.process_time() < end:
+            pass
+        return super().step(action)
+
+
+def test_a_run_stopped_for_longer_than_the_timeout_goes_on_when_continued():
+    """Ctrl-Z on a training job (SIGSTOP to the parent and its workers) for longer than the
+    reply timeout, then `fg`: the step in flight completes; the stopped time is nobody's."""
+    vec = VectorEnv((Busy, [{"cpu": 0.3}, {"cpu": 0.3}]), num_workers=2, timeout=1.5)
+    pids = vec.worker_pids
+    try:
+        vec.reset(seed=0)
+        job = " ".join(str(p) for p in [os.getpid(), *pids])
+        helper = subprocess.Popen(["sh", "-c", f"sleep 0.1; kill -STOP {job}; sleep 3; "
+                                   f"kill -CONT {job}"])  # fmt: skip
+        t0 = time.monotonic()
+        with deadline(30):
+            obs, *_ = vec.step([1, 1])
+        assert helper.wait(10) == 0
+        assert obs.shape == (2, 3) and time.monotonic() - t0 > 2.5  # it was stopped
     finally:
         vec.close()
     assert_all_gone(pids)

@@ -45,7 +45,8 @@ Failures never hang the caller: an exception in an env comes back as `WorkerErro
 worker, the env and its scene, with the worker's traceback; a worker that dies (killed,
 segfault, out of memory) is seen through its process sentinel while waiting for its reply
 and raised as `WorkerError` with its exit code and last scene; a worker that does not answer
-within `timeout` seconds is a `WorkerError` too. After a `WorkerError` the VectorEnv is
+within `timeout` seconds is a `WorkerError` too (seconds this process ran: a job stopped
+with Ctrl-Z and continued with ``fg`` carries on). After a `WorkerError` the VectorEnv is
 broken: close it (``with VectorEnv(...)`` does) and make a new one.
 
 Workers are spawned, so env factories must be picklable (cloudpickle: module-level functions,
@@ -85,6 +86,8 @@ __all__ = ["VectorEnv", "WorkerError", "derive_seeds"]
 EnvFn = Callable[[], gym.Env]
 _JOIN_S = 3.0  # grace period for a worker to exit after "close"
 _STARTUP_S = 120.0  # at least this long for a spawned worker to import and build its envs
+_SLICE_S = 1.0  # a reply is waited for in polls of at most this long ...
+_STALL_S = 0.5  # ... and a poll that overran by more was a stall of this process
 
 
 class WorkerError(RuntimeError):
@@ -642,12 +645,22 @@ class VectorEnv:
         deadline = None if timeout is None else time.monotonic() + timeout
         poller = self._pollers[w] if self._pollers else None
         while True:
+            # Waited in slices of at most _SLICE_S: a slice that overran by more than
+            # _STALL_S means this process was not running (stopped by Ctrl-Z / SIGSTOP,
+            # a frozen VM), and such a slice does not count: it moves the deadline on.
+            # Else a training run suspended for longer than the timeout and resumed
+            # would die at once, before its (also resumed) workers could answer.
             left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+            ask = _SLICE_S if left is None else min(left, _SLICE_S)
+            t0 = time.monotonic()
             if poller is not None:  # one syscall on a registered poll object
-                events = poller.poll(None if left is None else math.ceil(left * 1000.0))
+                events = poller.poll(math.ceil(ask * 1000.0))
                 ready = [conn if fd == conn.fileno() else proc.sentinel for fd, _ in events]
             else:
-                ready = wait([conn, proc.sentinel], timeout=left)
+                ready = wait([conn, proc.sentinel], timeout=ask)
+            took = time.monotonic() - t0
+            if deadline is not None and took > ask + _STALL_S:
+                deadline += took
             if conn in ready or (ready and conn.poll(0)):
                 try:
                     return conn.recv()
