@@ -56,7 +56,6 @@ class NeuralPlanner:
         self._device = next(model.parameters()).device
         self._generator = torch.Generator(device=self._device)
         self.ring: MemoryRing | None = None
-        self._ring_started = False
         self.reset()
 
     def attach_ring(self, camera: CameraSpec, min_depth: float, max_depth: float,
@@ -107,7 +106,6 @@ class NeuralPlanner:
         self.last_value: float | None = None
         if self.ring is not None:
             self.ring.reset()
-        self._ring_started = False
 
     def act(self, obs: Observation) -> int:
         if self._pending:
@@ -152,6 +150,5 @@ class NeuralPlanner:
             if key not in obs:
                 raise KeyError(f"the memory ring needs the {key!r} sensor; add it to the env's "
                                "sensors")  # fmt: skip
-        first = not self._ring_started
-        self._ring_started = True
+        first = self._mask == 0.0  # no step since the episode began: no odometry yet
         return self.ring.update(obs["depth"], None if first else obs["odometry"])
