@@ -211,7 +211,9 @@ class Egomap:
         self.pose = Pose2D((float(p[0]), 0.0, float(p[2])), wrap_angle(self.pose.yaw + dyaw))
         return self.pose
 
-    def _to_map(self, local_x: np.ndarray, local_z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def agent_to_map(
+        self, local_x: np.ndarray, local_z: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Agent-frame (x, z) -> start-frame (x, z) at the current pose."""
         c, s = math.cos(self.pose.yaw), math.sin(self.pose.yaw)
         px, pz = self.pose.position[0], self.pose.position[2]
@@ -231,7 +233,7 @@ class Egomap:
             return np.zeros(0, np.int64)
         lx = dv * self._rx[valid]
         h = dv * self._ry[valid] + np.float32(self.camera.sensor_height)
-        wx, wz = self._to_map(lx, -dv)
+        wx, wz = self.agent_to_map(lx, -dv)
         # Grow first so that nothing seen falls off the map (bounded by max_range).
         self.ensure_contains(
             np.array([[wx.min(), wz.min()], [wx.max(), wz.max()], self.pose.xyz[[0, 2]]])
@@ -260,7 +262,7 @@ class Egomap:
         zs = -np.arange(near, far + 1e-9, step)
         xs = np.arange(-half, half + 1e-9, step)
         lx, lz = np.meshgrid(xs, zs)
-        wx, wz = self._to_map(lx.ravel(), lz.ravel())
+        wx, wz = self.agent_to_map(lx.ravel(), lz.ravel())
         self.ensure_contains(np.stack([wx, wz], axis=-1))
         rc = self.world_to_cell(np.stack([wx, wz], axis=-1))
         flat = np.unique(rc[:, 0] * self.shape[1] + rc[:, 1])
@@ -286,7 +288,7 @@ class Egomap:
         lz = (np.arange(n) - n / 2.0 + 0.5) * cell
         lx = (np.arange(m) - m / 2.0 + 0.5) * cell
         gx, gz = np.meshgrid(lx, lz)
-        wx, wz = self._to_map(gx, gz)
+        wx, wz = self.agent_to_map(gx, gz)
         rc = self.world_to_cell(np.stack([wx, wz], axis=-1))
         r, c = rc[..., 0], rc[..., 1]
         inside = (r >= 0) & (r < self.shape[0]) & (c >= 0) & (c < self.shape[1])

@@ -112,7 +112,7 @@ class MemoryRing:
     def read(self) -> np.ndarray:
         """(sectors,) float32: the nearest mapped obstacle per sector / radius, 1 if none."""
         em = self.map
-        wx, wz = em._to_map(self._lx, self._lz)
+        wx, wz = em.agent_to_map(self._lx, self._lz)
         rc = em.world_to_cell(np.stack([wx, wz], axis=-1))
         r, c = rc[..., 0], rc[..., 1]
         h, w = em.shape
