@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -18,6 +21,7 @@ from hybridnav.planners.neural import (
 from hybridnav.planners.neural.encoders import ResNetEncoder
 from hybridnav.planners.neural.policy import START_TOKEN, count_parameters
 from hybridnav.rl.config import load_train_config
+from hybridnav.rl.ppo import _labelled
 
 TINY = PolicyConfig(input_size=(16, 16), base_width=4, blocks=(1, 1, 1, 1), compressed_size=64,
                     visual_size=32, hidden_size=32, embed_size=8, head_hidden=16)  # fmt: skip
@@ -256,3 +260,54 @@ def test_odometry_tells_a_blocked_step_from_a_free_one():
         model.prepare(frame)
     with pytest.raises(ValueError, match="odometry must be true or false"):
         PolicyConfig(odometry=1)
+
+
+def test_stop_within_masks_stop_only_where_the_goal_is_farther():
+    """`policy.stop_within`: STOP has probability 0 where ρ > the radius, in sampling and in
+    PPO's log-probs, and the network is unchanged where the goal is within it."""
+    torch.manual_seed(0)
+    base = ActorCritic(TINY, (16, 16))
+    base.actor[-1].bias.data[0] = 8.0  # a planner that wants to STOP everywhere
+    masked = ActorCritic(replace(TINY, stop_within=0.2), (16, 16))
+    masked.load_state_dict(base.state_dict())
+    rng = np.random.default_rng(0)
+    frames = [_obs(rng), _obs(rng)]
+    frames[0]["pointgoal_with_gps_compass"] = np.array([1.0, 0.3], np.float32)  # 1 m away
+    frames[1]["pointgoal_with_gps_compass"] = np.array([0.15, -0.2], np.float32)  # within
+    batch = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
+    image, goal = masked.prepare(batch)
+    args = (image, goal, torch.zeros(1, 2, dtype=torch.long), torch.zeros(1, 2),
+            masked.initial_hidden(2))  # fmt: skip
+    with torch.no_grad():
+        lb, vb, _ = base(*args)
+        lm, vm, _ = masked(*args)
+    p_far, p_near = torch.softmax(lm[0], -1)
+    assert p_far[0] == 0.0 and torch.softmax(lb[0], -1)[0, 0] > 0.9
+    assert torch.equal(lm[0, 0, 1:], lb[0, 0, 1:]) and torch.equal(lm[0, 1], lb[0, 1])
+    assert p_near[0] > 0.9 and torch.equal(vm, vb)
+    stop = torch.zeros(1, 2, dtype=torch.long)
+    logp, _, entropy, logits = masked.evaluate_actions(*args, stop)
+    assert torch.isfinite(logp).all() and torch.isfinite(entropy).all()
+    assert logp[0, 0] < -1000 and logp[0, 1] > -0.2
+    # A teacher's STOP that the mask forbids is no label; the one within the radius is.
+    assert _labelled(stop, logits).tolist() == [[False, True]]
+    assert _labelled(torch.tensor([[2, -1]]), logits).tolist() == [[True, False]]
+    # Sampling 40 steps 1 m from the goal: never STOP; the unmasked planner mostly stops.
+    chosen = {}
+    for name, model in (("masked", masked), ("base", base)):
+        planner = NeuralPlanner(model, seed=3)
+        planner.reset()
+        chosen[name] = []
+        for _ in range(40):
+            chosen[name].append(planner.act(frames[0]))
+            planner.observe(chosen[name][-1])
+    assert 0 not in chosen["masked"] and chosen["base"].count(0) > 30
+
+
+def test_stop_within_rejects_impossible_values():
+    for bad in (-0.1, math.nan, math.inf, True, "0.2"):
+        with pytest.raises(ValueError, match="stop_within"):
+            PolicyConfig(stop_within=bad)
+    with pytest.raises(ValueError, match="stop_within masks"):
+        ActorCritic(replace(TINY, stop_within=0.2), (16, 16), num_actions=2)
+    assert PolicyConfig(stop_within=1).stop_within == 1.0

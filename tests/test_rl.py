@@ -327,9 +327,12 @@ def test_resumed_dagger_with_replay_ends_with_the_same_weights(trivial, tmp_path
 
 def test_a_policy_reading_the_memory_ring_trains_and_evaluates_with_it(trivial, tmp_path):
     """`policy.memory_ring`: the trainer's envs carry the ring (`MemoryRingSensor`), and the
-    weights drive through `NeuralPlanner.for_env`, which keeps its own ring."""
+    weights drive through `NeuralPlanner.for_env`, which keeps its own ring. With
+    `policy.stop_within` too: the weights keep the mask, and no episode ends in a STOP
+    short of the goal (in this open room geodesic and Euclidean distance agree)."""
     sensors = "env.sensors=[depth, pointgoal_with_gps_compass, odometry]"
     cfg = _config(trivial, tmp_path / "ring", 2048, sensors, "policy.memory_ring=8",
+                  "policy.stop_within=0.2",
                   "ppo.rollout_steps=32", "imitation.steps=2048", "imitation.lr=0.003",
                   "imitation.epochs=4", checkpoint_every=100)  # fmt: skip
     trainer = NeuralTrainer(cfg, progress=False)
@@ -341,7 +344,9 @@ def test_a_policy_reading_the_memory_ring_trains_and_evaluates_with_it(trivial, 
     env = PointNavEnv(EnvConfig(sensors=("depth", "pointgoal_with_gps_compass", "odometry")),
                       episodes=read_dataset(dataset), scenes_root=scenes)  # fmt: skip
     planner = NeuralPlanner.for_env(env, tmp_path / "ring" / "weights.pt", deterministic=True)
-    wins = [run_episode(env, planner, episode=ep, seed=0)["success"] for ep in env.episodes]
+    ends = [run_episode(env, planner, episode=ep, seed=0) for ep in env.episodes]
     env.close()
     assert planner.ring is not None and planner.ring.last.shape == (8,)
-    assert np.mean(wins) >= 0.8
+    assert model.config.stop_within == 0.2
+    assert np.mean([e["success"] for e in ends]) >= 0.8
+    assert all(e["success"] or e["steps"] >= env.config.max_steps for e in ends)

@@ -25,10 +25,20 @@ import torch
 from torch import nn
 
 from hybridnav.configs import check_keys
+from hybridnav.planners.neural.policy import MASKED_LOGIT
 from hybridnav.rl.replay import SequenceReplay
 from hybridnav.rl.rollouts import RolloutStorage
 
 __all__ = ["PPOConfig", "ppo_update", "replay_update"]
+
+
+def _labelled(teacher: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+    """Where the teacher gave a label the policy may take: a label the policy masks (a STOP
+    farther than `policy.stop_within`, from a teacher that stops by another rule) would add
+    a constant 1e4 to the loss and teach nothing, so it is left out."""
+    has = teacher >= 0
+    own = logits.gather(-1, teacher.clamp(min=0)[..., None]).squeeze(-1)
+    return has & (own > MASKED_LOGIT / 2)
 
 
 @dataclass(frozen=True)
@@ -127,7 +137,7 @@ def ppo_update(
                 - policy_coef * config.entropy_coef * ent
             )
             bc_loss = torch.zeros(())
-            labelled = mb.teacher >= 0
+            labelled = _labelled(mb.teacher, logits)
             if bc_coef > 0 and bool(labelled.any()):
                 bc_loss = nn.functional.cross_entropy(logits[labelled], mb.teacher[labelled])
                 loss = loss + bc_coef * bc_loss
@@ -175,7 +185,7 @@ def replay_update(
         _, _, _, logits = model.evaluate_actions(
             mb.image, mb.goal, mb.prev_tokens, mb.masks, mb.hidden0, mb.actions
         )
-        labelled = mb.teacher >= 0
+        labelled = _labelled(mb.teacher, logits)
         if bool(labelled.any()):
             loss = nn.functional.cross_entropy(logits[labelled], mb.teacher[labelled])
         else:  # still a (zero) step, so that DD-PPO's processes all-reduce in lock-step

@@ -29,9 +29,13 @@ from hybridnav.configs import check_keys
 from hybridnav.planners.neural.encoders import ResNetEncoder
 from hybridnav.sim.privileged import EGOMAP_KEY
 
-__all__ = ["ActorCritic", "PolicyConfig", "START_TOKEN", "prepare_observations"]
+__all__ = ["ActorCritic", "MASKED_LOGIT", "PolicyConfig", "START_TOKEN", "prepare_observations"]
 
 NUM_ACTIONS = 4
+STOP = 0  # the action id of STOP (DESIGN.md), which `stop_within` masks
+# A masked logit: finite, so that PPO's ratios and the entropy stay finite where an executed
+# action was masked, yet its probability is exactly 0 in float32 (exp(-1e4) underflows).
+MASKED_LOGIT = -1.0e4
 START_TOKEN = 0  # previous-action token at the start of an episode; action a is a + 1
 GOAL_KEY = "pointgoal_with_gps_compass"
 PROPOSALS_KEY = "proposals"  # (a^c_t, a^n_t), for a switch with `proposals`
@@ -71,7 +75,14 @@ class PolicyConfig:
     what is around it (`hybridnav.planners.neural.memory`: the nearest obstacle mapped in
     each direction, from its depth and odometry), embedded into both the GRU's input and the
     heads. Why: half of a CPU-trained learner's collisions are with what is beside its body,
-    out of view; the ring remembers it for the network."""
+    out of view; the ring remembers it for the network.
+    `stop_within` (not in the paper; 0: off; π^n only): STOP is masked (probability 0, in
+    training and at evaluation) wherever the goal sensor reads the goal farther than this, in
+    metres. Set it to the success radius (0.2): the sensor's ρ is Euclidean and success is
+    geodesic ≤ 0.2 m, so the mask never forbids a STOP that would succeed. Why: a CPU-trained
+    π^n with the memory ring gets near the goal but half its failures are STOPs a median
+    0.8 m short (README, "Shipped weights"); the classical planner stops by the same
+    sensor."""
 
     rgb: bool = True
     depth: bool = True
@@ -90,10 +101,16 @@ class PolicyConfig:
     depth_scan: int = 0
     odometry: bool = False
     memory_ring: int = 0
+    stop_within: float = 0.0
 
     def __post_init__(self) -> None:
         if not (self.rgb or self.depth or self.egomap):
             raise ValueError("PolicyConfig needs rgb, depth or egomap as input")
+        r = self.stop_within
+        if isinstance(r, bool) or not isinstance(r, int | float) or not 0 <= r < math.inf:
+            raise ValueError("PolicyConfig.stop_within must be a distance in metres >= 0 "
+                             f"(0: STOP is never masked), got {r!r}")  # fmt: skip
+        object.__setattr__(self, "stop_within", float(r))
         if not isinstance(self.odometry, bool):
             raise ValueError(f"PolicyConfig.odometry must be true or false, got {self.odometry!r}")
         m = self.memory_ring
@@ -242,6 +259,9 @@ class ActorCritic(nn.Module):
         self, config: PolicyConfig, camera_hw: tuple[int, int], num_actions: int = NUM_ACTIONS
     ) -> None:
         super().__init__()
+        if config.stop_within and num_actions != NUM_ACTIONS:
+            raise ValueError(f"PolicyConfig.stop_within masks π^n's STOP; this network has "
+                             f"{num_actions} outputs (a switch), set it to 0")  # fmt: skip
         self.config = config
         self.num_actions = num_actions
         self.camera_hw = (int(camera_hw[0]), int(camera_hw[1]))
@@ -330,7 +350,12 @@ class ActorCritic(nn.Module):
         if self.ring_embedding is not None:
             parts.append(self._ring(goal))
         z = torch.cat(parts, dim=-1)
-        return self.actor(z), self.critic(z).squeeze(-1)
+        logits = self.actor(z)
+        if self.config.stop_within:
+            far = goal[..., :1] > self.config.stop_within  # goal[..., 0]: ρ in metres
+            stop = logits[..., STOP : STOP + 1].masked_fill(far, MASKED_LOGIT)
+            logits = torch.cat([logits[..., :STOP], stop, logits[..., STOP + 1 :]], dim=-1)
+        return logits, self.critic(z).squeeze(-1)
 
     # -- the two ways PPO calls it --------------------------------------------------------------
     def forward(
