@@ -86,3 +86,32 @@ def test_evaluate_actuation_multiplier_reaches_the_run(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "needs --actuation locobot" in err and "Traceback" not in err
     assert not (tmp_path / "bad").exists()  # refused before any work
+
+
+def test_evaluate_uses_the_camera_the_weights_were_trained_with(tmp_path, capsys):
+    """Without --camera, `evaluate` runs π^n with its training camera (sim-eval here); asking
+    for another field of view is one clear line, not silent wrong numbers."""
+    import torch
+
+    from hybridnav.planners.neural import ActorCritic, PolicyConfig, save_weights
+    from hybridnav.planners.neural.weights import trained_camera
+
+    dataset, scenes = write_trivial_task(tmp_path / "task", n=1)
+    torch.manual_seed(0)
+    model = ActorCritic(PolicyConfig(rgb=False, input_size=(16, 16), base_width=4,
+                                     blocks=(1, 1, 1, 1), compressed_size=64, visual_size=32,
+                                     hidden_size=32, embed_size=8, head_hidden=0), (256, 256))
+    model.actor.bias.data[0] = 20.0  # STOP at once: the run is about the camera
+    weights = save_weights(model, tmp_path / "w.pt",
+                           camera={"width": 256, "height": 256, "hfov_deg": 79.0},
+                           env={"max_depth": 10.0})  # fmt: skip
+    assert trained_camera(weights) == "sim-eval"
+    base = ["evaluate", "--agent", "neural", "--weights", str(weights), "--dataset",
+            str(dataset), "--scenes", str(scenes), "--quiet"]  # fmt: skip
+    assert main([*base, "--out", str(tmp_path / "run")]) == 0
+    assert "camera sim-eval ·" in capsys.readouterr().out.splitlines()[0]
+    env = json.loads((tmp_path / "run" / "config.json").read_text())["env_config"]
+    assert env["camera"] == "sim-eval"
+    assert main([*base, "--camera", "locobot", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "trained with a 79.0° camera" in err and "Traceback" not in err

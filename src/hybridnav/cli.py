@@ -138,7 +138,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         from hybridnav.eval.demo import run_demo
 
         res = run_demo(args.out, episodes=args.episodes, noise=args.noise,
-                       camera=args.camera or "locobot", workers=args.workers,
+                       camera=_default_camera(args.camera, args.weights),
+                       workers=args.workers,
                        neural_weights=args.weights,
                        switch_weights=args.switch_weights, seed=args.seed)  # fmt: skip
         table = res["report"]["table2"]
@@ -196,8 +197,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.scenes is not None and args.dataset is None:
         raise ValueError("--scenes goes with --dataset FILE.json.gz (the dataset's scenes root)")
     split = args.split if args.split is not None or args.dataset is not None else "val"
-    config = _env_config(args)
     options = _agent_options(args)
+    args.camera = _default_camera(args.camera, options.get("weights"))
+    config = _env_config(args)
     res = evaluate(
         args.agent,
         config,
@@ -229,6 +231,18 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
               f"episode {m['switches'].mean:.1f}")  # fmt: skip
     print(f"n = {res['n']}; per-episode records in {res['records']}, summary in {res['summary']}")
     return 0
+
+
+def _default_camera(camera: str | None, weights: str | None) -> str:
+    """`camera` if given, else the preset the evaluated weights were trained with (another
+    field of view would be refused), else the LoCoBot camera."""
+    if camera:
+        return camera
+    if weights and Path(weights).is_file():
+        from hybridnav.planners.neural.weights import trained_camera
+
+        return trained_camera(weights) or "locobot"
+    return "locobot"
 
 
 def _env_config(args: argparse.Namespace) -> EnvConfig:
@@ -471,7 +485,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--actuation-multiplier", type=float, default=1.0, metavar="X",
                    help="scales the actuation noise (1: PyRobot's LoCoBot noise; Habitat "
                         "Challenge 2020: 0.5); needs --actuation locobot")  # fmt: skip
-    v.add_argument("--camera", default="locobot", help="camera preset: locobot or sim-eval")
+    v.add_argument("--camera", default=None,
+                   help="camera preset: locobot or sim-eval (default: the one the weights were "
+                        "trained with; locobot for agents without weights)")  # fmt: skip
     v.add_argument("--out", default="runs/eval", help="run folder (episodes.jsonl, summary.json)")
     v.add_argument("--seed", type=int, default=0, help="seeds every episode's noise")
     v.add_argument("--workers", type=int, default=1, help="worker processes")
@@ -571,7 +587,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--tour", action="store_true", help="only the simulator tour")
     d.add_argument("--scenes", type=int, default=2, help="tour: number of val scenes")
     d.add_argument("--frames", type=int, default=4, help="tour: rendered views per scene")
-    d.add_argument("--camera", default=None, help="camera (default: locobot; tour: sim-eval)")
+    d.add_argument("--camera", default=None,
+                   help="camera (default: the one π^n's weights were trained with; tour: "
+                        "sim-eval)")  # fmt: skip
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_cmd_demo)
     return p

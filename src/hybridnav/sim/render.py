@@ -134,6 +134,11 @@ class CameraSpec:
             )
         return cls(**{**_PRESETS[name], **overrides})
 
+    @staticmethod
+    def preset_names() -> tuple[str, ...]:
+        """The preset cameras' names, for `preset`."""
+        return tuple(_PRESETS)
+
     @property
     def hfov(self) -> float:
         """Horizontal field of view, radians."""

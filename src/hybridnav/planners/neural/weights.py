@@ -20,8 +20,9 @@ from typing import Any
 import torch
 
 from hybridnav.planners.neural.policy import ActorCritic, PolicyConfig
+from hybridnav.sim.render import CameraSpec
 
-__all__ = ["WeightsError", "load_weights", "save_weights"]
+__all__ = ["WeightsError", "load_weights", "save_weights", "trained_camera"]
 
 FORMAT = "hybridnav-neural"
 VERSION = 1
@@ -106,3 +107,17 @@ def load_weights(path: str | Path, device: str | torch.device = "cpu") -> tuple[
     model.to(device).eval()
     info = {k: v for k, v in obj.items() if k != "state_dict"}
     return model, info
+
+
+def trained_camera(path: str | Path) -> str | None:
+    """The name of the camera preset the weights at `path` were trained with, so that a
+    command evaluates them with it by default (the planner refuses another field of view);
+    None where the file records a camera that is no preset."""
+    _, info = load_weights(path)
+    cam = info.get("camera") or {}
+    for name in CameraSpec.preset_names():
+        spec = CameraSpec.preset(name)
+        if (int(cam.get("width", -1)), int(cam.get("height", -1))) == (spec.width, spec.height) \
+                and abs(float(cam.get("hfov_deg", -1.0)) - spec.hfov_deg) <= 0.5:  # fmt: skip
+            return name
+    return None
