@@ -79,6 +79,7 @@ def test_export_writes_a_manifest_from_the_weights_metadata(trained, tmp_path, c
     assert m["evaluations"][0]["metrics"]["success"] == summary["metrics"]["success"]
     assert m["evaluations"][0]["n"] == 4
     assert "--weights weights/neural_tiny.pt" in m["evaluations"][0]["command"]
+    assert m["not_in_paper"] == {}  # the tiny run uses none of the non-paper options
     assert main(["weights", "export", str(tmp_path), "--out", str(tmp_path / "x.pt")]) == 2
     assert "not found" in capsys.readouterr().err
 
@@ -226,3 +227,25 @@ def test_a_low_obstacle_close_ahead_is_out_of_the_frame(height):
         assert seen["locobot"][1] > 2.1
         # sim-eval: the box's top shows from (0.88 - 0.3) / tan(39.5°) = 0.70 m on
         assert 0.66 < seen["sim-eval"][0] < 0.8 < seen["sim-eval"][1]
+
+
+def test_manifest_discloses_the_options_that_are_not_the_papers(tmp_path):
+    """A shipped π^n with the memory ring, the STOP mask and a DAgger warm start says so in
+    its manifest, so its numbers are not read as the paper's method."""
+    import torch
+
+    from hybridnav.eval.manifest import export_weights
+    from hybridnav.planners.neural import ActorCritic, PolicyConfig, save_weights
+
+    cfg = PolicyConfig(rgb=False, input_size=(16, 16), base_width=4, blocks=(1, 1, 1, 1),
+                       compressed_size=64, visual_size=32, hidden_size=32, embed_size=8,
+                       memory_ring=8, stop_within=0.2)  # fmt: skip
+    torch.manual_seed(0)
+    w = save_weights(ActorCritic(cfg, (120, 160)), tmp_path / "w.pt",
+                     camera={"width": 160, "height": 120, "hfov_deg": 56.0},
+                     env={"max_depth": 10.0}, meta={"imitation_steps": 4096})  # fmt: skip
+    m = json.loads(export_weights(w, tmp_path / "ship" / "n.pt").read_text())
+    assert sorted(m["not_in_paper"]) == ["imitation.steps=4096", "policy.memory_ring=8",
+                                         "policy.stop_within=0.2"]  # fmt: skip
+    assert "STOP is masked" in m["not_in_paper"]["policy.stop_within=0.2"]
+    assert m["policy"]["stop_within"] == 0.2

@@ -20,7 +20,7 @@ from typing import Any
 from hybridnav.planners.neural.weights import load_weights
 from hybridnav.sim.actuation import format_multiplier
 
-__all__ = ["export_weights"]
+__all__ = ["export_weights", "not_in_paper"]
 
 
 def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
@@ -52,6 +52,31 @@ def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
             "run": str(run)}  # fmt: skip
 
 
+# The network's options that the paper does not have, and what each changes (README,
+# "Training"); a manifest lists those a shipped file uses, so its numbers are not quoted
+# as the paper's method.
+_NOT_IN_PAPER = {
+    "goal_in_rnn": "G_t is also fed to the GRU (habitat-baselines' way)",
+    "proposals": "the switch's heads also read the two planners' proposals",
+    "depth_scan": "the nearest depth of each of that many image strips joins the GRU's input",
+    "odometry": "the last step's measured motion (distance, angle) joins G_t",
+    "memory_ring": "the nearest obstacle of its own depth-and-odometry map in that many "
+                   "directions joins the GRU's input and the heads",
+    "stop_within": "STOP is masked where the goal sensor reads the goal farther than this "
+                   "(metres), in training and at evaluation",
+}
+
+
+def not_in_paper(policy: dict[str, Any], imitation_steps: int | None) -> dict[str, str]:
+    """`option=value: what it does` for each non-paper option a network uses."""
+    out = {f"policy.{k}={policy[k]}": why for k, why in _NOT_IN_PAPER.items() if policy.get(k)}
+    if imitation_steps:
+        out[f"imitation.steps={imitation_steps}"] = (
+            "a DAgger warm start from a teacher before PPO (the issue allows it; PPO follows)"
+        )
+    return out
+
+
 def export_weights(
     weights: str | Path, out: str | Path, evaluations: Sequence[str | Path] = ()
 ) -> Path:
@@ -81,6 +106,7 @@ def export_weights(
         "wall_s": meta.get("wall_s"),
         "processes": meta.get("world_size"),
         "policy": info.get("policy"),
+        "not_in_paper": not_in_paper(info.get("policy") or {}, meta.get("imitation_steps")),
         "num_actions": info.get("num_actions", 4),
         "camera": info.get("camera"),
         "evaluations": evals,
