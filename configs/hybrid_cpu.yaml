@@ -1,13 +1,15 @@
 # The high-level switch π^h, sized for 2 CPU cores: the architecture of the CPU neural
 # planner (its visual encoder starts from π^n's), trained with PPO on the custom split
 # (which π^n never saw), π^n frozen, π^c fixed, 12 envs per batch as in the paper. The CPU
-# budget is 100 updates (76,800 steps, ~15 min on 2 cores), so the learning rate is 4x the
-# paper's: a 2-action policy under PPO's clip tolerates it.
+# budget is 36 updates (27,648 steps, ~20 min on 2 cores with the sim-eval camera), so the
+# learning rate is 4x the paper's: a 2-action policy under PPO's clip tolerates it.
 #   hybridnav train hybrid --config configs/hybrid_cpu.yaml --neural weights/neural_cpu.pt
-# `--set imitation.steps=N` warm-starts the switch by DAgger from the oracle switch first
-# (README, "Measured": with the shipped π^n it then trusts π^n more and scores less).
+# It is warm-started by DAgger from the oracle switch (the first 21,504 steps, the last
+# 12,288 labelled steps replayed; PPO the last 6,144) and reads the two proposals (`policy.proposals`, not in
+# the paper), so that it can refuse π^n's STOP where it otherwise trusts π^n (README,
+# "Measured"). The camera is the shipped π^n's (sim-eval, 64x64 input).
 seed: 0
-total_steps: 76800
+total_steps: 27648
 num_envs: 12
 workers: 2
 split: custom
@@ -18,7 +20,7 @@ torch_threads: 1
 update_threads: 1
 neural_weights: weights/neural_cpu.pt
 env:
-  camera: locobot
+  camera: sim-eval
   sensors: [rgb, depth, pointgoal_with_gps_compass, depth_metres, odometry]
   max_depth: 10.0
   depth_noise: none
@@ -26,7 +28,7 @@ env:
 policy:
   rgb: true
   depth: true
-  input_size: [60, 80]
+  input_size: [64, 64]
   base_width: 8
   blocks: [2, 2, 2, 2]
   compressed_size: 768
@@ -35,6 +37,7 @@ policy:
   num_layers: 2
   embed_size: 32
   head_hidden: 128
+  proposals: true
 ppo:
   rollout_steps: 64
   epochs: 2
@@ -46,3 +49,7 @@ ppo:
   value_coef: 0.5
   entropy_coef: 0.01
   max_grad_norm: 0.5
+imitation:
+  steps: 21504
+  replay_steps: 12288
+  replay_batches: 4

@@ -69,7 +69,11 @@ _NOT_IN_PAPER = {
 
 def not_in_paper(policy: dict[str, Any], imitation_steps: int | None) -> dict[str, str]:
     """`option=value: what it does` for each non-paper option a network uses."""
-    out = {f"policy.{k}={policy[k]}": why for k, why in _NOT_IN_PAPER.items() if policy.get(k)}
+    def value(v: Any) -> str:  # as a config file (and --set) writes it
+        return str(v).lower() if isinstance(v, bool) else str(v)
+
+    out = {f"policy.{k}={value(policy[k])}": why for k, why in _NOT_IN_PAPER.items()
+           if policy.get(k)}  # fmt: skip
     if imitation_steps:
         out[f"imitation.steps={imitation_steps}"] = (
             "a DAgger warm start from a teacher before PPO (the issue allows it; PPO follows)"
