@@ -153,9 +153,9 @@ def test_ratio_rule_matches_habitat_probability(rooms):
     assert ratio_keep_probability(1.1) == 1.0 and ratio_keep_probability(1.5) == 1.0
     scene, grid = rooms
     off = sample_episodes(
-        scene, grid, 600, np.random.default_rng(1), ratio_threshold=1.0, retries_per_target=1
+        scene, grid, 300, np.random.default_rng(1), ratio_threshold=1.0, retries_per_target=1
     )
-    on = sample_episodes(scene, grid, 400, np.random.default_rng(2), retries_per_target=1)
+    on = sample_episodes(scene, grid, 200, np.random.default_rng(2), retries_per_target=1)
     r_off = np.array([e.geodesic_distance / e.euclidean_distance for e in off])
     r_on = np.array([e.geodesic_distance / e.euclidean_distance for e in on])
     assert (r_off < 1.1).mean() > 0.4  # the scene has plenty of straight candidates

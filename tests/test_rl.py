@@ -122,6 +122,7 @@ def test_resumed_run_ends_with_the_same_weights(trivial, tmp_path):
     resumed = NeuralTrainer(_config(trivial, tmp_path / "c", 512, *extra, checkpoint_every=2),
                             resume=True, progress=False)  # fmt: skip
     assert resumed.update == 2
+    at_resume = {k: v.clone() for k, v in resumed.model.state_dict().items()}
     resumed.train()
     a, b = full.model.state_dict(), resumed.model.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -129,11 +130,8 @@ def test_resumed_run_ends_with_the_same_weights(trivial, tmp_path):
     assert [x["update"] for x in lines] == list(range(1, 9))
     assert [x["phase"] for x in lines][:2] == ["imitation", "imitation"]
     assert lines[-1]["phase"] == "ppo"
-    # A different seed gives different weights (so the equality above is not vacuous).
-    other = NeuralTrainer(_config(trivial, tmp_path / "d", 512, *extra, checkpoint_every=2,
-                                  seed=1), progress=False)  # fmt: skip
-    other.train()
-    assert not all(torch.equal(a[k], other.model.state_dict()[k]) for k in a)
+    # The resumed run trained on from update 2 (so the equality above is not vacuous).
+    assert not all(torch.equal(at_resume[k], b[k]) for k in b)
 
 
 def test_parent_stepping_its_block_trains_the_same_weights(trivial, tmp_path):
@@ -157,19 +155,6 @@ def test_resume_refuses_a_changed_config_and_fresh_run_refuses_an_existing_dir(t
     with pytest.raises(ValueError, match="ppo"):
         NeuralTrainer(_config(trivial, tmp_path / "r", 64, "ppo.rollout_steps=16", "ppo.lr=0.1"),
                       resume=True)  # fmt: skip
-
-
-def test_imitation_labels_are_the_oracles_and_learned_fast(trivial, tmp_path):
-    cfg = _config(trivial, tmp_path / "bc", 2048, "ppo.rollout_steps=32", "imitation.steps=2048",
-                  "imitation.lr=0.003", "imitation.epochs=4", checkpoint_every=100)  # fmt: skip
-    NeuralTrainer(cfg, progress=False).train()
-    metrics = [json.loads(line) for line in (tmp_path / "bc" / "metrics.jsonl").open()]
-    assert all(m["phase"] == "imitation" for m in metrics)
-    assert metrics[0]["success"] > 0.9  # beta ~ 1: the oracle drives
-    assert metrics[-1]["bc_loss"] < 0.3 * metrics[0]["bc_loss"]
-    _, info = load_weights(tmp_path / "bc" / "weights.pt")
-    assert info["meta"]["imitation_steps"] == 2048
-    assert _success_rate(tmp_path / "bc" / "weights.pt", trivial) >= 0.8
 
 
 def test_ddppo_two_processes_stay_in_sync(trivial, tmp_path):
@@ -325,11 +310,12 @@ def test_resumed_dagger_with_replay_ends_with_the_same_weights(trivial, tmp_path
         _config(trivial, tmp_path / "x", 64, "ppo.rollout_steps=16", "imitation.replay_steps=8")
 
 
-def test_a_policy_reading_the_memory_ring_trains_and_evaluates_with_it(trivial, tmp_path):
-    """`policy.memory_ring`: the trainer's envs carry the ring (`MemoryRingSensor`), and the
-    weights drive through `NeuralPlanner.for_env`, which keeps its own ring. With
-    `policy.stop_within` too: the weights keep the mask, and no episode ends in a STOP
-    short of the goal (in this open room geodesic and Euclidean distance agree)."""
+def test_imitation_learns_the_oracle_with_the_memory_ring_and_stop_mask(trivial, tmp_path):
+    """DAgger from the oracle: with beta ~ 1 the oracle drives, and its labels are learned
+    fast. With `policy.memory_ring` the trainer's envs carry the ring (`MemoryRingSensor`),
+    and the weights drive through `NeuralPlanner.for_env`, which keeps its own ring. With
+    `policy.stop_within` the weights keep the mask, and no episode ends in a STOP short of
+    the goal (in this open room geodesic and Euclidean distance agree)."""
     sensors = "env.sensors=[depth, pointgoal_with_gps_compass, odometry]"
     cfg = _config(trivial, tmp_path / "ring", 2048, sensors, "policy.memory_ring=8",
                   "policy.stop_within=0.2",
@@ -338,7 +324,12 @@ def test_a_policy_reading_the_memory_ring_trains_and_evaluates_with_it(trivial, 
     trainer = NeuralTrainer(cfg, progress=False)
     assert trainer.model.ring_embedding is not None
     trainer.train()
-    model, _ = load_weights(tmp_path / "ring" / "weights.pt")
+    metrics = [json.loads(line) for line in (tmp_path / "ring" / "metrics.jsonl").open()]
+    assert all(m["phase"] == "imitation" for m in metrics)
+    assert metrics[0]["success"] > 0.9  # beta ~ 1: the oracle drives
+    assert metrics[-1]["bc_loss"] < 0.3 * metrics[0]["bc_loss"], [m["bc_loss"] for m in metrics]
+    model, info = load_weights(tmp_path / "ring" / "weights.pt")
+    assert info["meta"]["imitation_steps"] == 2048
     assert model.config.memory_ring == 8
     dataset, scenes = trivial
     env = PointNavEnv(EnvConfig(sensors=("depth", "pointgoal_with_gps_compass", "odometry")),

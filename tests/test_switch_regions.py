@@ -17,6 +17,7 @@ vector and the depth image. Everything is real: env, rendering, networks, PPO.
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -123,7 +124,10 @@ def test_switch_learns_a_different_planner_in_each_part(env, task, tmp_path):
     trainer = HybridTrainer(cfg, progress=False)
     before = _by_part(env, _hybrid(env, weights, trainer.model.eval(), deterministic=False))
     trainer.train()
+    metrics = [json.loads(x) for x in (tmp_path / "h" / "metrics.jsonl").open()]
+    assert len(metrics) == 16 and all(0 <= m["neural_share"] <= 1 for m in metrics)
     model, _ = load_weights(tmp_path / "h" / "weights.pt")
+    assert model.num_actions == 2
     after = _by_part(env, _hybrid(env, weights, model, deterministic=True))
     share = {k: {p: r["neural_share"] for p, r in v.items()}
              for k, v in (("before", before), ("after", after))}  # fmt: skip
