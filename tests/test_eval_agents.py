@@ -164,6 +164,31 @@ def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path
     md = (tmp_path / "demo" / "report.md").read_text()
     assert "Table II" in md and "trajectories_000.png" in md
     assert (tmp_path / "demo" / "trajectories_000.png").stat().st_size > 1000
+    # the hybrid with its switch's most likely decisions, and the sticky oracle switch
+    from hybridnav.planners.hybrid import load_hybrid
+    from hybridnav.sim.env import PointNavEnv
+
+    base = ["evaluate", "--dataset", str(dataset), "--scenes", str(scenes), "--episodes", "1",
+            "--weights", str(weights), "--camera", "locobot"]  # fmt: skip
+    sw = str(tmp_path / "sw" / "weights.pt")
+    for agent, extra in (("hybrid", ["--switch-weights", sw, "--deterministic"]),
+                         ("oracle-switch", ["--oracle-margin", "0.05", "--oracle-sticky"])):
+        out = tmp_path / agent
+        assert main([*base, "--agent", agent, *extra, "--out", str(out)]) == 0
+        options = json.loads((out / "config.json").read_text())["agent_options"]
+        assert options.get("deterministic", options.get("sticky")) is True, options
+    for agent, flag in (("classical", "--deterministic"), ("classical", "--oracle-sticky"),
+                        ("random-switch", "--deterministic")):
+        assert main([*base, "--agent", agent, flag, "--out", str(tmp_path / "x")]) == 2
+    from hybridnav.sim.episodes import read_dataset
+
+    env = PointNavEnv(EnvConfig(sensors=("depth", "pointgoal_with_gps_compass", "depth_metres",
+                                         "odometry")),
+                      episodes=read_dataset(dataset), scenes_root=scenes)  # fmt: skip
+    hybrid = load_hybrid(env, weights, "learned", sw, deterministic_switch=True)
+    assert hybrid.switch.planner.deterministic
+    assert not load_hybrid(env, weights, "learned", sw).switch.planner.deterministic
+    env.close()
 
 
 def test_collision_analysis_replays_the_bumps(trained, tmp_path, capsys):

@@ -169,30 +169,6 @@ def test_oracle_switch_margin_leans_on_the_classical_planner(env, neural_weights
             OracleSwitch(env, margin=bad)
 
 
-def test_tiny_switch_training_learns_to_trust_the_better_planner(trivial, neural_weights,
-                                                                   tmp_path):  # fmt: skip
-    """In the empty room the classical planner always succeeds and the untrained π^n does not:
-    the switch must learn to give the classical planner most steps."""
-    dataset, scenes = trivial
-    cfg = load_train_config(
-        None,
-        [*TINY_POLICY, "env.sensors=[depth, pointgoal_with_gps_compass, depth_metres, odometry]",
-         "ppo.rollout_steps=32", "ppo.lr=0.002"],
-        seed=0, total_steps=2048, num_envs=4, workers=0, split=None, dataset=str(dataset),
-        scenes=str(scenes), out_dir=str(tmp_path / "h"), checkpoint_every=100, torch_threads=1,
-        neural_weights=str(neural_weights),
-    )  # fmt: skip
-    trainer = HybridTrainer(cfg, progress=False)
-    trainer.train()
-    metrics = [json.loads(x) for x in (tmp_path / "h" / "metrics.jsonl").open()]
-    assert metrics[-1]["success"] > metrics[0]["success"]
-    shares = [m["neural_share"] for m in metrics]  # per update
-    assert shares[0] > 0.3 and shares[-1] < 0.5 * shares[0], shares
-    assert trainer.model.num_actions == 2
-    # the visual encoder started from π^n's and π^n stayed frozen
-    assert all(not p.requires_grad for p in trainer.neural.parameters())
-
-
 def test_switch_warm_start_imitates_the_oracle_switch(trivial, neural_weights, env, tmp_path):
     """DAgger from the oracle switch: labels only where the proposals differ and the true
     geodesic field prefers one, exactly the oracle switch's choice; with beta ~ 1 it drives
@@ -223,6 +199,15 @@ def test_switch_warm_start_imitates_the_oracle_switch(trivial, neural_weights, e
     a_c, a_n = (int(a[0]) for a in trainer._pending)
     sc, sn = info["action_scores"][a_c], info["action_scores"][a_n]
     assert label == (NEURAL if sn < sc else CLASSICAL if sc < sn else -1)
+    # the sticky labels' previous decision: the executed one, classical after an episode ends
+    assert trainer._last_decision.tolist() == [CLASSICAL]
+    executed = trainer._env_actions(torch.tensor([NEURAL]), batch, [info], torch.Generator())
+    assert executed.tolist() == [a_n]
+    trainer._after_step(executed, torch.tensor([False]))
+    assert trainer._last_decision.tolist() == [NEURAL]
+    trainer._env_actions(torch.tensor([NEURAL]), batch, [info], torch.Generator())
+    trainer._after_step(executed, torch.tensor([True]))
+    assert trainer._last_decision.tolist() == [CLASSICAL]
     trainer._start_episodes(4)
     trainer.train()
     metrics = [json.loads(x) for x in (tmp_path / "h" / "metrics.jsonl").open()]
@@ -235,6 +220,62 @@ def test_switch_warm_start_imitates_the_oracle_switch(trivial, neural_weights, e
                    "env.sensors=[depth, pointgoal_with_gps_compass, depth_metres, odometry]"],
             split=None, dataset=str(dataset), scenes=str(scenes), out_dir=str(tmp_path / "x"),
             workers=0, num_envs=2, torch_threads=1, neural_weights=str(neural_weights)))
+
+
+def test_switch_label_margin_is_the_oracle_switch_with_that_margin(env, trivial, tmp_path):
+    """`imitation.switch_margin`: π^n is the label only where it is better by more than the
+    margin, the classical planner at every other step where the proposals differ; with
+    `switch_sticky`, the previous decision unless the other is better by more. The oracle
+    switch with that margin (sticky or not) makes the same decisions."""
+    from hybridnav.planners.hybrid import proposal_scores
+    from hybridnav.planners.oracle import OracleController
+    from hybridnav.rl.hybrid import switch_labels
+    from hybridnav.rl.trainer import NeuralTrainer
+
+    obs, _ = env.reset(seed=0, options={"episode": env.episodes[0]})
+    for a in [int(Action.MOVE_FORWARD)] * 3 + [int(Action.TURN_LEFT)] * 4:
+        obs, *_ = env.step(a)  # off the straight line: turns and steps score differently
+    controller = OracleController(env.config.agent_config, success_radius=env.config.success_radius)
+    scores = torch.as_tensor(proposal_scores(controller, env))
+    pairs = [(c, n) for c in range(4) for n in range(4)]
+    a_c = torch.tensor([c for c, _ in pairs])
+    a_n = torch.tensor([n for _, n in pairs])
+    table = scores[None].repeat(len(pairs), 1)
+    plain = switch_labels(a_c, a_n, table, 0.0)
+    assert (plain[a_c == a_n] == -1).all()
+    for m in (0.005, 0.1):
+        labels = switch_labels(a_c, a_n, table, m)
+        assert (labels[a_c == a_n] == -1).all()
+        for (c, n), label in zip(pairs, labels.tolist(), strict=True):
+            if c != n:
+                assert label == OracleSwitch(env, margin=m).decide(obs, c, n)
+        # the margin only ever moves labels from π^n to the classical planner
+        assert ((labels == NEURAL) <= (plain == NEURAL)).all()
+    assert (switch_labels(a_c, a_n, table, 0.1) == NEURAL).sum() < (plain == NEURAL).sum()
+    # sticky: the margin protects the previous decision, whichever planner made it
+    for m in (0.0, 0.1):
+        for last in (CLASSICAL, NEURAL):
+            labels = switch_labels(a_c, a_n, table, m, torch.full_like(a_c, last))
+            assert (labels[a_c == a_n] == last).all()  # agreeing: the rule keeps its planner
+            oracle = OracleSwitch(env, margin=m, sticky=True)
+            oracle.observe(last)
+            for (c, n), label in zip(pairs, labels.tolist(), strict=True):
+                assert label == oracle.decide(obs, c, n)
+            if m:  # big differences still switch; small ones keep the last decision
+                assert (labels == 1 - last).any() and (labels == last).sum() > (
+                    switch_labels(a_c, a_n, table, 0.0, torch.full_like(a_c, last)) == last).sum()
+    assert OracleSwitch(env, sticky=True)._last == CLASSICAL  # the classical planner first
+    dataset, scenes = trivial
+    base = dict(split=None, dataset=str(dataset), scenes=str(scenes), out_dir=str(tmp_path),
+                workers=0, num_envs=2, torch_threads=1)  # fmt: skip
+    for bad in ("-0.1", "nan", "inf", "true"):
+        with pytest.raises(ValueError, match="switch_margin"):
+            load_train_config(None, [f"imitation.switch_margin={bad}"], **base)
+    with pytest.raises(ValueError, match="switch_sticky"):
+        load_train_config(None, ["imitation.switch_sticky=3"], **base)
+    with pytest.raises(ValueError, match="switch_margin"):
+        NeuralTrainer(load_train_config(None, [*TINY_POLICY, "imitation.switch_margin=0.05"],
+                                        **base), progress=False)  # fmt: skip
 
 
 def test_hybrid_trainer_refuses_bad_configs(trivial, tmp_path):

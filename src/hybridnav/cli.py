@@ -281,6 +281,8 @@ def _agent_options(args: argparse.Namespace) -> dict:
             raise ValueError(f"--oracle-margin is for the oracle-switch agent, not {args.agent}")
         if not (math.isfinite(margin) and margin >= 0):
             raise ValueError(f"--oracle-margin must be a distance >= 0 (metres), got {margin}")
+    if getattr(args, "oracle_sticky", False) and args.agent != "oracle-switch":
+        raise ValueError(f"--oracle-sticky is for the oracle-switch agent, not {args.agent}")
     if args.agent not in learned:
         if args.weights or args.switch_weights or args.deterministic:
             raise ValueError(f"--weights / --switch-weights / --deterministic are for the "
@@ -292,11 +294,14 @@ def _agent_options(args: argparse.Namespace) -> dict:
     elif args.switch_weights:
         raise ValueError(f"--switch-weights is for the hybrid agent, not {args.agent}")
     if args.deterministic:
-        if args.agent != "neural":
-            raise ValueError("--deterministic is for the neural agent")
+        if args.agent not in ("neural", "hybrid"):
+            raise ValueError("--deterministic is for the neural agent (its actions) and the "
+                             f"hybrid (its switch's decisions), not {args.agent}")
         options["deterministic"] = True
     if margin is not None:
         options["margin"] = margin
+    if getattr(args, "oracle_sticky", False):
+        options["sticky"] = True
     return options
 
 
@@ -501,10 +506,14 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--switch-weights", default=None,
                    help="π^h weights for the hybrid agent (default weights/hybrid_cpu.pt)")
     v.add_argument("--deterministic", action="store_true",
-                   help="neural agent: argmax actions instead of sampling")
+                   help="neural agent: argmax actions instead of sampling; hybrid: the "
+                        "switch's most likely decision (π^n still samples)")
     v.add_argument("--oracle-margin", type=float, default=None, metavar="M",
                    help="oracle-switch agent: take π^n's proposal only where it is better by "
                         "more than M metres on the true geodesic field (default 0)")  # fmt: skip
+    v.add_argument("--oracle-sticky", action="store_true",
+                   help="oracle-switch agent: the margin protects whichever planner drives "
+                        "(hysteresis; the classical one first)")  # fmt: skip
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_cmd_evaluate)
 

@@ -67,9 +67,12 @@ def make_hybrid(
     weights: str = DEFAULT_NEURAL_WEIGHTS,
     switch_weights: str = DEFAULT_SWITCH_WEIGHTS,
     seed: int = 0,
+    deterministic: bool = False,
 ) -> Planner:
+    """`deterministic`: the switch's most likely decision (π^n still samples its actions)."""
     torch_threads()
-    return load_hybrid(env, weights, "learned", switch_weights, seed=seed)
+    return load_hybrid(env, weights, "learned", switch_weights, seed=seed,
+                       deterministic_switch=deterministic)  # fmt: skip
 
 
 def make_random_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
@@ -79,9 +82,11 @@ def make_random_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
 
 
 def make_oracle_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
-                       seed: int = 0, margin: float = 0.0) -> Planner:  # fmt: skip
+                       seed: int = 0, margin: float = 0.0,
+                       sticky: bool = False) -> Planner:  # fmt: skip
     torch_threads()
-    return load_hybrid(env, weights, "oracle", seed=seed, oracle_margin=margin)
+    return load_hybrid(env, weights, "oracle", seed=seed, oracle_margin=margin,
+                       oracle_sticky=sticky)  # fmt: skip
 
 
 def switch_input(policy: dict[str, Any]) -> str:

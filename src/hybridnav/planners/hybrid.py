@@ -141,9 +141,17 @@ def proposal_scores(
     return scores
 
 
-def preferred_planner(sc: float, sn: float, margin: float = 0.0, tie: int = NEURAL) -> int:
+def preferred_planner(
+    sc: float, sn: float, margin: float = 0.0, tie: int = NEURAL, sticky: bool = False
+) -> int:
     """The decision for proposals scored `sc` (classical) and `sn` (neural), lower better:
-    NEURAL where ``sn + margin < sc``, CLASSICAL where ``sn + margin > sc``, else `tie`."""
+    NEURAL where ``sn + margin < sc``, CLASSICAL where ``sn + margin > sc``, else `tie`.
+    `sticky`: the margin protects `tie` (the last decision) instead of the classical
+    planner — the other planner takes over only where it is better by more than it."""
+    if sticky:
+        other = NEURAL if tie == CLASSICAL else CLASSICAL
+        s_tie, s_other = (sn, sc) if tie == NEURAL else (sc, sn)
+        return other if s_other + margin < s_tie else tie
     if sn + margin < sc:
         return NEURAL
     if sn + margin > sc:
@@ -157,9 +165,15 @@ class OracleSwitch:
 
     `margin` (metres, ≥ 0) biases it towards the classical planner: π^n's proposal is taken
     only where it scores better by more than `margin`. A switch that hands over only where
-    it matters leaves fewer of π^n's mistakes to imitate (and makes fewer itself)."""
+    it matters leaves fewer of π^n's mistakes to imitate (and makes fewer itself).
 
-    def __init__(self, env: PointNavEnv, turn_cost: float = 0.01, margin: float = 0.0) -> None:
+    `sticky`: the margin protects whichever planner drives (the classical one at the start
+    of an episode) — hysteresis. Without it, two planners that disagree on which way to
+    turn can be picked in turn, step after step, and the agent turns back and forth on the
+    spot until it times out (with a 0.05 m margin this happened in 4 of 25 val episodes)."""
+
+    def __init__(self, env: PointNavEnv, turn_cost: float = 0.01, margin: float = 0.0,
+                 sticky: bool = False) -> None:  # fmt: skip
         cfg = env.config
         if not (math.isfinite(margin) and margin >= 0.0):
             raise ValueError(f"the oracle switch's margin must be finite and ≥ 0, got {margin}")
@@ -167,10 +181,15 @@ class OracleSwitch:
         self.controller = OracleController(cfg.agent_config, success_radius=cfg.success_radius)
         self.turn_cost = float(turn_cost)
         self.margin = float(margin)
-        self._last = NEURAL
+        self.sticky = bool(sticky)
+        self._last = self._first
+
+    @property
+    def _first(self) -> int:
+        return CLASSICAL if self.sticky else NEURAL
 
     def reset(self, episode: Episode | None = None) -> None:
-        self._last = NEURAL
+        self._last = self._first
 
     def decide(self, obs: Observation, classical_action: int, neural_action: int) -> int:
         if classical_action == neural_action:
@@ -178,7 +197,7 @@ class OracleSwitch:
         env = self.env
         scores = proposal_scores(self.controller, env, self.turn_cost)
         sc, sn = scores[int(classical_action)], scores[int(neural_action)]
-        return preferred_planner(sc, sn, self.margin, self._last)
+        return preferred_planner(sc, sn, self.margin, self._last, self.sticky)
 
     def observe(self, decision: int) -> None:
         self._last = int(decision)
@@ -267,10 +286,13 @@ def load_hybrid(
     switch_weights: str | Path | None = None,
     seed: int = 0,
     oracle_margin: float = 0.0,
+    deterministic_switch: bool = False,
+    oracle_sticky: bool = False,
 ) -> HybridAgent:
     """The HybridAgent for `env` with the classical planner, π^n from `neural_weights` and a
-    switch: "learned" (π^h from `switch_weights`), "random" or "oracle" (`OracleSwitch`
-    with `oracle_margin`)."""
+    switch: "learned" (π^h from `switch_weights`; `deterministic_switch` takes its most
+    likely decision instead of sampling one), "random" or "oracle" (`OracleSwitch` with
+    `oracle_margin` and `oracle_sticky`)."""
     from hybridnav.planners.classical import ClassicalPlanner
     from hybridnav.planners.neural.weights import load_weights
 
@@ -279,12 +301,13 @@ def load_hybrid(
     if switch == "random":
         sw: Switch = RandomSwitch(0.5, seed=seed)
     elif switch == "oracle":
-        sw = OracleSwitch(env, margin=oracle_margin)
+        sw = OracleSwitch(env, margin=oracle_margin, sticky=oracle_sticky)
     elif switch == "learned":
         if switch_weights is None:
             raise ValueError("the learned switch needs switch weights (weights/hybrid_cpu.pt)")
         model, info = load_weights(switch_weights)
-        sw = LearnedSwitch(model, seed=seed, info=info, env=env)
+        sw = LearnedSwitch(model, deterministic=deterministic_switch, seed=seed, info=info,
+                           env=env)
     else:
         raise ValueError(f"unknown switch {switch!r}: learned, random or oracle")
     return HybridAgent(classical, neural, sw)

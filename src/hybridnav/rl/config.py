@@ -49,7 +49,17 @@ class ImitationConfig:
     replay_steps: DAgger's aggregated dataset: the last this many labelled env steps (per
     process) are kept, and `replay_batches` minibatches drawn from them are trained on after
     each update's epochs on the fresh rollout (0: the fresh rollout only; see
-    `hybridnav.rl.replay`)."""
+    `hybridnav.rl.replay`).
+    switch_margin (metres, ≥ 0; the switch's warm start only): 0 labels the proposal the
+    true geodesic field prefers wherever the two differ in score. Above 0, π^n's proposal
+    is the label only where it scores better by more than the margin, and the classical
+    planner's is the label at every other step where they differ: the oracle switch with
+    that margin (`OracleSwitch(margin=...)`). Near-ties are coin flips the switch cannot
+    learn from its camera; labelling them classical teaches it to hand over only where it
+    matters. switch_sticky: the margin protects the previous executed decision instead
+    (`OracleSwitch(margin=..., sticky=True)`, classical at each episode's start): the label
+    is the other planner only where it is better by more than the margin, else the previous
+    decision, at every step."""
 
     steps: int = 0
     teacher: str = "oracle"
@@ -61,8 +71,16 @@ class ImitationConfig:
     hide_prev_action: bool = False
     replay_steps: int = 0
     replay_batches: int = 8
+    switch_margin: float = 0.0
+    switch_sticky: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.switch_sticky, bool):
+            raise ValueError("imitation.switch_sticky must be true or false, got "
+                             f"{self.switch_sticky!r}")
+        m = self.switch_margin
+        if isinstance(m, bool) or not isinstance(m, int | float) or not 0 <= m < float("inf"):
+            raise ValueError(f"imitation.switch_margin must be a distance >= 0 (metres), got {m!r}")
         if not isinstance(self.hide_prev_action, bool):
             raise ValueError("imitation.hide_prev_action must be true or false, got "
                              f"{self.hide_prev_action!r}")

@@ -26,7 +26,34 @@ from hybridnav.planners.neural.policy import PROPOSALS_KEY, START_TOKEN, ActorCr
 from hybridnav.planners.neural.weights import load_weights
 from hybridnav.rl.trainer import NeuralTrainer
 
-__all__ = ["HybridTrainer"]
+__all__ = ["HybridTrainer", "switch_labels"]
+
+
+def switch_labels(
+    a_c: torch.Tensor, a_n: torch.Tensor, scores: torch.Tensor, margin: float = 0.0,
+    last: torch.Tensor | None = None,
+) -> torch.Tensor:  # fmt: skip
+    """Imitation labels for the switch from the proposals (a^c, a^n) and each env's action
+    scores (lower is better): NEURAL, CLASSICAL, or -1 (no label: the proposals are the
+    same action, or, with no margin, equally good). With `last` (each env's previous
+    executed decision), the sticky oracle switch's decisions: the other planner where it is
+    better by more than the margin, else `last` — also where the proposals agree, since
+    the decision made there is what the rule sticks to next."""
+    sc = scores.gather(1, a_c[:, None]).squeeze(1)
+    sn = scores.gather(1, a_n[:, None]).squeeze(1)
+    labels = torch.full_like(a_c, -1)
+    differ = a_c != a_n
+    if last is not None:
+        s_last = torch.where(last == NEURAL, sn, sc)
+        s_other = torch.where(last == NEURAL, sc, sn)
+        labels = torch.where(differ & (s_other + margin < s_last), 1 - last, last)
+    elif margin > 0:
+        labels[differ] = CLASSICAL
+        labels[differ & (sn + margin < sc)] = NEURAL
+    else:
+        labels[sn < sc] = NEURAL
+        labels[sc < sn] = CLASSICAL
+    return labels
 
 
 class HybridTrainer(NeuralTrainer):
@@ -99,15 +126,15 @@ class HybridTrainer(NeuralTrainer):
         self, teacher: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
         gen: torch.Generator,
     ) -> torch.Tensor:  # fmt: skip
-        """The oracle switch's decision where the proposals differ and it prefers one."""
+        """The oracle switch's decision where the proposals differ and it prefers one (with
+        `imitation.switch_margin` m > 0: π^n where it is better by more than m, else the
+        classical planner wherever the proposals differ; with `imitation.switch_sticky`,
+        the previous decision unless the other planner is better by more than m)."""
         a_c, a_n = self._proposals(obs, infos, gen)
         scores = torch.as_tensor(np.stack([i["action_scores"] for i in infos]))
-        sc = scores.gather(1, a_c[:, None]).squeeze(1)
-        sn = scores.gather(1, a_n[:, None]).squeeze(1)
-        labels = torch.full_like(a_c, -1)
-        labels[sn < sc] = NEURAL
-        labels[sc < sn] = CLASSICAL
-        return labels
+        im = self.config.imitation
+        return switch_labels(a_c, a_n, scores, im.switch_margin,
+                             self._last_decision if im.switch_sticky else None)  # fmt: skip
 
     def _start_episodes(self, n: int) -> None:
         self._n_hidden = self.neural.initial_hidden(n, self.device)
@@ -115,6 +142,8 @@ class HybridTrainer(NeuralTrainer):
         self._n_masks = torch.zeros(n)
         self._update_counts = [0, 0]  # decisions for the neural planner, all decisions
         self._pending = None  # (a^c, a^n) already computed for the current step
+        self._last_decision = torch.full((n,), CLASSICAL, dtype=torch.long)  # sticky labels
+        self._decision = self._last_decision.clone()
 
     def _env_actions(
         self, actions: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
@@ -123,6 +152,7 @@ class HybridTrainer(NeuralTrainer):
         a_c, a_n = self._proposals(obs, infos, gen)
         self._update_counts[0] += int((actions == NEURAL).sum())
         self._update_counts[1] += len(actions)
+        self._decision = actions.clone()
         return torch.where(actions == NEURAL, a_n, a_c)
 
     def _update_metrics(self) -> dict[str, Any]:
@@ -133,6 +163,8 @@ class HybridTrainer(NeuralTrainer):
 
     def _after_step(self, env_actions: torch.Tensor, done: torch.Tensor) -> None:
         self._pending = None  # a new observation
+        self._last_decision = torch.where(done, torch.full_like(self._decision, CLASSICAL),
+                                          self._decision)  # fmt: skip
         self._n_tokens = torch.where(done, torch.full_like(env_actions, START_TOKEN),
                                      env_actions + 1)  # fmt: skip
         self._n_masks = (~done).float()

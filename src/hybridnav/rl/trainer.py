@@ -172,6 +172,10 @@ class NeuralTrainer:
         if self.config.policy.proposals:
             raise ValueError("policy.proposals is for the switch, which reads the planners' "
                              "proposals: train it with `hybridnav train hybrid`")  # fmt: skip
+        if self.config.imitation.switch_margin or self.config.imitation.switch_sticky:
+            raise ValueError("imitation.switch_margin and switch_sticky label the switch's "
+                             "warm start: train the switch with `hybridnav train hybrid`, or "
+                             "leave them at 0 and false")  # fmt: skip
         return ActorCritic(self.config.policy, camera_hw)
 
     def _wrapper(self) -> dict[str, Any]:
