@@ -274,3 +274,18 @@ def test_manifest_discloses_the_options_that_are_not_the_papers(tmp_path):
                                          "policy.stop_within=0.2"]  # fmt: skip
     assert "STOP is masked" in m["not_in_paper"]["policy.stop_within=0.2"]
     assert m["policy"]["stop_within"] == 0.2
+    # a switch whose warm start used the sticky, held-back labels says so too
+    sw = PolicyConfig(rgb=False, input_size=(16, 16), base_width=4, blocks=(1, 1, 1, 1),
+                      compressed_size=64, visual_size=32, hidden_size=32, embed_size=8,
+                      proposals=True)  # fmt: skip
+    imitation = {"teacher": "oracle", "hide_prev_action": False, "switch_margin": 0.05,
+                 "switch_sticky": True}  # fmt: skip
+    w = save_weights(ActorCritic(sw, (120, 160), num_actions=2), tmp_path / "s.pt",
+                     camera={"width": 160, "height": 120, "hfov_deg": 56.0},
+                     env={"max_depth": 10.0},
+                     meta={"imitation_steps": 512, "imitation": imitation})  # fmt: skip
+    m = json.loads(export_weights(w, tmp_path / "ship" / "s.pt").read_text())
+    assert sorted(m["not_in_paper"]) == ["imitation.steps=512", "imitation.switch_margin=0.05",
+                                         "imitation.switch_sticky=true",
+                                         "policy.proposals=true"]  # fmt: skip
+    assert "hysteresis" in m["not_in_paper"]["imitation.switch_sticky=true"]

@@ -214,6 +214,12 @@ def test_switch_warm_start_imitates_the_oracle_switch(trivial, neural_weights, e
     assert [m["phase"] for m in metrics] == ["imitation"] * 8 + ["ppo"] * 2
     assert metrics[0]["success"] >= 0.8  # the oracle switch drives at beta ~ 1
     assert metrics[7]["bc_loss"] < 0.7 * metrics[0]["bc_loss"], [m["bc_loss"] for m in metrics]
+    # the weights keep the warm start's options, and a manifest names the teacher
+    from hybridnav.eval.manifest import export_weights
+
+    m = json.loads(export_weights(tmp_path / "h" / "weights.pt", tmp_path / "s.pt").read_text())
+    assert list(m["not_in_paper"]) == ["imitation.steps=1024"]
+    assert "(oracle)" in m["not_in_paper"]["imitation.steps=1024"]
     with pytest.raises(ValueError, match="oracle switch"):
         HybridTrainer(load_train_config(
             None, [*TINY_POLICY, "imitation.steps=64", "imitation.teacher=classical",

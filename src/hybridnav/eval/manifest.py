@@ -67,17 +67,37 @@ _NOT_IN_PAPER = {
 }
 
 
-def not_in_paper(policy: dict[str, Any], imitation_steps: int | None) -> dict[str, str]:
-    """`option=value: what it does` for each non-paper option a network uses."""
+# The warm start's options, when set (the weights' meta keeps them; older files do not).
+_IMITATION_NOT_IN_PAPER = {
+    "hide_prev_action": "the learner saw no previous action while imitating",
+    "switch_margin": "the switch's labels hand π^n a step only where it scores better by "
+                     "more than this (metres)",
+    "switch_sticky": "the switch's labels keep the previous decision unless the other "
+                     "planner is better by more than the margin (hysteresis)",
+}
+
+
+def not_in_paper(
+    policy: dict[str, Any], imitation_steps: int | None,
+    imitation: dict[str, Any] | None = None,
+) -> dict[str, str]:  # fmt: skip
+    """`option=value: what it does` for each non-paper option a network uses, and, with a
+    warm start, the `imitation` options it was trained with."""
     def value(v: Any) -> str:  # as a config file (and --set) writes it
         return str(v).lower() if isinstance(v, bool) else str(v)
 
     out = {f"policy.{k}={value(policy[k])}": why for k, why in _NOT_IN_PAPER.items()
            if policy.get(k)}  # fmt: skip
     if imitation_steps:
+        teacher = (imitation or {}).get("teacher")
+        by = f" ({teacher})" if teacher else ""
         out[f"imitation.steps={imitation_steps}"] = (
-            "a DAgger warm start from a teacher before PPO (the issue allows it; PPO follows)"
+            f"a DAgger warm start from a teacher{by} before PPO (the issue allows it; PPO "
+            "follows)"
         )
+        for k, why in _IMITATION_NOT_IN_PAPER.items():
+            if (imitation or {}).get(k):
+                out[f"imitation.{k}={value(imitation[k])}"] = why
     return out
 
 
@@ -110,7 +130,8 @@ def export_weights(
         "wall_s": meta.get("wall_s"),
         "processes": meta.get("world_size"),
         "policy": info.get("policy"),
-        "not_in_paper": not_in_paper(info.get("policy") or {}, meta.get("imitation_steps")),
+        "not_in_paper": not_in_paper(info.get("policy") or {}, meta.get("imitation_steps"),
+                                     meta.get("imitation")),
         "num_actions": info.get("num_actions", 4),
         "camera": info.get("camera"),
         "evaluations": evals,

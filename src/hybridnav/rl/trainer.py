@@ -52,6 +52,9 @@ CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "weights.pt"
 METRICS = "metrics.jsonl"
 _WINDOW = 10  # updates in the running means that are logged
+# The warm start's options that change what is learned: the weights' meta keeps them, so that
+# a manifest can say which ones a shipped file was trained with.
+_IMITATION_META = ("teacher", "hide_prev_action", "switch_margin", "switch_sticky")
 
 
 def _seed(*parts: int) -> int:
@@ -283,6 +286,7 @@ class NeuralTrainer:
             "wall_s": round(self.wall_s, 1),
             "world_size": self.dist.world_size,
             "commands": list(self.commands),
+            "imitation": {k: getattr(self.config.imitation, k) for k in _IMITATION_META},
         }
 
     def _build_replay(self) -> SequenceReplay | None:
