@@ -1,15 +1,18 @@
 # The high-level switch π^h, sized for 2 CPU cores: the architecture of the CPU neural
-# planner (its visual encoder starts from π^n's), trained with PPO on the custom split
-# (which π^n never saw), π^n frozen, π^c fixed, 12 envs per batch as in the paper. The CPU
-# budget is 36 updates (27,648 steps, ~20 min on 2 cores with the sim-eval camera), so the
-# learning rate is 4x the paper's: a 2-action policy under PPO's clip tolerates it.
+# planner (its visual encoder starts from π^n's), trained on the custom split (which π^n
+# never saw), π^n frozen, π^c fixed, 12 envs per batch as in the paper, with Redwood+ depth
+# noise (the paper also trains with it). 60 updates (46,080 steps, ~36 min on 2 cores with
+# the sim-eval camera):
 #   hybridnav train hybrid --config configs/hybrid_cpu.yaml --neural weights/neural_cpu.pt
-# It is warm-started by DAgger from the oracle switch (the first 21,504 steps, the last
-# 12,288 labelled steps replayed; PPO the last 6,144) and reads the two proposals (`policy.proposals`, not in
-# the paper), so that it can refuse π^n's STOP where it otherwise trusts π^n (README,
-# "Measured"). The camera is the shipped π^n's (sim-eval, 64x64 input).
+# The first 38,400 steps are a DAgger warm start from the sticky oracle switch held back by
+# 0.05 m (imitation.switch_margin / switch_sticky: the other planner is the label only
+# where it is better by more than 0.05 m on the true geodesic field, else the previous
+# decision; the last 12,288 labelled steps replayed); PPO, at the paper's learning rate,
+# the last 7,680. It reads the two proposals (`policy.proposals`, not in the paper), so that
+# it can refuse π^n's STOP where it otherwise trusts π^n (README, "Measured"). The camera is
+# the shipped π^n's (sim-eval, 64x64 input).
 seed: 0
-total_steps: 27648
+total_steps: 46080
 num_envs: 12
 workers: 2
 split: custom
@@ -23,7 +26,7 @@ env:
   camera: sim-eval
   sensors: [rgb, depth, pointgoal_with_gps_compass, depth_metres, odometry]
   max_depth: 10.0
-  depth_noise: none
+  depth_noise: redwood+
   render_threads: 0
 policy:
   rgb: true
@@ -42,7 +45,7 @@ ppo:
   rollout_steps: 64
   epochs: 2
   num_minibatches: 2
-  lr: 1.0e-3
+  lr: 2.5e-4
   gamma: 0.99
   gae_lambda: 0.95
   clip: 0.2
@@ -50,6 +53,8 @@ ppo:
   entropy_coef: 0.01
   max_grad_norm: 0.5
 imitation:
-  steps: 21504
+  steps: 38400
   replay_steps: 12288
   replay_batches: 4
+  switch_margin: 0.05
+  switch_sticky: true
