@@ -130,6 +130,29 @@ def _cmd_episodes_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_episodes_hard(args: argparse.Namespace) -> int:
+    from hybridnav.eval.curriculum import hard_dataset
+    from hybridnav.sim.episodes import DATASET_SUFFIX
+
+    if not str(args.out).endswith(DATASET_SUFFIX):
+        raise ValueError(f"--out {args.out}: the dataset is gzip JSON, give a path ending in "
+                         ".json.gz")  # fmt: skip
+    res = hard_dataset(args.runs, args.out, repeat=args.repeat, max_spl=args.max_spl,
+                       only_hard=args.only_hard, data_dir=args.data_dir)  # fmt: skip
+    bar = "failed" if args.max_spl is None else f"failed or SPL < {args.max_spl:g}"
+    rest = res["source_episodes"] - len(res["hard"])
+    print(
+        f"{len(res['hard'])} of {res['evaluated']} evaluated episodes {bar}; wrote "
+        f"{res['episodes']} episodes to {res['dataset']} (each hard one {args.repeat}x"
+        f"{'' if args.only_hard else f', the other {rest} once'})"
+    )
+    print(
+        "train on it: hybridnav train hybrid --config configs/hybrid_cpu.yaml --set split=null "
+        f"--set dataset={res['dataset']} --set scenes={res['scenes']}"
+    )
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     """The main job: classical / neural / hybrid on val with Redwood+ and the report, once
     the shipped weights exist; until then (or with --tour) a tour of the simulator."""
@@ -475,6 +498,21 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--up", default="y", choices=["y", "z"], help="the meshes' up axis")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_cmd_episodes_generate)
+    h = esub.add_parser(
+        "hard",
+        help="a dataset of the episodes evaluation runs failed, repeated, for training on them",
+    )
+    h.add_argument("runs", nargs="+", help="`hybridnav evaluate` run folders on one dataset")
+    h.add_argument("--out", required=True, help="dataset path ending in .json.gz")
+    h.add_argument("--repeat", type=int, default=4,
+                   help="how many times each hard episode appears (default 4)")  # fmt: skip
+    h.add_argument("--max-spl", type=float, default=None,
+                   help="also count successes with an SPL below this as hard")  # fmt: skip
+    h.add_argument("--only-hard", action="store_true",
+                   help="the hard episodes alone, not the whole dataset with them "
+                        "repeated")  # fmt: skip
+    h.add_argument("--data-dir", default=None, help="where default splits are cached")
+    h.set_defaults(func=_cmd_episodes_hard)
 
     v = sub.add_parser("evaluate", help="run an agent on a split or dataset; Success, SPL, ...")
     v.add_argument("--agent", required=True, help="agent, e.g. oracle (a wrong name lists all)")
