@@ -421,6 +421,21 @@ def _cmd_weights_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_curves(args: argparse.Namespace) -> int:
+    from hybridnav.eval.curves import write_curves
+
+    res = write_curves(args.runs, args.out, smooth=args.smooth)
+    for name, r in res["runs"].items():
+        def num(v: float | None) -> str:
+            return "-" if v is None else f"{v:.3f}"
+
+        print(f"{name}: {r['updates']} updates, {r['env_steps']} env steps, last {r['phase']}: "
+              f"Success {num(r['success'])} (mean of the last {args.smooth} "
+              f"{num(r['success_mean'])}), SPL {num(r['spl'])} ({num(r['spl_mean'])})")  # fmt: skip
+    print(f"wrote {res['path']}")
+    return 0
+
+
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from hybridnav.eval.analysis import switch_in_view, write_switch_analysis
 
@@ -601,6 +616,13 @@ def build_parser() -> argparse.ArgumentParser:
     we.add_argument("--out", required=True, help="e.g. weights/neural_cpu.pt")
     we.add_argument("--eval", nargs="*", default=[], help="evaluation run folders to quote")
     we.set_defaults(func=_cmd_weights_export)
+
+    cu = sub.add_parser("curves", help="training curves of runs (metrics.jsonl) as one PNG")
+    cu.add_argument("runs", nargs="+", help="training run folders (`hybridnav train --out`)")
+    cu.add_argument("--out", default="curves.png", help="the picture (.png)")
+    cu.add_argument("--smooth", type=int, default=5,
+                    help="running mean of success and SPL over N updates (default 5)")  # fmt: skip
+    cu.set_defaults(func=_cmd_curves)
 
     an = sub.add_parser("analyze", help="what the switch learned: its choices by what is in view")
     an.add_argument("run", help="evaluation folder of a hybrid / random-switch / oracle-switch "
