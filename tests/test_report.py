@@ -200,3 +200,47 @@ def test_actuation_multipliers_are_different_settings(tmp_path):
     assert sorted((r["noise"], r["agent"]) for r in rep["table2"]) == [
         (label[1.0], "classical"), (label[0.5], "classical")]
     assert rep["unused"] == []
+
+
+def test_paired_table_and_variants_against_the_records(trio, tmp_path):
+    """Table II, paired: each switch minus each planner, per episode, from the records;
+    a random switch's seeds are one row (averaged per episode), two oracle switches with
+    different margins are two rows labelled by the margin, never pooled as seeds."""
+    root = trio["classical"].parent.parent
+    weights = root / "neural.pt"
+    extra = {}
+    for name, agent, opts, seed in (("r0", "random-switch", {}, 0), ("r1", "random-switch", {}, 1),
+                                    ("o", "oracle-switch", {}, 0),
+                                    ("o1", "oracle-switch", {"margin": 0.1}, 0)):  # fmt: skip
+        extra[name] = tmp_path / name
+        evaluate(agent, EnvConfig(max_steps=40), dataset=root / "rooms.json.gz", scenes=root,
+                 out_dir=extra[name], progress=False, n_boot=50, seed=seed,
+                 agent_options={"weights": str(weights), "seed": seed, **opts})  # fmt: skip
+    rep = build_report(load_runs([*trio.values(), *extra.values()]))
+    t2 = [r["agent"] for r in rep["table2"]]
+    assert "random-switch (2 seeds)" in t2
+    assert "oracle-switch (margin=default)" in t2 and "oracle-switch (margin=0.1)" in t2
+    rows = {(r["switch"], r["minus"]): r for r in rep["table2_paired_numbers"]}
+    assert set(rows) == {(s, m) for s in ("hybrid", "random-switch (2 seeds)",
+                                          "oracle-switch (margin=default)",
+                                          "oracle-switch (margin=0.1)")
+                         for m in ("classical", "neural")}  # fmt: skip
+    recs = {k: {r["episode_id"]: r for r in read_records(d / "episodes.jsonl")}
+            for k, d in {**trio, **extra}.items()}  # fmt: skip
+    eps = sorted(recs["classical"], key=lambda e: recs["classical"][e]["index"])
+    for switch, runs_of in (("hybrid", ["hybrid"]), ("random-switch (2 seeds)", ["r0", "r1"]),
+                            ("oracle-switch (margin=0.1)", ["o1"])):  # fmt: skip
+        for minus in ("classical", "neural"):
+            row = rows[switch, minus]
+            assert row["n"] == 8
+            for m in ("success", "spl"):
+                d = np.array([np.mean([float(recs[k][e][m]) for k in runs_of])
+                              - float(recs[minus][e][m]) for e in eps])  # fmt: skip
+                assert row[m]["mean"] == pytest.approx(d.mean())
+                assert (row[m]["lo"], row[m]["hi"]) == pytest.approx(bootstrap_ci(d, 1000, seed=0))
+                assert row[m]["better"] == int((d > 1e-6).sum())
+                assert row[m]["worse"] == int((d < -1e-6).sum())
+    paths = write_report(load_runs([*trio.values(), *extra.values()]), tmp_path / "rep")
+    assert "Table II, paired" in paths["md"].read_text()
+    with paths["table2_paired"].open() as f:
+        assert len(list(csv.DictReader(f))) == 8

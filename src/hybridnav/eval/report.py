@@ -11,6 +11,12 @@ intervals. The report groups the runs:
   switch; Success, SPL, SPL^succ and the share of steps given to the neural planner;
 * Table III — the switch's input ablation: one row per hybrid run, labelled by the input its
   switch reads (rgb-d, rgb-d+egomap*, egomap*; recorded from the weights at evaluation);
+* Table II, paired — each switch (hybrid variants, random switch, oracle switch) minus each
+  low-level planner on the same episodes: the mean per-episode difference in Success and
+  SPL with a paired 95 % bootstrap interval, and how many episodes it did better or worse.
+  Table II's intervals overlap when two agents solve mostly the same episodes; the paired
+  one says whether a switch is really above a planner. A random switch's seeds are averaged
+  per episode first (its expected score there);
 * success by scene type — where a hybrid, the classical and the neural planner ran on the
   same episodes in one setting: per scene type the Success of each and the hybrid's gain
   over the best single planner of that type, with a 95 % bootstrap interval paired over
@@ -36,11 +42,14 @@ import numpy as np
 
 from hybridnav.sim.actuation import format_multiplier
 
-__all__ = ["Run", "build_report", "load_runs", "scene_rooms", "scene_type_gains", "write_report"]
+__all__ = ["Run", "build_report", "load_runs", "paired_differences", "scene_rooms",
+           "scene_type_gains", "write_report"]  # fmt: skip
 
 LOW_LEVEL = ("oracle", "classical", "neural")
 TABLE2_ORDER = ("classical", "neural", "random-switch", "hybrid", "oracle-switch")
 HYBRIDS = ("hybrid",)  # its variants differ in the switch's input (agent_options)
+SWITCHES = ("hybrid", "random-switch", "oracle-switch")
+SPL_TIE = 1e-6  # per-episode SPL differences below this count as neither better nor worse
 COLUMNS = ("success", "spl", "spl_succ")
 LABELS = {"success": "Success", "spl": "SPL", "spl_succ": "SPL^succ",
           "neural_share": "π^n share"}  # fmt: skip
@@ -154,15 +163,13 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
     t2 = []
     for s in settings:
         for agent in TABLE2_ORDER:
-            rs = latest(agent, s)
-            if not rs:
-                continue
-            used.update(r.path for r in rs)
-            row = {"noise": s, "agent": agent + (f" ({len(rs)} seeds)" if len(rs) > 1 else "")}
-            for m in (*COLUMNS, "neural_share"):
-                row[LABELS[m]] = _mean_std(rs, m)
-            row["n"] = str(rs[0].n)
-            t2.append(row)
+            for label, rs in variants(latest(agent, s)):
+                used.update(r.path for r in rs)
+                row = {"noise": s, "agent": label + (f" ({len(rs)} seeds)" if len(rs) > 1 else "")}
+                for m in (*COLUMNS, "neural_share"):
+                    row[LABELS[m]] = _mean_std(rs, m)
+                row["n"] = str(rs[0].n)
+                t2.append(row)
     t3 = []
     order = {"rgb-d": 0, "rgb-d+egomap*": 1, "egomap*": 2}
     for s in settings:
@@ -177,9 +184,13 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
         t3 = []  # one variant is no ablation
     scenes, scene_numbers, scene_used = _scene_table(runs, settings, latest)
     used |= scene_used
+    paired, paired_numbers, paired_used = _paired_table(runs, settings)
+    used |= paired_used
     return {
         "table1": t1,
         "table2": t2,
+        "table2_paired": paired,
+        "table2_paired_numbers": paired_numbers,
         "table3": t3,
         "scene_types": scenes,
         "scene_types_numbers": scene_numbers,
@@ -190,6 +201,58 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
 
 
 # -- success by scene type ------------------------------------------------------------------
+
+
+# The options that tell two variants of an agent apart in a label, most telling first; the
+# seed never does (runs that differ only in it are seeds of one variant).
+_LABEL_KEYS = ("switch_input", "margin", "sticky", "deterministic", "switch_weights", "weights")
+
+
+def _variant_key(run: Run) -> str:
+    return json.dumps({k: v for k, v in run.options.items() if k != "seed"}, sort_keys=True,
+                      default=str)  # fmt: skip
+
+
+def _short(value: Any) -> str:
+    if value is None:
+        return "default"  # an option a variant was not given
+    if isinstance(value, float):
+        return f"{value:g}"
+    text = str(value)
+    if "/" in text or text.endswith(".pt"):
+        path = Path(text)
+        return f"{path.parent.name}/{path.name}" if path.name == "weights.pt" else path.name
+    return text
+
+
+def variants(runs: Sequence[Run]) -> list[tuple[str, list[Run]]]:
+    """Runs of one agent grouped into variants (the same options but the seed), each with
+    a label: the agent's name, plus as few of the options that differ between its variants
+    as tell them apart (e.g. ``oracle-switch (margin=0.05, sticky=True)``)."""
+    groups: dict[str, list[Run]] = {}
+    for r in sorted(runs, key=lambda r: r.seed):
+        groups.setdefault(_variant_key(r), []).append(r)
+    members = list(groups.values())
+    if not members:
+        return []
+    agent = members[0][0].agent
+    if len(members) == 1:
+        return [(agent, members[0])]
+    keys = sorted({k for g in members for k in g[0].options if k != "seed"
+                   and not k.endswith("_sha256")},
+                  key=lambda k: (_LABEL_KEYS.index(k) if k in _LABEL_KEYS else 99, k))  # fmt: skip
+    differing = [k for k in keys if len({_short(g[0].options.get(k)) for g in members}) > 1]
+    chosen: list[str] = []
+    for k in differing:
+        chosen.append(k)
+        labels = {tuple(_short(g[0].options.get(c)) for c in chosen) for g in members}
+        if len(labels) == len(members):
+            break
+    out = []
+    for g in members:
+        bits = [f"{k}={_short(g[0].options.get(k))}" for k in chosen]
+        out.append((f"{agent} ({', '.join(bits)})" if bits else agent, g))
+    return out
 
 
 def _scenes_root(summary: dict[str, Any]) -> Path | None:
@@ -266,6 +329,61 @@ def scene_type_gains(
     return out
 
 
+def paired_differences(
+    switch: Sequence[Run], planner: Run, n_boot: int = 1000, seed: int = 0
+) -> dict[str, Any] | None:
+    """`switch` (one run, or the seeds of one) minus `planner` over the episodes all of
+    them hold: per metric (success, spl) the mean per-episode difference, its paired
+    percentile-bootstrap interval, and the episodes better / worse; None if none shared."""
+    from hybridnav.eval.metrics import bootstrap_ci
+
+    ref = _records(planner)
+    seeds = [_records(r) for r in switch]
+    common = sorted(set(ref).intersection(*seeds), key=lambda e: int(ref[e]["index"]))
+    if not common:
+        return None
+    out: dict[str, Any] = {"n": len(common)}
+    for m in ("success", "spl"):
+        a = np.array([np.mean([float(s[e][m]) for s in seeds]) for e in common])
+        b = np.array([float(ref[e][m]) for e in common])
+        d = a - b
+        lo, hi = bootstrap_ci(d, n_boot=n_boot, seed=seed)
+        better, worse = int((d > SPL_TIE).sum()), int((d < -SPL_TIE).sum())
+        out[m] = {"mean": float(d.mean()), "lo": lo, "hi": hi, "better": better, "worse": worse}
+    return out
+
+
+def _paired_table(runs: list[Run], settings: list[str]) -> tuple[list, list, set]:
+    """(table rows of strings, the numbers, the runs used): every switch run against the
+    classical and the neural run of its setting on the same episodes."""
+    rows, numbers, used = [], [], set()
+    for s in settings:
+        planners = {a: sorted((r for r in runs if r.agent == a and r.noise == s),
+                              key=lambda r: r.seed) for a in ("classical", "neural")}  # fmt: skip
+        groups: list[tuple[str, list[Run]]] = []
+        for agent in SWITCHES:
+            for label, rs in variants([r for r in runs if r.agent == agent and r.noise == s]):
+                groups.append((label + (f" ({len(rs)} seeds)" if len(rs) > 1 else ""), rs))
+        for name, sw in groups:
+            digests = {r.summary.get("episodes_digest") for r in sw}
+            for ref_agent, refs in planners.items():
+                ref = next((r for r in refs if {r.summary.get("episodes_digest")} == digests),
+                           None)  # fmt: skip
+                res = None if ref is None else paired_differences(sw, ref)
+                if res is None:
+                    continue
+                used.update(r.path for r in (*sw, ref))
+                numbers.append({"noise": s, "switch": name, "minus": ref_agent, **res})
+                row = {"noise": s, "switch": name, "minus": ref_agent, "n": str(res["n"])}
+                for m in ("success", "spl"):
+                    d = res[m]
+                    row[f"Δ{LABELS[m]}"] = (f"{100 * d['mean']:+.1f} [{100 * d['lo']:+.1f}, "
+                                            f"{100 * d['hi']:+.1f}]")  # fmt: skip
+                    row[f"{LABELS[m]} better / worse"] = f"{d['better']} / {d['worse']}"
+                rows.append(row)
+    return rows, numbers, used
+
+
 def _scene_table(runs: list[Run], settings: list[str], pick: Any) -> tuple[list, list, set]:
     """(table rows of strings, the numbers, the runs used) for every setting that has a
     hybrid, a classical and a neural run on the same episodes."""
@@ -299,7 +417,7 @@ def _markdown(rows: list[dict[str, str]]) -> str:
 
 
 def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
-    """report.md, report.json, table{1,2,3}.csv and scene_types.csv in `out`; returns
+    """report.md, report.json, table{1,2,2_paired,3}.csv and scene_types.csv in `out`; returns
     their paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -308,6 +426,8 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
         "table1": "Table I — low-level planners across noise settings (%, 95 % CI)",
         "table2": "Table II — hybrid against its baselines (%, 95 % CI; random switch: "
                   "mean ± std over seeds)",
+        "table2_paired": "Table II, paired — each switch minus each low-level planner on the "
+                         "same episodes (percentage points, 95 % CI paired over episodes)",
         "table3": "Table III — the switch's input (%, 95 % CI)",
         "scene_types": "Success by scene type — the hybrid's gain over the best single "
                        "planner of each type (%, 95 % CI paired over episodes)",
@@ -323,7 +443,7 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
     paths = {"md": out / "report.md", "json": out / "report.json"}
     paths["md"].write_text("\n".join(md) + "\n")
     paths["json"].write_text(json.dumps(rep, indent=1, ensure_ascii=False) + "\n")
-    for key in ("table1", "table2", "table3", "scene_types"):
+    for key in ("table1", "table2", "table2_paired", "table3", "scene_types"):
         p = out / f"{key}.csv"
         rows = rep[key]
         cols = list(dict.fromkeys(k for r in rows for k in r))
