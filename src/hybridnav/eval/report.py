@@ -209,8 +209,11 @@ _LABEL_KEYS = ("switch_input", "margin", "sticky", "deterministic", "switch_weig
 
 
 def _variant_key(run: Run) -> str:
-    return json.dumps({k: v for k, v in run.options.items() if k != "seed"}, sort_keys=True,
-                      default=str)  # fmt: skip
+    """The options but the seed; a weights file by its digest where the run has one (the
+    same weights under two paths are one variant)."""
+    o = run.options
+    keep = {k: v for k, v in o.items() if k != "seed" and f"{k}_sha256" not in o}
+    return json.dumps(keep, sort_keys=True, default=str)
 
 
 def _short(value: Any) -> str:
