@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from hybridnav.eval.viz import save_png
+
 METRICS_FILE = "metrics.jsonl"
 
 # (key, title, smoothed): what a PPO / DAgger run logs every update, in reading order
@@ -178,9 +180,9 @@ def curves_picture(
     for i, (name, rows) in enumerate(runs):
         colour = COLOURS[i % len(COLOURS)]
         d.rectangle([8, 6 + 14 * i, 22, 14 + 14 * i], fill=colour)
-        phases = sum(r.get("phase") == "imitation" for r in rows)
+        imitating = sum(r.get("phase") == "imitation" for r in rows)
         d.text((28, 4 + 14 * i), f"{name}: {len(rows)} updates, {rows[-1]['env_steps']} steps "
-               f"({phases} imitating; shaded)", fill="black", font=font)  # fmt: skip
+               f"({imitating} imitating; shaded)", fill="black", font=font)  # fmt: skip
     for i, p in enumerate(panels):
         out.paste(p, ((i % columns) * PANEL_W, legend_h + (i // columns) * PANEL_H))
     return out
@@ -201,10 +203,7 @@ def write_curves(
     runs = [(n if names.count(n) == 1 else str(p), rows)
             for (n, rows), p in zip(runs, run_dirs, strict=True)]  # fmt: skip
     img = curves_picture(runs, smooth=smooth)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp.png")
-    img.save(tmp)
-    tmp.replace(out)
+    save_png(img, out)
     summary = {}
     for name, rows in runs:
         last = rows[-1]
