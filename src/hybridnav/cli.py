@@ -97,12 +97,21 @@ def _render_frames(scene, grid, n: int, camera: str, seed: int, out: Path) -> Pa
     return save_png(frame_strip(frames), out)
 
 
+def _dataset_out(path: str) -> Path:
+    """An --out path for a dataset: it must end in .json.gz (Habitat's gzip JSON)."""
+    from hybridnav.sim.episodes import DATASET_SUFFIX
+
+    out = Path(path)
+    if not out.name.endswith(DATASET_SUFFIX):
+        raise ValueError(f"--out {out}: the dataset is gzip JSON, give a path ending in .json.gz")
+    return out
+
+
 def _cmd_episodes_generate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from hybridnav.scenes.loaders import load_scene
     from hybridnav.sim.episodes import (
-        DATASET_SUFFIX,
         generate_for_scenes,
         list_scene_files,
         write_dataset,
@@ -110,9 +119,7 @@ def _cmd_episodes_generate(args: argparse.Namespace) -> int:
 
     if args.per_scene < 1:
         raise ValueError(f"--per-scene must be at least 1, got {args.per_scene}")
-    out = Path(args.out)
-    if not out.name.endswith(DATASET_SUFFIX):
-        raise ValueError(f"--out {out}: the dataset is gzip JSON, give a path ending in .json.gz")
+    out = _dataset_out(args.out)
     root = Path(args.scenes)
     files = list_scene_files(root)  # clear errors for a missing or empty folder
     scenes = (
@@ -132,12 +139,8 @@ def _cmd_episodes_generate(args: argparse.Namespace) -> int:
 
 def _cmd_episodes_hard(args: argparse.Namespace) -> int:
     from hybridnav.eval.curriculum import hard_dataset
-    from hybridnav.sim.episodes import DATASET_SUFFIX
 
-    if not str(args.out).endswith(DATASET_SUFFIX):
-        raise ValueError(f"--out {args.out}: the dataset is gzip JSON, give a path ending in "
-                         ".json.gz")  # fmt: skip
-    res = hard_dataset(args.runs, args.out, repeat=args.repeat, max_spl=args.max_spl,
+    res = hard_dataset(args.runs, _dataset_out(args.out), repeat=args.repeat, max_spl=args.max_spl,
                        only_hard=args.only_hard, data_dir=args.data_dir)  # fmt: skip
     bar = "failed" if args.max_spl is None else f"failed or SPL < {args.max_spl:g}"
     rest = res["source_episodes"] - len(res["hard"])
@@ -424,11 +427,11 @@ def _cmd_weights_export(args: argparse.Namespace) -> int:
 def _cmd_curves(args: argparse.Namespace) -> int:
     from hybridnav.eval.curves import write_curves
 
+    def num(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
     res = write_curves(args.runs, args.out, smooth=args.smooth)
     for name, r in res["runs"].items():
-        def num(v: float | None) -> str:
-            return "-" if v is None else f"{v:.3f}"
-
         print(f"{name}: {r['updates']} updates, {r['env_steps']} env steps, last {r['phase']}: "
               f"Success {num(r['success'])} (mean of the last {args.smooth} "
               f"{num(r['success_mean'])}), SPL {num(r['spl'])} ({num(r['spl_mean'])})")  # fmt: skip
