@@ -224,3 +224,67 @@ def test_cli_evaluate_end_to_end(tiny, tmp_path, capsys):
     assert main(["evaluate", "--agent", "oracle", "--split", "val", "--dataset", str(dataset),
                  "--out", str(out)]) == 2  # fmt: skip
     assert "not both" in capsys.readouterr().err
+
+
+def _hybridnav_imports(path: Path) -> set[str]:
+    """Every hybridnav module a source file imports, at module level or inside functions."""
+    import ast
+
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)
+        elif isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+    return {n for n in names if n.split(".")[0] == "hybridnav"}
+
+
+def test_result_neutral_modules_are_off_the_evaluation_path():
+    """The code fingerprint leaves out the CLI, reports and pictures; that is only honest if
+    nothing an evaluation runs (agents, planners, simulator, their workers) imports them."""
+    import hybridnav
+    from hybridnav.eval.runner import RESULT_NEUTRAL_MODULES
+
+    root = Path(hybridnav.__file__).resolve().parent
+    for rel in RESULT_NEUTRAL_MODULES:
+        assert (root / rel).is_file(), f"{rel} is listed as result-neutral but does not exist"
+
+    def file_of(module: str) -> Path | None:
+        parts = module.split(".")[1:]
+        module_file, package = root.joinpath(*parts).with_suffix(".py"), root.joinpath(*parts)
+        for cand in (module_file, package / "__init__.py"):
+            if cand.is_file():
+                return cand
+        return None
+
+    seen: set[Path] = set()
+    todo = [root / "eval" / "runner.py"]
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        todo.extend(p for m in _hybridnav_imports(f) if (p := file_of(m)) is not None)
+    reached = {f.relative_to(root).as_posix() for f in seen}
+    assert {"eval/agents.py", "planners/hybrid.py", "sim/env.py"} <= reached  # the walk works
+    assert not reached & set(RESULT_NEUTRAL_MODULES)
+
+
+def test_the_fingerprint_ignores_result_neutral_modules_only(tmp_path):
+    import shutil
+
+    import hybridnav
+    from hybridnav.eval.runner import source_digest
+
+    pkg = tmp_path / "hybridnav"
+    shutil.copytree(Path(hybridnav.__file__).resolve().parent, pkg,
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    base = source_digest(pkg)
+    assert base == code_digest()
+    with (pkg / "cli.py").open("a") as f:
+        f.write("\n# a help text fixed\n")
+    assert source_digest(pkg) == base
+    with (pkg / "sim" / "agent.py").open("a") as f:
+        f.write("\nFORWARD_FIX = 1\n")
+    assert source_digest(pkg) != base

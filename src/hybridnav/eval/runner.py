@@ -227,20 +227,37 @@ def _episodes_digest(episodes: Sequence[Episode]) -> str:
 
 _CODE_DIGEST: str | None = None
 
+# Modules that present, compare or reuse results but cannot change an episode's outcome: a fix
+# to the report or the CLI must not strand a half-finished hour-long evaluation. The test
+# suite checks that nothing on the evaluation path imports them.
+RESULT_NEUTRAL_MODULES = (
+    "__main__.py", "cli.py", "eval/analysis.py", "eval/collisions.py", "eval/curriculum.py",
+    "eval/curves.py", "eval/demo.py", "eval/manifest.py", "eval/report.py", "eval/view.py",
+    "eval/viz.py",
+)  # fmt: skip
+
 
 def code_digest() -> str:
-    """A fingerprint of the installed hybridnav source (every .py file of the package).
+    """A fingerprint of the installed hybridnav source that can change an episode's outcome.
     Records made by other code (a planner fixed since, a retuned default) must not be
     resumed onto: they would mix two agents' numbers under one name."""
     global _CODE_DIGEST
     if _CODE_DIGEST is None:
-        root = Path(__file__).resolve().parents[1]
-        h = hashlib.sha256()
-        for f in sorted(root.rglob("*.py")):
-            h.update(f.relative_to(root).as_posix().encode("utf-8") + b"\0")
-            h.update(f.read_bytes())
-        _CODE_DIGEST = h.hexdigest()[:16]
+        _CODE_DIGEST = source_digest(Path(__file__).resolve().parents[1])
     return _CODE_DIGEST
+
+
+def source_digest(package_root: Path) -> str:
+    """The SHA-256 (16 hex digits) of every .py file under `package_root`, names and bytes,
+    but `RESULT_NEUTRAL_MODULES`."""
+    h = hashlib.sha256()
+    for f in sorted(Path(package_root).rglob("*.py")):
+        rel = f.relative_to(package_root).as_posix()
+        if rel in RESULT_NEUTRAL_MODULES:
+            continue
+        h.update(rel.encode("utf-8") + b"\0")
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def _jsonable(obj: Any) -> Any:
