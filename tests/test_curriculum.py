@@ -83,5 +83,6 @@ def test_cli_writes_the_dataset_and_says_how_to_train_on_it(task, tmp_path, caps
     n_failed = sum(not r["success"] for r in records)
     assert f"{n_failed} of 10 evaluated episodes failed" in text
     assert f"--set dataset={out}" in text and len(read_dataset(out)) == 10 + n_failed
+    assert "--out runs/hybrid_c\n" in text  # its own run folder, not the config's default
     assert main(["episodes", "hard", str(run), "--out", str(tmp_path / "c.json")]) != 0
     assert "ending in .json.gz" in capsys.readouterr().err

@@ -149,9 +149,12 @@ def _cmd_episodes_hard(args: argparse.Namespace) -> int:
         f"{res['episodes']} episodes to {res['dataset']} (each hard one {args.repeat}x"
         f"{'' if args.only_hard else f', the other {rest} once'})"
     )
+    # A folder of its own: the config's out_dir is the plain run's, which --resume would mix.
+    run_name = Path(res["dataset"]).name.removesuffix(".json.gz")
     print(
-        "train on it: hybridnav train hybrid --config configs/hybrid_cpu.yaml --set split=null "
-        f"--set dataset={res['dataset']} --set scenes={res['scenes']}"
+        "train on it: hybridnav train hybrid --config configs/hybrid_cpu.yaml --neural "
+        f"weights/neural_cpu.pt --set split=null --set dataset={res['dataset']} --set "
+        f"scenes={res['scenes']} --out runs/hybrid_{run_name}"
     )
     return 0
 
