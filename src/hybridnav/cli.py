@@ -139,6 +139,7 @@ def _cmd_episodes_generate(args: argparse.Namespace) -> int:
 
 def _cmd_episodes_hard(args: argparse.Namespace) -> int:
     from hybridnav.eval.curriculum import hard_dataset
+    from hybridnav.sim.episodes import DATASET_SUFFIX
 
     res = hard_dataset(args.runs, _dataset_out(args.out), repeat=args.repeat, max_spl=args.max_spl,
                        only_hard=args.only_hard, data_dir=args.data_dir)  # fmt: skip
@@ -150,7 +151,7 @@ def _cmd_episodes_hard(args: argparse.Namespace) -> int:
         f"{'' if args.only_hard else f', the other {rest} once'})"
     )
     # A folder of its own: the config's out_dir is the plain run's, which --resume would mix.
-    run_name = Path(res["dataset"]).name.removesuffix(".json.gz")
+    run_name = Path(res["dataset"]).name.removesuffix(DATASET_SUFFIX)
     print(
         "train on it: hybridnav train hybrid --config configs/hybrid_cpu.yaml --neural "
         f"weights/neural_cpu.pt --set split=null --set dataset={res['dataset']} --set "
