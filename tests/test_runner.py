@@ -226,52 +226,23 @@ def test_cli_evaluate_end_to_end(tiny, tmp_path, capsys):
     assert "not both" in capsys.readouterr().err
 
 
-def _hybridnav_imports(path: Path) -> set[str]:
-    """Every hybridnav module a source file imports, at module level or inside functions."""
-    import ast
-
-    names: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.ImportFrom) and node.module:
-            names.add(node.module)
-            names.update(f"{node.module}.{a.name}" for a in node.names)
-        elif isinstance(node, ast.Import):
-            names.update(a.name for a in node.names)
-    return {n for n in names if n.split(".")[0] == "hybridnav"}
-
-
-def test_result_neutral_modules_are_off_the_evaluation_path():
-    """The code fingerprint leaves out the CLI, reports and pictures; that is only honest if
-    nothing an evaluation runs (agents, planners, simulator, their workers) imports them."""
+def test_the_fingerprint_covers_what_an_evaluation_imports():
+    """The code fingerprint is the evaluation's import closure: the agents, planners and
+    simulator, lazy imports inside functions and packages' __init__ files included; not the
+    CLI, reports, pictures or trainers, whose fixes must not strand a half-finished run."""
     import hybridnav
-    from hybridnav.eval.runner import RESULT_NEUTRAL_MODULES
+    from hybridnav.eval.runner import evaluation_modules
 
-    root = Path(hybridnav.__file__).resolve().parent
-    for rel in RESULT_NEUTRAL_MODULES:
-        assert (root / rel).is_file(), f"{rel} is listed as result-neutral but does not exist"
-
-    def file_of(module: str) -> Path | None:
-        parts = module.split(".")[1:]
-        module_file, package = root.joinpath(*parts).with_suffix(".py"), root.joinpath(*parts)
-        for cand in (module_file, package / "__init__.py"):
-            if cand.is_file():
-                return cand
-        return None
-
-    seen: set[Path] = set()
-    todo = [root / "eval" / "runner.py"]
-    while todo:
-        f = todo.pop()
-        if f in seen:
-            continue
-        seen.add(f)
-        todo.extend(p for m in _hybridnav_imports(f) if (p := file_of(m)) is not None)
-    reached = {f.relative_to(root).as_posix() for f in seen}
-    assert {"eval/agents.py", "planners/hybrid.py", "sim/env.py"} <= reached  # the walk works
-    assert not reached & set(RESULT_NEUTRAL_MODULES)
+    mods = set(evaluation_modules(Path(hybridnav.__file__).resolve().parent))
+    # planners/__init__.py: only ever run as a parent package; sim/kernels.py: imported lazily
+    # inside functions of sim/noise.py and sim/render.py
+    assert {"eval/agents.py", "planners/__init__.py", "planners/hybrid.py", "sim/env.py",
+            "sim/kernels.py", "sim/noise.py", "__init__.py"} <= mods  # fmt: skip
+    assert not mods & {"cli.py", "__main__.py", "eval/report.py", "eval/view.py",
+                       "eval/demo.py", "rl/trainer.py", "rl/ppo.py"}  # fmt: skip
 
 
-def test_the_fingerprint_ignores_result_neutral_modules_only(tmp_path):
+def test_the_fingerprint_changes_with_the_evaluation_path_only(tmp_path):
     import shutil
 
     import hybridnav
@@ -282,9 +253,18 @@ def test_the_fingerprint_ignores_result_neutral_modules_only(tmp_path):
                     ignore=shutil.ignore_patterns("__pycache__"))
     base = source_digest(pkg)
     assert base == code_digest()
-    with (pkg / "cli.py").open("a") as f:
-        f.write("\n# a help text fixed\n")
+    for rel in ("cli.py", "eval/report.py", "rl/trainer.py"):
+        with (pkg / rel).open("a") as f:
+            f.write("\n# a help text fixed\n")
     assert source_digest(pkg) == base
     with (pkg / "sim" / "agent.py").open("a") as f:
         f.write("\nFORWARD_FIX = 1\n")
-    assert source_digest(pkg) != base
+    moved = source_digest(pkg)
+    assert moved != base
+    # a module joins the fingerprint as soon as the evaluation path imports it, even lazily
+    with (pkg / "planners" / "oracle.py").open("a") as f:
+        f.write("\n\ndef _later():\n    from hybridnav.rl import trainer  # noqa: F401\n")
+    joined = source_digest(pkg)
+    with (pkg / "rl" / "trainer.py").open("a") as f:
+        f.write("\n# now on the path\n")
+    assert source_digest(pkg) != joined

@@ -23,6 +23,7 @@ rendered for it).
 
 from __future__ import annotations
 
+import ast
 import contextlib
 import dataclasses
 import hashlib
@@ -227,14 +228,9 @@ def _episodes_digest(episodes: Sequence[Episode]) -> str:
 
 _CODE_DIGEST: str | None = None
 
-# Modules that present, compare or reuse results but cannot change an episode's outcome: a fix
-# to the report or the CLI must not strand a half-finished hour-long evaluation. The test
-# suite checks that nothing on the evaluation path imports them.
-RESULT_NEUTRAL_MODULES = (
-    "__main__.py", "cli.py", "eval/analysis.py", "eval/collisions.py", "eval/curriculum.py",
-    "eval/curves.py", "eval/demo.py", "eval/manifest.py", "eval/report.py", "eval/view.py",
-    "eval/viz.py",
-)  # fmt: skip
+# Where an evaluation starts: the worker processes import this module too, so every module
+# an episode can run is in the import closure of this file.
+_EVALUATION_ROOT = "eval/runner.py"
 
 
 def code_digest() -> str:
@@ -247,16 +243,51 @@ def code_digest() -> str:
     return _CODE_DIGEST
 
 
-def source_digest(package_root: Path) -> str:
-    """The SHA-256 (16 hex digits) of every .py file under `package_root`, names and bytes,
-    but `RESULT_NEUTRAL_MODULES`."""
-    h = hashlib.sha256()
-    for f in sorted(Path(package_root).rglob("*.py")):
-        rel = f.relative_to(package_root).as_posix()
-        if rel in RESULT_NEUTRAL_MODULES:
+def _hybridnav_imports(source: str) -> set[str]:
+    """Every hybridnav module a source file names in an import, at module level or inside
+    functions (lazy imports run in evaluations too); `from a import b` names a and a.b."""
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)
+        elif isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+    return {n for n in names if n.split(".")[0] == "hybridnav"}
+
+
+def evaluation_modules(package_root: Path) -> list[str]:
+    """The package's .py files (relative paths, sorted) that an evaluation can execute: the
+    import closure of `eval/runner.py`, with the ``__init__.py`` of every package on the way
+    (importing a.b.c runs a/__init__.py and a/b/__init__.py first). Everything else — the
+    CLI, reports, pictures, the trainers — cannot change an episode's outcome."""
+    root = Path(package_root)
+
+    def files_of(module: str) -> list[Path]:
+        parts = module.split(".")[1:]
+        found = [root / "__init__.py"]
+        found += [root.joinpath(*parts[:i], "__init__.py") for i in range(1, len(parts) + 1)]
+        found.append(root.joinpath(*parts).with_suffix(".py"))
+        return [f for f in found if f.is_file()]
+
+    seen: set[Path] = set()
+    todo = [root / _EVALUATION_ROOT, *files_of("hybridnav.eval")]
+    while todo:
+        f = todo.pop()
+        if f in seen:
             continue
+        seen.add(f)
+        for module in _hybridnav_imports(f.read_text(encoding="utf-8")):
+            todo.extend(files_of(module))
+    return sorted(f.relative_to(root).as_posix() for f in seen)
+
+
+def source_digest(package_root: Path) -> str:
+    """The SHA-256 (16 hex digits) of the names and bytes of `evaluation_modules`."""
+    h = hashlib.sha256()
+    for rel in evaluation_modules(package_root):
         h.update(rel.encode("utf-8") + b"\0")
-        h.update(f.read_bytes())
+        h.update((Path(package_root) / rel).read_bytes())
     return h.hexdigest()[:16]
 
 
