@@ -77,6 +77,26 @@ def test_prepare_area_averages_and_encodes_the_goal():
         prepare_observations({"depth": depth, "pointgoal_with_gps_compass": goal}, cfg)
 
 
+def test_area_resize_is_interpolate_bit_for_bit():
+    """The fast average-pool path must not move a single bit of what the networks see."""
+    import torch.nn.functional as F
+
+    from hybridnav.planners.neural.policy import _area_resize
+
+    gen = torch.Generator().manual_seed(0)
+    for shape, size in (((3, 4, 256, 256), (64, 64)), ((2, 4, 120, 160), (60, 80)),
+                        ((1, 4, 120, 160), (40, 40)), ((2, 1, 50, 70), (16, 24))):  # fmt: skip
+        x = torch.rand(shape, generator=gen)
+        assert torch.equal(_area_resize(x, size), F.interpolate(x, size=size, mode="area"))
+    cfg = PolicyConfig(rgb=True, depth=True, input_size=(16, 16))
+    depth = np.full((1, 64, 64, 1), 0.5, np.float32)
+    depth[0, 5, 7, 0] = np.inf  # one pixel of 4096: its block's mean is inf
+    rgb = np.zeros((1, 64, 64, 3), np.uint8)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        prepare_observations({"rgb": rgb, "depth": depth,
+                              "pointgoal_with_gps_compass": np.zeros((1, 2), np.float32)}, cfg)
+
+
 def _loop_reference(model: ActorCritic, x, masks, hidden):
     """The GRU stepped one step at a time, zeroing the state by hand at episode starts."""
     outs = []

@@ -168,6 +168,16 @@ class PolicyConfig:
         return cls(**d)
 
 
+def _area_resize(image: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``F.interpolate(image, size, mode="area")``, bit for bit; where the size divides the
+    image's, as the average pool it then is, which runs ~2x faster on CPU (the per-step
+    resize of 256x256 frames was a large share of a sim-eval training step)."""
+    (h, w), (th, tw) = image.shape[-2:], size
+    if th > 0 and tw > 0 and h % th == 0 and w % tw == 0:
+        return F.avg_pool2d(image, (h // th, w // tw))
+    return F.interpolate(image, size=size, mode="area")
+
+
 def prepare_observations(
     obs: Mapping[str, Any], config: PolicyConfig, device: torch.device | str = "cpu"
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -182,21 +192,25 @@ def prepare_observations(
         if "rgb" not in obs:
             raise KeyError("the policy needs the 'rgb' sensor; add it to the env's sensors")
         rgb = torch.as_tensor(np.asarray(obs["rgb"]), device=device)
-        parts.append(rgb.permute(0, 3, 1, 2).float().div_(255.0))
+        parts.append(rgb.permute(0, 3, 1, 2).contiguous().float().div_(255.0))
     if config.depth:
         if "depth" not in obs:
             raise KeyError("the policy needs the 'depth' sensor; add it to the env's sensors")
         depth = torch.as_tensor(np.asarray(obs["depth"]), device=device, dtype=torch.float32)
         if depth.ndim == 3:
             depth = depth[..., None]
-        parts.append(depth.permute(0, 3, 1, 2))
+        parts.append(depth.permute(0, 3, 1, 2).contiguous())
     size = config.input_size
     if parts:
+        if size is not None and tuple(parts[0].shape[-2:]) != size:
+            # each part on its own: the pool is per channel, and the concatenation then
+            # copies 16x fewer values
+            parts = [_area_resize(x, size) for x in parts]
         image = parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
+        # after the resize, fewer values to check: a NaN or inf pixel leaves its mean NaN
+        # or inf
         if not torch.isfinite(image).all():
             raise ValueError("observation images contain NaN or inf; check the depth sensor")
-        if size is not None and tuple(image.shape[-2:]) != size:
-            image = F.interpolate(image, size=size, mode="area")
         size = tuple(image.shape[-2:])
     if config.egomap:
         if EGOMAP_KEY not in obs:
