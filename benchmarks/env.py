@@ -21,8 +21,9 @@ ratio the median of the per-round ratios:
 * ``env``: one PointNavEnv stepped in a child process (its own GL context), and right after
   each env chunk the bare `Renderer.render` of the poses that chunk visited, with the
   outputs Habitat's sensors need (rgb + depth) and with what the env reads back (rgb +
-  the "sensor" image, depth and opaque depth signed by glass and dark, when the scene has
-  such surfaces: the material effects apply in every noise setting);
+  the "sensor" image, the opaque depth signed by dark surfaces with glass marked in the
+  colour's alpha, when the scene has such surfaces: the material effects apply in every
+  noise setting);
 * ``vector_in_process``: the same through ``VectorEnv(in_process=True)``;
 * ``workers``: VectorEnv with 2 workers x 1 env, 2 x 2 and 2 x 4 (a trainer's 8 envs on two
   cores: the per-step messaging is shared by more env steps), shared memory or pickled, and
@@ -60,8 +61,9 @@ def _scene():
 
 
 def _env_outputs(scene) -> tuple[str, ...]:
-    """What PointNavEnv reads back per frame: depth as the "sensor" image (depth signed by
-    glass and dark, for the material effects) where the scene has glass or dark faces."""
+    """What PointNavEnv reads back per frame: depth as the "sensor" image (the opaque depth
+    signed by dark, glass in the colour's alpha: the material effects) where the scene has
+    glass or dark faces."""
     mats = scene.face_material
     if np.any(mats == Material.DARK) or np.any(mats == Material.GLASS):
         return ("rgb", "sensor")

@@ -7,8 +7,8 @@
 Prints ONE JSON object: median milliseconds per frame (single thread, models reused across
 frames as an env does). The noise models run their compiled (numba) loops; ``*_numpy`` keys
 are the same models on their NumPy path (the same output bits), for comparison.
-``sensor_materials`` is the material stage as the env runs it, from the renderer's one
-"sensor" image (`SensorMaterials`) instead of depth + depth_opaque + material.
+``sensor_materials`` is the material stage as the env runs it, from the renderer's
+"sensor" images (`SensorMaterials`) instead of depth + depth_opaque + material.
 
 The frame is a seeded synthetic view: a floor ramp and walls from
 0.3 to 12 m (so some depth lies beyond T = 10 m), 2 % no-return pixels, and a material
@@ -72,13 +72,13 @@ def measure_size(h: int, w: int, frames: int) -> dict[str, float]:
         lambda: plus(apply_materials(depth, opaque, material, rng), rng), frames
     )
     glass, dark = material == Material.GLASS, material == Material.DARK
-    sensor = np.stack(
-        [np.where(glass, -depth, depth), np.where(dark, -1, 1) * np.where(glass, opaque, depth)],
-        axis=-1,
-    ).astype(np.float32)
+    sensor = (np.where(dark, -1, 1) * np.where(glass, opaque, depth)).astype(np.float32)
+    alpha = np.where(glass, 197, 255).astype(np.uint8)  # one pane over an opaque surface
     materials = SensorMaterials(dark_dropout=0.5)
-    r["sensor_materials"] = median_ms(lambda: materials(sensor, rng), frames)
-    r["sensor_materials+redwood+"] = median_ms(lambda: plus(materials(sensor, rng), rng), frames)
+    r["sensor_materials"] = median_ms(lambda: materials(sensor, alpha, rng), frames)
+    r["sensor_materials+redwood+"] = median_ms(
+        lambda: plus(materials(sensor, alpha, rng), rng), frames
+    )
     saved = noise_module._KERNEL
     noise_module._KERNEL = False  # the NumPy path
     try:

@@ -678,10 +678,13 @@ def test_sensor_materials_give_apply_materials_numbers_and_draws(
         assert (f.material == Material.GLASS).any() and (f.material == Material.DARK).any()
         a, b = np.random.default_rng(k), np.random.default_rng(k)
         want = apply_materials(f.depth, f.depth_opaque, f.material, a, dark, glass)
-        got = model(s.sensor, b)
+        got = model(s.sensor, s.sensor_alpha, b)
         assert got.dtype == np.float32 and got.tobytes() == want.tobytes()
         assert a.random() == b.random()  # the same draws
+    s = sensor_frames[0][1]
     with pytest.raises(ValueError, match="sensor must be"):
-        model(sensor_frames[0][0].depth, np.random.default_rng(0))
+        model(np.stack([s.sensor, s.sensor], axis=-1), s.sensor_alpha, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="alpha must be"):
+        model(s.sensor, s.sensor_alpha.astype(np.int16), np.random.default_rng(0))
     with pytest.raises(ValueError, match="dark_dropout"):
         noise_module.SensorMaterials(dark_dropout=1.5)

@@ -595,28 +595,29 @@ def _glass_and_dark_room() -> Scene:
     return b.build(SceneMeta("glass_and_dark"))
 
 
-def test_sensor_output_is_the_depths_signed_by_glass_and_dark() -> None:
-    """channel 0 = depth, negative exactly on glass pixels; channel 1 = depth_opaque,
-    negative exactly where the opaque surface is dark (so, without glass in front, on the
-    dark pixels of the material image)."""
+def test_sensor_output_is_the_opaque_depth_signed_by_dark_and_glass_in_the_alpha() -> None:
+    """sensor = depth_opaque, negative exactly where the opaque surface is dark (so, without
+    glass in front, on the dark pixels of the material image); the colour's alpha is
+    neither 0 nor 255 exactly on glass pixels; and the colour is the plain render's."""
     cam = CameraSpec.preset("locobot")
     scene = _glass_and_dark_room()
     views = [(np.array([2.0, 1.2, 3.5]), 0.0, 0.0)] + _views(12, 3, (0.4, 2.2), (3.6, 3.8))
     seen = {"glass": 0, "dark": 0, "dark behind glass": 0}
     with _make(cam, scene) as r:
         for eye, yaw, pitch in views:
-            f = r.render(eye, yaw, pitch, outputs=("depth", "depth_opaque", "material"))
+            f = r.render(eye, yaw, pitch, outputs=("rgb", "depth_opaque", "material"))
             s = r.render(eye, yaw, pitch, outputs=("rgb", "sensor"))
             assert s.depth is None and s.depth_opaque is None and s.material is None
-            assert s.sensor.shape == (cam.height, cam.width, 2) and s.sensor.dtype == np.float32
-            np.testing.assert_array_equal(np.abs(s.sensor[..., 0]), f.depth)
-            np.testing.assert_array_equal(np.abs(s.sensor[..., 1]), f.depth_opaque)
+            assert s.sensor.shape == (cam.height, cam.width) and s.sensor.dtype == np.float32
+            assert s.sensor_alpha.shape == s.sensor.shape and s.sensor_alpha.dtype == np.uint8
+            np.testing.assert_array_equal(np.abs(s.sensor), f.depth_opaque)
+            np.testing.assert_array_equal(s.rgb, f.rgb)
             glass, dark = f.material == Material.GLASS, f.material == Material.DARK
-            np.testing.assert_array_equal(s.sensor[..., 0] < 0, glass)
-            np.testing.assert_array_equal((s.sensor[..., 1] < 0) & ~glass, dark)
+            np.testing.assert_array_equal((s.sensor_alpha != 0) & (s.sensor_alpha != 255), glass)
+            np.testing.assert_array_equal((s.sensor < 0) & ~glass, dark)
             seen["glass"] += int(glass.sum())
             seen["dark"] += int(dark.sum())
-            seen["dark behind glass"] += int((glass & (s.sensor[..., 1] < 0)).sum())
+            seen["dark behind glass"] += int((glass & (s.sensor < 0)).sum())
         # the plain outputs are unsigned again after a sensor render
         again = r.render(views[0][0], 0.0, outputs=("depth", "depth_opaque"))
         assert again.depth.min() >= 0 and again.depth_opaque.min() >= 0

@@ -298,8 +298,9 @@ class PointNavEnv(gym.Env):
         self._outputs = frozenset(outputs)
         self._renders = bool(sensors & _IMAGE_SENSORS)
         # What to render, by whether the scene has glass or dark faces: where it has, depth
-        # comes as the renderer's "sensor" image, which carries what the material effects
-        # need (glass and dark pixels marked by sign) in one target and one readback.
+        # comes as the renderer's "sensor" images, which carry what the material effects
+        # need (dark pixels marked by sign in the depth target, glass by the colour's
+        # alpha) in one float target and the colour's readback.
         self._render_outputs = {
             False: frozenset(outputs),
             True: frozenset(outputs - {"depth"} | {"sensor"} if "depth" in outputs else outputs),
@@ -645,7 +646,7 @@ class PointNavEnv(gym.Env):
         if "depth" in self._outputs:
             rng = self._sensor_rng
             if loaded.needs_materials:  # apply_materials' numbers and draws, from one image
-                depth = self._materials(frame.sensor, rng)
+                depth = self._materials(frame.sensor, frame.sensor_alpha, rng)
             else:
                 depth = frame.depth
             if "depth_metres" in sensors:

@@ -9,7 +9,7 @@
   keeps a loop scalar, so the gathers get loops of their own and the arithmetic between
   them runs in loops LLVM vectorises: one fused loop over the pixels was measured 2.3x
   slower than these (129 vs 56 us at 160x120), the NumPy path ~5x slower.
-* The material effects from the renderer's "sensor" image (`noise.SensorMaterials`).
+* The material effects from the renderer's "sensor" images (`noise.SensorMaterials`).
 * The renderer's frustum culling and draw order (`render.Renderer._cull`), ~10x faster
   than its ~15 small NumPy calls, with the same chunks in the same order.
 * RGBA -> contiguous RGB for the renderer's colour readback: NumPy copies the strided
@@ -177,23 +177,29 @@ def redwood_pixels(
 
 
 @njit(**_OPTS)
-def sensor_split(sensor: np.ndarray, out: np.ndarray, glass: np.ndarray, dark: np.ndarray):
-    """From the renderer's C-contiguous (H, W, 2) "sensor" image: the opaque depth into
-    `out` (flat), the glass pixels (channel 0 < 0) and the dark ones (channel 1 < 0, no
-    glass in front) into `glass` and `dark`, increasing. Returns (n glass, n dark)."""
+def sensor_split(sensor: np.ndarray, alpha: np.ndarray, out: np.ndarray, glass: np.ndarray,
+                 dark: np.ndarray):  # fmt: skip
+    """From the renderer's "sensor" images, C-contiguous (H, W) float32 depth_opaque signed
+    by dark and the (H, W) uint8 alpha (may be strided): the opaque depth into `out` (flat),
+    the glass pixels (alpha neither 0 nor 255) and the dark ones (negative, no glass in
+    front) into `glass` and `dark`, increasing. Returns (n glass, n dark)."""
     flat = sensor.reshape(-1)
     n = out.size
     for i in range(n):  # vectorised
-        out[i] = abs(flat[2 * i + 1])
+        out[i] = abs(flat[i])
+    h, w = alpha.shape
     ng = 0
     nd = 0
-    for i in range(n):
-        if flat[2 * i] < 0:
-            glass[ng] = i
-            ng += 1
-        elif flat[2 * i + 1] < 0:
-            dark[nd] = i
-            nd += 1
+    for r in range(h):
+        for c in range(w):
+            i = r * w + c
+            a = alpha[r, c]
+            if a != 0 and a != 255:
+                glass[ng] = i
+                ng += 1
+            elif flat[i] < 0:
+                dark[nd] = i
+                nd += 1
     return ng, nd
 
 

@@ -754,11 +754,13 @@ def apply_materials(
 
 class SensorMaterials:
     """`apply_materials` for the renderer's ``"sensor"`` output: the same numbers and the same
-    random draws, from one (H, W, 2) image (depth with glass negated, opaque depth with dark
-    negated; see `hybridnav.sim.render.Frame`) instead of depth + depth_opaque + material.
+    random draws, from the (H, W) opaque depth negated on dark surfaces and the colour's
+    alpha, which marks glass in front (`hybridnav.sim.render.Frame.sensor` and
+    ``sensor_alpha``), instead of depth + depth_opaque + material.
 
-    Why: the env then renders one RG32F target instead of RG32F + the ids target and reads
-    back one image instead of three, and the split is one compiled pass. The result is a
+    Why: the env then renders one R32F depth target instead of RG32F + the ids target and
+    reads back one float image beside the colour it reads anyway, and the split is one
+    compiled pass. The result is a
     buffer of this object's, overwritten by the next call: use it (or copy it) at once, and
     give each env (thread) its own instance. Depth is not checked here; the noise model that
     follows checks it (NaN stays NaN).
@@ -775,19 +777,29 @@ class SensorMaterials:
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_buffers": None}  # work buffers are rebuilt where used
 
-    def __call__(self, sensor: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def __call__(
+        self, sensor: np.ndarray, alpha: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
         if not (
             isinstance(sensor, np.ndarray)
-            and sensor.ndim == 3
-            and sensor.shape[2] == 2
+            and sensor.ndim == 2
             and sensor.dtype == np.float32
             and sensor.flags.c_contiguous
         ):
             raise ValueError(
-                "sensor must be the renderer's C-contiguous (H, W, 2) float32 'sensor' "
-                f"image, got {getattr(sensor, 'dtype', type(sensor).__name__)} {np.shape(sensor)}"
+                "sensor must be the renderer's C-contiguous (H, W) float32 'sensor' image, "
+                f"got {getattr(sensor, 'dtype', type(sensor).__name__)} {np.shape(sensor)}"
             )
-        h, w = sensor.shape[:2]
+        if not (
+            isinstance(alpha, np.ndarray)
+            and alpha.shape == sensor.shape
+            and alpha.dtype == np.uint8
+        ):
+            raise ValueError(
+                f"alpha must be the renderer's (H, W) = {sensor.shape} uint8 sensor_alpha, got "
+                f"{getattr(alpha, 'dtype', type(alpha).__name__)} {np.shape(alpha)}"
+            )
+        h, w = sensor.shape
         bufs = self._buffers
         if bufs is None or bufs[0].shape != (h, w):
             bufs = self._buffers = (
@@ -799,14 +811,13 @@ class SensorMaterials:
         flat = out.reshape(-1)
         kernel = _kernel()
         if kernel is not None:
-            ng, nd = kernel.sensor_split(sensor, flat, glass_buf, dark_buf)
+            ng, nd = kernel.sensor_split(sensor, alpha, flat, glass_buf, dark_buf)
             glass, dark = glass_buf[:ng], dark_buf[:nd]
         else:
-            r, g = sensor[..., 0], sensor[..., 1]
-            np.abs(g, out=out)
-            in_front = r < 0
+            np.abs(sensor, out=out)
+            in_front = (alpha != 0) & (alpha != 255)
             glass = np.flatnonzero(in_front)
-            dark = np.flatnonzero(~in_front & (g < 0))
+            dark = np.flatnonzero(~in_front & (sensor < 0))
         if self.dark_dropout == 0:
             dark = dark[:0]
         # the draws of apply_materials, in its order

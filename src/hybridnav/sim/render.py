@@ -12,9 +12,13 @@ framebuffer with up to three render targets, only those the outputs asked for ne
   i.e. what an IR depth sensor sees through a pane;
 * ``ids`` RG8: semantic class and material id of the first surface's *face*.
 
-The ``sensor`` output is the RG32F depth target with signs that mark the materials (depth
-negated on glass, depth_opaque negated on dark surfaces): what an IR sensor model needs
-(`hybridnav.sim.noise.SensorMaterials`) without the ids target and its readback.
+The ``sensor`` output is what an IR sensor model needs (`hybridnav.sim.noise.SensorMaterials`)
+without the ids target and its readback: the R32F depth target holds depth_opaque negated
+on dark surfaces (glass fragments write alpha 0 there, so blending leaves it alone), and
+the colour's alpha, read back with the colour anyway, is 255 where only opaque surfaces
+were drawn, 0 where nothing was, and in between exactly where glass lies in front. One
+R32F target in one framebuffer: the RG32F target and the mid-frame framebuffer switch of
+depth_opaque cost ~35 % of a 160x120 frame on llvmpipe.
 
 Lighting is fixed in the world (ambient + two-sided Lambert from one directional light),
 so each face's shade is computed once per scene on the CPU. Per-face values (class,
@@ -198,12 +202,14 @@ class Frame:
     (`SemanticClass` / `Material`); 0 where nothing was hit. rgb is C-contiguous;
     semantic and material may be strided views of one (H, W, 2) buffer.
 
-    sensor: (H, W, 2) float32, what an IR depth sensor's material effects need in one
-    target (`hybridnav.sim.noise.sensor_depth` reads it): channel 0 is depth, negated
-    where the first surface is glass; channel 1 is depth_opaque, negated where that
-    surface is dark. The same information as depth + depth_opaque + material for those
-    effects, without the ids target and its readback. Not combinable with depth or
-    depth_opaque in one render (they are its absolute values).
+    sensor / sensor_alpha: what an IR depth sensor's material effects need
+    (`hybridnav.sim.noise.SensorMaterials` reads them): sensor is (H, W) float32
+    depth_opaque, negated where that surface is dark; sensor_alpha is the (H, W) uint8
+    alpha of the colour (a view of the frame's RGBA buffer): glass lies in front exactly
+    where it is neither 0 (nothing hit) nor 255 (opaque surfaces only). The same
+    information as depth_opaque + material for those effects, without the ids target and
+    its readback. Not combinable with depth or depth_opaque in one render (they share its
+    target).
     """
 
     rgb: np.ndarray | None
@@ -212,6 +218,7 @@ class Frame:
     semantic: np.ndarray | None
     material: np.ndarray | None
     sensor: np.ndarray | None = None
+    sensor_alpha: np.ndarray | None = None
 
 
 # -- shaders ----------------------------------------------------------------------------------
@@ -251,7 +258,7 @@ void main() {
 _FRAGMENT_SHADER = """
 #version 330 core
 uniform float u_alpha;          // 1 for opaque faces, the pane's opacity for glass
-uniform bool u_sensor;          // the "sensor" output: signs mark glass (R) and dark (G)
+uniform bool u_sensor;          // the "sensor" output: depth_opaque, negated on dark faces
 #ifdef TEXTURED
 uniform sampler2DArray u_tex;
 in vec2 v_uv;
@@ -273,9 +280,9 @@ void main() {
     float d = 1.0 / gl_FragCoord.w;
     f_color = vec4(albedo, u_alpha);
     f_depth = vec4(d, d, 0.0, 1.0);
-    if (u_sensor) {  // R: -d from the glass pass (its G is masked); G: -d on dark faces
+    if (u_sensor) {  // glass: alpha 0, so the blend keeps what the opaque pass wrote
         bool dark = abs(v_flat.y * 255.0 - MATERIAL_DARK) < 0.5;
-        f_depth.xy = vec2(u_alpha < 1.0 ? -d : d, dark ? -d : d);
+        f_depth = vec4(dark ? -d : d, 0.0, 0.0, u_alpha < 1.0 ? 0.0 : 1.0);
     }
     f_ids = vec4(v_flat.xy, 0.0, 1.0);
 }
@@ -711,10 +718,11 @@ class Renderer:
         sensor = "sensor" in wanted
         if sensor and ("depth" in wanted or "depth_opaque" in wanted):
             raise ValueError(
-                "render output 'sensor' carries depth and depth_opaque (as absolute values) "
-                "and cannot be asked for with them; ask for one or the other"
+                "render output 'sensor' carries depth_opaque (as absolute values) in the "
+                "depth target and cannot be asked for with depth or depth_opaque; ask for one "
+                "or the other"
             )
-        depth = "depth2" if "depth_opaque" in wanted or sensor else "depth"
+        depth = "depth2" if "depth_opaque" in wanted else "depth"
         if not ids and "depth" not in wanted and "depth_opaque" not in wanted and not sensor:
             depth = None
         key = (depth, ids)
@@ -939,16 +947,22 @@ class Renderer:
         h, w = self.camera.height, self.camera.width
         if out is None:
             out = Frame(None, None, None, None, None)
-        if "rgb" in wanted:
+        sensor = "sensor" in wanted
+        if "rgb" in wanted or sensor:
             # RGBA comes out of the driver as a copy; RGB goes through a per-pixel
             # conversion, 6x slower on llvmpipe (31 vs 5 us at 160x120). So read RGBA and
             # drop the alpha in one compiled pass (9 us): a (H, W, 3) view of the RGBA
             # would cost every consumer's copy of it 40x that (a worker's shared-memory
-            # row: 0.3 ms of a 5 ms env step, benchmarks/env.py).
-            rgba = self._rgba
-            if rgba is None or rgba.shape != (h, w, 4):
-                rgba = self._rgba = np.empty((h, w, 4), np.uint8)
+            # row: 0.3 ms of a 5 ms env step, benchmarks/env.py). The sensor's alpha is a
+            # view of the frame's own RGBA buffer.
+            if sensor:
+                rgba = _base(out.sensor_alpha, (h, w, 4), np.uint8)
+            else:
+                rgba = self._rgba
+                if rgba is None or rgba.shape != (h, w, 4):
+                    rgba = self._rgba = np.empty((h, w, 4), np.uint8)
             fbo.read_into(rgba, components=4, attachment=0, dtype="f1")
+        if "rgb" in wanted:
             rgb = out.rgb
             if rgb is None or rgb.shape != (h, w, 3) or not rgb.flags.c_contiguous:
                 rgb = out.rgb = np.empty((h, w, 3), np.uint8)
@@ -960,11 +974,14 @@ class Renderer:
                     rgb[..., c] = rgba[..., c]
         else:
             out.rgb = None
-        if "sensor" in wanted:
-            out.sensor = _base(out.sensor, (h, w, 2), np.float32, whole=True)
-            fbo.read_into(out.sensor, components=2, attachment=1, dtype="f4")
+        if sensor:
+            depth = out.sensor
+            if depth is None or depth.shape != (h, w) or depth.base is not None:
+                depth = out.sensor = np.empty((h, w), np.float32)
+            fbo.read_into(depth, components=1, attachment=1, dtype="f4")
+            out.sensor_alpha = rgba[..., 3]
         else:
-            out.sensor = None
+            out.sensor = out.sensor_alpha = None
         if "depth_opaque" in wanted:
             both = _base(out.depth_opaque, (h, w, 2), np.float32)
             fbo.read_into(both, components=2, attachment=1, dtype="f4")
