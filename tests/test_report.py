@@ -244,3 +244,35 @@ def test_paired_table_and_variants_against_the_records(trio, tmp_path):
     assert "Table II, paired" in paths["md"].read_text()
     with paths["table2_paired"].open() as f:
         assert len(list(csv.DictReader(f))) == 8
+
+
+def test_partial_reports_an_unfinished_run_over_the_episodes_it_holds(trio, tmp_path, capsys):
+    """An evaluation still going (config and some records, no summary): refused by default,
+    with --partial summarised from its records as the runner would, and paired with a
+    finished planner on the episodes both hold; a half-written last line is ignored."""
+    import shutil
+
+    from hybridnav.eval.metrics import aggregate
+
+    unfinished = tmp_path / "hybrid"
+    shutil.copytree(trio["hybrid"], unfinished)
+    (unfinished / "summary.json").unlink()
+    lines = (unfinished / "episodes.jsonl").read_text().splitlines(keepends=True)
+    (unfinished / "episodes.jsonl").write_text("".join(lines[:5]) + lines[5][:20])
+    with pytest.raises(ReportError, match="--partial"):
+        load_runs([unfinished])
+    runs = load_runs([trio["classical"], unfinished], partial=True)
+    part = next(r for r in runs if r.agent == "hybrid")
+    kept = [json.loads(x) for x in lines[:5]]
+    assert part.summary["partial"] and part.n == 5
+    want = aggregate(kept, n_boot=1000, seed=0)["success"]
+    assert part.metrics["success"]["mean"] == pytest.approx(want.mean)
+    assert (part.metrics["success"]["lo"], part.metrics["success"]["hi"]) == pytest.approx(
+        (want.lo, want.hi))
+    rep = build_report(runs)
+    assert {r["agent"]: r["n"] for r in rep["table2"]}["hybrid"] == "5 (partial)"
+    paired = rep["table2_paired_numbers"]
+    assert [(r["switch"], r["minus"], r["n"]) for r in paired] == [("hybrid", "classical", 5)]
+    assert main(["report", str(trio["classical"]), str(unfinished), "--partial",
+                 "--pictures", "0", "--out", str(tmp_path / "rep")]) == 0  # fmt: skip
+    assert "unfinished" in (tmp_path / "rep" / "report.md").read_text()

@@ -465,7 +465,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from hybridnav.eval.report import build_report, load_runs, write_report
 
-    runs = load_runs(args.runs)
+    runs = load_runs(args.runs, partial=args.partial)
     paths = write_report(runs, args.out)
     rep = build_report(runs)
     n_pics = 0
@@ -647,6 +647,9 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("report", help="the paper's tables from evaluation run folders")
     r.add_argument("runs", nargs="+", help="run folders of `hybridnav evaluate` (or their parent)")
     r.add_argument("--out", default="runs/report", help="folder for report.md, .json, .csv")
+    r.add_argument("--partial", action="store_true",
+                   help="also unfinished evaluations (no summary.json yet), over the episodes "
+                        "they have recorded: a look at a long run while it goes on")  # fmt: skip
     r.add_argument("--pictures", type=int, default=3,
                    help="episodes drawn per setting (Fig. 4 paths; a hybrid's Fig. 6 rollout "
                         "and its failures); 0: tables only")  # fmt: skip

@@ -89,8 +89,16 @@ def _setting(env: dict[str, Any]) -> str:
     return f"{noise} + {act} actuation"
 
 
-def load_runs(paths: Sequence[str | Path]) -> list[Run]:
-    """The finished evaluations in `paths` (run folders, or folders of run folders)."""
+def _unfinished(folder: Path) -> bool:
+    """An evaluation that has started (config and records) but not written its summary."""
+    return ((folder / "config.json").is_file() and (folder / "episodes.jsonl").is_file()
+            and not (folder / "summary.json").exists())  # fmt: skip
+
+
+def load_runs(paths: Sequence[str | Path], partial: bool = False) -> list[Run]:
+    """The finished evaluations in `paths` (run folders, or folders of run folders); with
+    `partial`, also the unfinished ones, summarised from the records they hold so far
+    (`Run.summary["partial"]` is then True and `Run.n` counts those records)."""
     runs = []
     for p in paths:
         p = Path(p)
@@ -98,10 +106,18 @@ def load_runs(paths: Sequence[str | Path]) -> list[Run]:
             raise ReportError(f"{p} does not exist; pass run folders of `hybridnav evaluate`")
         found = [p] if (p / "summary.json").exists() else sorted(
             q.parent for q in p.glob("*/summary.json"))  # fmt: skip
+        if partial:
+            started = [p] if _unfinished(p) else sorted(
+                q.parent for q in p.glob("*/episodes.jsonl") if _unfinished(q.parent))  # fmt: skip
+            found = sorted({*found, *started})
         if not found:
             raise ReportError(f"{p} holds no summary.json (is the evaluation finished? "
-                              "`hybridnav evaluate` writes it at the end)")  # fmt: skip
+                              "`hybridnav evaluate` writes it at the end; --partial reports "
+                              "on the episodes an unfinished one has recorded)")  # fmt: skip
         for run in found:
+            if not (run / "summary.json").exists():
+                runs.append(_partial_run(run))
+                continue
             try:
                 s = json.loads((run / "summary.json").read_text())
                 env = s.get("env_config", {})
@@ -112,6 +128,46 @@ def load_runs(paths: Sequence[str | Path]) -> list[Run]:
                 raise ReportError(f"{run / 'summary.json'} is not an evaluation summary "
                                   f"({exc})") from None  # fmt: skip
     return runs
+
+
+def _partial_run(run: Path, n_boot: int = 1000) -> Run:
+    """An unfinished evaluation as a Run: its config.json and the records so far (read
+    only: the evaluation may still be appending), summarised as the runner would."""
+    from hybridnav.eval.metrics import MetricSummary, aggregate, bootstrap_ci
+    from hybridnav.eval.runner import _PLANNER_STATS as PLANNER_STATS
+    from hybridnav.eval.runner import RECORDS_FILE, read_records
+
+    try:
+        c = json.loads((run / "config.json").read_text())
+        agent, env, seed = str(c["agent"]), dict(c["env_config"]), int(c.get("seed", 0))
+        options, source = dict(c.get("agent_options", {})), dict(c.get("source", {}))
+        digest = c.get("episodes_digest")
+    except (OSError, KeyError, ValueError, TypeError) as exc:
+        raise ReportError(f"{run / 'config.json'} is not an evaluation's config ({exc})") from None
+    try:
+        by_id: dict[str, dict[str, Any]] = {}
+        for rec in read_records(run / RECORDS_FILE):
+            by_id.setdefault(str(rec["episode_id"]), rec)
+    except ValueError as exc:
+        raise ReportError(str(exc)) from None
+    records = sorted(by_id.values(), key=lambda r: int(r["index"]))
+    if not records:
+        raise ReportError(f"{run} has recorded no episode yet; nothing to report")
+    metrics = {k: m.to_dict() for k, m in aggregate(records, n_boot=n_boot, seed=seed).items()}
+    for name in PLANNER_STATS:
+        vals = [float(r[name]) for r in records if name in r]
+        if vals and len(vals) == len(records):
+            lo, hi = bootstrap_ci(np.asarray(vals), n_boot=n_boot, seed=seed)
+            metrics[name] = MetricSummary(float(np.mean(vals)), lo, hi, len(vals)).to_dict()
+    summary = {"agent": agent, "agent_options": options, **source, "episodes_digest": digest,
+               "env_config": env, "seed": seed, "n": len(records), "metrics": metrics,
+               "partial": True}  # fmt: skip
+    return Run(run, agent, _setting(env), str(env.get("camera", "?")), seed, len(records),
+               metrics, options, summary)  # fmt: skip
+
+
+def _partial(runs: Sequence[Run]) -> bool:
+    return any(r.summary.get("partial") for r in runs)
 
 
 def _cell(run: Run, name: str) -> str:
@@ -168,7 +224,7 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
                 row = {"noise": s, "agent": label + (f" ({len(rs)} seeds)" if len(rs) > 1 else "")}
                 for m in (*COLUMNS, "neural_share"):
                     row[LABELS[m]] = _mean_std(rs, m)
-                row["n"] = str(rs[0].n)
+                row["n"] = str(rs[0].n) + (" (partial)" if _partial(rs) else "")
                 t2.append(row)
     t3 = []
     order = {"rgb-d": 0, "rgb-d+egomap*": 1, "egomap*": 2}
@@ -195,7 +251,8 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
         "scene_types": scenes,
         "scene_types_numbers": scene_numbers,
         "runs": [{"path": str(r.path), "agent": r.agent, "noise": r.noise, "camera": r.camera,
-                  "seed": r.seed, "n": r.n} for r in runs],  # fmt: skip
+                  "seed": r.seed, "n": r.n, "partial": bool(r.summary.get("partial"))}
+                 for r in runs],  # fmt: skip
         "unused": sorted(str(r.path) for r in runs if r.path not in used),
     }
 
@@ -440,7 +497,12 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
         md += [f"## {title}", "", _markdown(rep[key])]
     md += ["## Runs", ""]
     md += [f"- `{r['path']}`: {r['agent']}, {r['noise']}, camera {r['camera']}, seed "
-           f"{r['seed']}, {r['n']} episodes" for r in rep["runs"]]  # fmt: skip
+           f"{r['seed']}, {r['n']} episodes"
+           + (" (**unfinished**: the episodes recorded so far)" if r["partial"] else "")
+           for r in rep["runs"]]  # fmt: skip
+    if any(r["partial"] for r in rep["runs"]):
+        md += ["", "Unfinished runs are summarised over the episodes they have recorded; the "
+               "paired table compares each pair on the episodes both hold."]  # fmt: skip
     if rep["unused"]:
         md += ["", "Runs in no table: " + ", ".join(f"`{u}`" for u in rep["unused"])]
     paths = {"md": out / "report.md", "json": out / "report.json"}
