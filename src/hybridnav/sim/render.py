@@ -17,8 +17,9 @@ without the ids target and its readback: the R32F depth target holds depth_opaqu
 on dark surfaces (glass fragments write alpha 0 there, so blending leaves it alone), and
 the colour's alpha, read back with the colour anyway, is 255 where only opaque surfaces
 were drawn, 0 where nothing was, and in between exactly where glass lies in front. One
-R32F target in one framebuffer: the RG32F target and the mid-frame framebuffer switch of
-depth_opaque cost ~35 % of a 160x120 frame on llvmpipe.
+R32F target in one framebuffer: with the RG32F target and the framebuffer switch before
+the glass pass that depth_opaque needs, rgb + sensor ran at 0.87 / 0.91 of the speed it
+runs at now (160x120 / 256x256, llvmpipe, interleaved on 300 poses of a val scene).
 
 Lighting is fixed in the world (ambient + two-sided Lambert from one directional light),
 so each face's shade is computed once per scene on the CPU. Per-face values (class,
