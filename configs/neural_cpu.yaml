@@ -3,11 +3,12 @@
 # of 256, and a DAgger warm start before PPO (the shipped checkpoint is trained with PPO
 # after it). The teacher is the classical planner, which sees what the learner sees: a run
 # imitating the privileged oracle learned to ignore the goal and dither (see issue 5).
-# total_steps is what the shipped weights/neural_cpu.pt got (600k DAgger + 40k PPO, ~70 min);
-# that learner repeats its last action (the copycat shortcut). Runs with
-# imitation.hide_prev_action (and policy.goal_in_rnn) lost the shortcut but not the weakness
-# (0-10 % alone, README "Shipped weights"), so they are not shipped; nor is one that
-# also replayed DAgger's aggregated dataset (imitation.replay_steps: 5-15 % alone).
+# This file as it is (640k steps: 600k DAgger + 40k PPO, ~70 min) is the recipe of the
+# first shipped planner, a copycat that repeats its last action (0-5 % alone), and what
+# `python benchmarks/train.py` times. The shipped weights/neural_cpu.pt is this file with
+# the overrides in weights/neural_cpu.json ("trained_by"): the sim-eval camera at 64x64,
+# hidden a_{t-1} while imitating, DAgger replay, depth scan, odometry, memory ring and the
+# STOP mask, 100k DAgger + 40k PPO in 72 min (45 % on val; README "Shipped weights").
 # `hybridnav train neural --config configs/neural_cpu.yaml`
 seed: 0
 total_steps: 640000
