@@ -133,9 +133,7 @@ def load_runs(paths: Sequence[str | Path], partial: bool = False) -> list[Run]:
 def _partial_run(run: Path, n_boot: int = 1000) -> Run:
     """An unfinished evaluation as a Run: its config.json and the records so far (read
     only: the evaluation may still be appending), summarised as the runner would."""
-    from hybridnav.eval.metrics import MetricSummary, aggregate, bootstrap_ci
-    from hybridnav.eval.runner import _PLANNER_STATS as PLANNER_STATS
-    from hybridnav.eval.runner import RECORDS_FILE, read_records
+    from hybridnav.eval.runner import RECORDS_FILE, read_records, summarise_records
 
     try:
         c = json.loads((run / "config.json").read_text())
@@ -153,12 +151,9 @@ def _partial_run(run: Path, n_boot: int = 1000) -> Run:
     records = sorted(by_id.values(), key=lambda r: int(r["index"]))
     if not records:
         raise ReportError(f"{run} has recorded no episode yet; nothing to report")
-    metrics = {k: m.to_dict() for k, m in aggregate(records, n_boot=n_boot, seed=seed).items()}
-    for name in PLANNER_STATS:
-        vals = [float(r[name]) for r in records if name in r]
-        if vals and len(vals) == len(records):
-            lo, hi = bootstrap_ci(np.asarray(vals), n_boot=n_boot, seed=seed)
-            metrics[name] = MetricSummary(float(np.mean(vals)), lo, hi, len(vals)).to_dict()
+    metrics = {
+        k: m.to_dict() for k, m in summarise_records(records, n_boot=n_boot, seed=seed).items()
+    }
     summary = {"agent": agent, "agent_options": options, **source, "episodes_digest": digest,
                "env_config": env, "seed": seed, "n": len(records), "metrics": metrics,
                "partial": True}  # fmt: skip

@@ -32,7 +32,7 @@ import os
 import tempfile
 import time
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -64,6 +64,7 @@ __all__ = [
     "evaluate",
     "read_records",
     "select_episodes",
+    "summarise_records",
 ]
 
 RECORDS_FILE = "episodes.jsonl"
@@ -95,6 +96,22 @@ AGENTS: dict[str, AgentEntry] = {
 }
 # Per-episode figures of hybrid agents (HybridAgent.episode_stats) averaged in the summary.
 _PLANNER_STATS = ("neural_share", "switches", "agreement")
+
+
+def summarise_records(
+    records: Sequence[Mapping[str, Any]], n_boot: int = 1000, seed: int = 0
+) -> dict[str, MetricSummary]:
+    """The metrics of a run's summary from its episode records: the task metrics
+    (`aggregate`) and, where every record has them, the switch's statistics, each with its
+    bootstrap CI. One function, so that a finished run's summary and the report of an
+    unfinished one (`hybridnav report --partial`) cannot disagree."""
+    metrics = aggregate(records, n_boot=n_boot, seed=seed)
+    for name in _PLANNER_STATS:
+        vals = [float(r[name]) for r in records if name in r]
+        if vals and len(vals) == len(records):
+            lo, hi = bootstrap_ci(np.asarray(vals), n_boot=n_boot, seed=seed)
+            metrics[name] = MetricSummary(float(np.mean(vals)), lo, hi, len(vals))
+    return metrics
 
 
 def _agent(name: str) -> AgentEntry:
@@ -590,12 +607,7 @@ def evaluate(
             bar.close()
 
     records = [by_id[ep.episode_id] for ep in selected]
-    metrics = aggregate(records, n_boot=n_boot, seed=seed)
-    for name in _PLANNER_STATS:
-        vals = [float(r[name]) for r in records if name in r]
-        if vals and len(vals) == len(records):
-            lo, hi = bootstrap_ci(np.asarray(vals), n_boot=n_boot, seed=seed)
-            metrics[name] = MetricSummary(float(np.mean(vals)), lo, hi, len(vals))
+    metrics = summarise_records(records, n_boot=n_boot, seed=seed)
     from hybridnav import __version__
 
     summary: dict[str, Any] = {

@@ -760,10 +760,9 @@ class SensorMaterials:
 
     Why: the env then renders one R32F depth target instead of RG32F + the ids target and
     reads back one float image beside the colour it reads anyway, and the split is one
-    compiled pass. The result is a
-    buffer of this object's, overwritten by the next call: use it (or copy it) at once, and
-    give each env (thread) its own instance. Depth is not checked here; the noise model that
-    follows checks it (NaN stays NaN).
+    compiled pass. The result is a buffer of this object's, overwritten by the next call:
+    use it (or copy it) at once, and give each env (thread) its own instance. Depth is not
+    checked here; the noise model that follows checks it (NaN stays NaN).
     """
 
     def __init__(self, dark_dropout: float = 0.5, glass_dropout: float = 0.0) -> None:

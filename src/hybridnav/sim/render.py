@@ -1006,12 +1006,9 @@ class Renderer:
         return out
 
 
-def _base(
-    view: np.ndarray | None, shape: tuple[int, ...], dtype: type, whole: bool = False
-) -> np.ndarray:
-    """The (H, W, C) buffer behind a channel view from an earlier frame (`whole`: the
-    buffer itself), or a new one."""
-    base = view if whole else None if view is None else view.base
+def _base(view: np.ndarray | None, shape: tuple[int, ...], dtype: type) -> np.ndarray:
+    """The (H, W, C) buffer behind a channel view from an earlier frame, or a new one."""
+    base = None if view is None else view.base
     if isinstance(base, np.ndarray) and base.shape == shape and base.dtype == dtype:
         return base
     return np.empty(shape, dtype)
