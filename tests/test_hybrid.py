@@ -344,6 +344,53 @@ def test_switch_with_egomap_star_trains_and_evaluates(trivial, neural_weights, t
     assert info["steps"] == len(agent.decisions) > 0
 
 
+def test_a_switch_names_its_planner_and_flags_another(trivial, neural_weights, env, tmp_path):
+    """The switch's weights record the π^n they were trained beside (and the manifest of a
+    shipped one does); evaluating the switch beside another π^n warns, beside its own not."""
+    import hashlib
+    import warnings
+
+    from hybridnav.eval.manifest import export_weights
+    from hybridnav.planners.hybrid import PairingWarning, load_hybrid
+    from hybridnav.planners.neural import load_weights
+
+    dataset, scenes = trivial
+    cfg = load_train_config(
+        None,
+        [*TINY_POLICY, "policy.input_size=[16,16]", "ppo.rollout_steps=16",
+         "env.sensors=[depth, pointgoal_with_gps_compass, depth_metres, odometry]"],
+        total_steps=32, num_envs=2, workers=0, split=None, dataset=str(dataset),
+        scenes=str(scenes), out_dir=str(tmp_path / "h"), torch_threads=1,
+        neural_weights=str(neural_weights),
+    )  # fmt: skip
+    HybridTrainer(cfg, progress=False).train()
+    switch = tmp_path / "h" / "weights.pt"
+    sha = hashlib.sha256(Path(neural_weights).read_bytes()).hexdigest()
+    _, info = load_weights(switch)
+    assert info["meta"]["neural_sha256"] == sha
+    # another π^n: the same network, saved again with other metadata (other bytes)
+    model, n_info = load_weights(neural_weights)
+    other = save_weights(model, tmp_path / "other.pt", camera=n_info["camera"],
+                         env=n_info["env"], meta={"note": "retrained"})  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PairingWarning)
+        load_hybrid(env, neural_weights, "learned", switch)  # its own: silent
+    with pytest.warns(PairingWarning, match="untested pair"):
+        load_hybrid(env, other, "learned", switch)
+    # a switch whose metadata lacks the record (shipped before it): the manifest beside it
+    manifest = export_weights(switch, tmp_path / "ship" / "sw.pt")
+    assert json.loads(manifest.read_text())["neural_sha256"] == sha
+    obj = torch.load(tmp_path / "ship" / "sw.pt", weights_only=True)
+    del obj["meta"]["neural_sha256"]
+    torch.save(obj, tmp_path / "ship" / "sw.pt")
+    with pytest.warns(PairingWarning):
+        load_hybrid(env, other, "learned", tmp_path / "ship" / "sw.pt")
+    manifest.unlink()  # no record anywhere: nothing to check against
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PairingWarning)
+        load_hybrid(env, other, "learned", tmp_path / "ship" / "sw.pt")
+
+
 def test_switch_that_reads_the_proposals(trivial, neural_weights, env, tmp_path):
     """policy.proposals: π^h's heads also read (a^c, a^n); the trainer and the agent give
     them, a switch given other proposals decides otherwise, and π^n cannot have it."""

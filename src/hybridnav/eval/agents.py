@@ -8,7 +8,6 @@ by their SHA-256 too: a file retrained under the same name is a different agent.
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +15,7 @@ from hybridnav.planners.base import Planner
 from hybridnav.planners.classical import CLASSICAL_SENSORS
 from hybridnav.planners.hybrid import load_hybrid
 from hybridnav.planners.neural import NEURAL_SENSORS, NeuralPlanner
+from hybridnav.planners.neural.weights import file_sha256
 from hybridnav.sim.env import PointNavEnv
 
 __all__ = [
@@ -40,7 +40,7 @@ def weights_digest(path: str | Path) -> str:
     if not p.is_file():
         raise FileNotFoundError(f"weights file {p} not found; train one with `hybridnav train` "
                                 "or pass the shipped weights/*.pt")  # fmt: skip
-    return hashlib.sha256(p.read_bytes()).hexdigest()
+    return file_sha256(p)
 
 
 def torch_threads() -> int:

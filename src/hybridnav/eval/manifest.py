@@ -134,6 +134,7 @@ def export_weights(
                                      meta.get("imitation")),
         "num_actions": info.get("num_actions", 4),
         "camera": info.get("camera"),
+        **({"neural_sha256": meta["neural_sha256"]} if meta.get("neural_sha256") else {}),
         "evaluations": evals,
     }
     path = out.with_suffix(".json")

@@ -19,6 +19,7 @@ Switches (the `Switch` protocol: reset, decide(obs, a_c, a_n) -> d, observe(d)):
 from __future__ import annotations
 
 import math
+import warnings
 import zlib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -41,8 +42,10 @@ __all__ = [
     "HybridAgent",
     "LearnedSwitch",
     "OracleSwitch",
+    "PairingWarning",
     "RandomSwitch",
     "Switch",
+    "check_pairing",
     "load_hybrid",
     "preferred_planner",
     "proposal_scores",
@@ -279,6 +282,35 @@ def switch_model_from(neural: ActorCritic, config: Any | None = None) -> ActorCr
     return model
 
 
+class PairingWarning(UserWarning):
+    """A learned switch evaluated beside another π^n than the one it was trained with."""
+
+
+def check_pairing(switch_weights: str | Path, info: dict[str, Any],
+                  neural_weights: str | Path) -> bool:  # fmt: skip
+    """Warn (`PairingWarning`) when the switch at `switch_weights` was trained beside another
+    π^n than `neural_weights`: its decisions were learned for that planner's proposals and
+    hidden state, so the numbers are those of an untested pair, not the trained agent.
+    Returns True where the pair is the trained one or unknown (no record)."""
+    from hybridnav.planners.neural.weights import file_sha256, paired_neural_sha256
+
+    expected = paired_neural_sha256(switch_weights, info)
+    if expected is None or not Path(neural_weights).is_file():
+        return True
+    actual = file_sha256(neural_weights)
+    if actual == expected:
+        return True
+    warnings.warn(
+        f"the switch {switch_weights} was trained beside the π^n with SHA-256 {expected[:12]}…, "
+        f"but {neural_weights} is {actual[:12]}…: this evaluates an untested pair. Pass the "
+        "π^n it was trained with (--weights), or train the switch beside this one "
+        f"(`hybridnav train hybrid --neural {neural_weights}`)",
+        PairingWarning,
+        stacklevel=3,
+    )
+    return False
+
+
 def load_hybrid(
     env: PointNavEnv,
     neural_weights: str | Path,
@@ -306,6 +338,7 @@ def load_hybrid(
         if switch_weights is None:
             raise ValueError("the learned switch needs switch weights (weights/hybrid_cpu.pt)")
         model, info = load_weights(switch_weights)
+        check_pairing(switch_weights, info, neural_weights)
         sw = LearnedSwitch(model, deterministic=deterministic_switch, seed=seed, info=info,
                            env=env)
     else:

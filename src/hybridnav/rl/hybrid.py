@@ -23,7 +23,7 @@ import torch
 from hybridnav.planners.classical import CLASSICAL_SENSORS
 from hybridnav.planners.hybrid import CLASSICAL, NEURAL, switch_model_from
 from hybridnav.planners.neural.policy import PROPOSALS_KEY, START_TOKEN, ActorCritic
-from hybridnav.planners.neural.weights import load_weights
+from hybridnav.planners.neural.weights import file_sha256, load_weights
 from hybridnav.rl.trainer import NeuralTrainer
 
 __all__ = ["HybridTrainer", "switch_labels"]
@@ -75,6 +75,7 @@ class HybridTrainer(NeuralTrainer):
             raise ValueError(f"the classical planner needs the env sensors {missing}; add them "
                              "to env.sensors")  # fmt: skip
         neural, info = load_weights(c.neural_weights, self.device)
+        self._neural_sha256 = file_sha256(c.neural_weights)
         cam = info.get("camera", {})
         if cam and (int(cam["height"]), int(cam["width"])) != tuple(camera_hw):
             raise ValueError(f"π^n was trained with a {cam['width']}x{cam['height']} camera, the "
@@ -83,6 +84,11 @@ class HybridTrainer(NeuralTrainer):
             p.requires_grad_(False)
         self.neural = neural.eval()
         return switch_model_from(neural, c.policy)
+
+    def _meta(self) -> dict[str, Any]:
+        # The π^n this switch is trained beside, so that an evaluation with another one is
+        # flagged (`planners.hybrid.check_pairing`).
+        return {**super()._meta(), "neural_sha256": self._neural_sha256}
 
     def _wrapper(self) -> dict[str, Any]:
         return {"teacher": False, "classical": True, "egomap": self.config.policy.egomap,

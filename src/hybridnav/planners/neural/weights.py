@@ -11,6 +11,8 @@ float16 to ship small; they are loaded back as float32.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import tempfile
 from collections.abc import Mapping
@@ -22,7 +24,14 @@ import torch
 from hybridnav.planners.neural.policy import ActorCritic, PolicyConfig
 from hybridnav.sim.render import CameraSpec
 
-__all__ = ["WeightsError", "load_weights", "save_weights", "trained_camera"]
+__all__ = [
+    "WeightsError",
+    "file_sha256",
+    "load_weights",
+    "paired_neural_sha256",
+    "save_weights",
+    "trained_camera",
+]
 
 FORMAT = "hybridnav-neural"
 VERSION = 1
@@ -30,6 +39,28 @@ VERSION = 1
 
 class WeightsError(ValueError):
     """A weights file that is missing, corrupt or not a hybridnav neural planner's."""
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 of a file's bytes: how a switch names the π^n it was trained beside, and what
+    an evaluation's config.json records beside each weights path."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def paired_neural_sha256(switch_path: str | Path, info: Mapping[str, Any]) -> str | None:
+    """The SHA-256 of the π^n file a switch was trained beside: its metadata's
+    ``neural_sha256`` (written by `hybridnav train hybrid`), else the ``neural_sha256`` of the
+    manifest beside the file (``<name>.json``, for switches shipped before the metadata had
+    it), else None (unknown)."""
+    sha = (info.get("meta") or {}).get("neural_sha256")
+    if sha:
+        return str(sha)
+    manifest = Path(switch_path).with_suffix(".json")
+    try:
+        sha = json.loads(manifest.read_text()).get("neural_sha256")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return str(sha) if sha else None
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> Path:
