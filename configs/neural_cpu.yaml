@@ -8,7 +8,7 @@
 # `python benchmarks/train.py` times. The shipped weights/neural_cpu.pt is this file with
 # the overrides in weights/neural_cpu.json ("trained_by"): the sim-eval camera at 64x64,
 # hidden a_{t-1} while imitating, DAgger replay, depth scan, odometry, memory ring and the
-# STOP mask, 100k DAgger + 40k PPO in 72 min (45 % on val; README "Shipped weights").
+# STOP mask, 240k DAgger + 60k PPO in 62 min (74 % on val; README "Shipped weights").
 # `hybridnav train neural --config configs/neural_cpu.yaml`
 seed: 0
 total_steps: 640000

@@ -70,8 +70,9 @@ def test_export_writes_a_manifest_from_the_weights_metadata(trained, tmp_path, c
                  str(scenes), "--weights", str(weights), "--out", str(ev), "--quiet"]) == 0
     out = tmp_path / "ship" / "neural_tiny.pt"
     assert main(["weights", "export", str(root / "run"), "--out", str(out), "--eval",
-                 str(ev)]) == 0  # fmt: skip
+                 str(ev), "--eval", str(ev)]) == 0  # fmt: skip
     m = json.loads(out.with_suffix(".json").read_text())
+    assert len(m["evaluations"]) == 2  # a repeated --eval adds, it does not replace
     assert m["env_steps"] == 128 and m["seed"] == 0 and m["processes"] == 1
     assert m["trained_by"] and "train neural" in m["trained_by"][0]
     assert "--total-steps 128" in m["trained_by"][0]

@@ -621,7 +621,8 @@ def build_parser() -> argparse.ArgumentParser:
     we = wsub.add_parser("export", help="copy a run's weights and write NAME.json beside them")
     we.add_argument("run", help="a training run folder (its weights.pt) or a weights file")
     we.add_argument("--out", required=True, help="e.g. weights/neural_cpu.pt")
-    we.add_argument("--eval", nargs="*", default=[], help="evaluation run folders to quote")
+    we.add_argument("--eval", nargs="+", action="extend", default=[],
+                    help="evaluation run folders to quote (several, or the flag repeated)")
     we.set_defaults(func=_cmd_weights_export)
 
     cu = sub.add_parser("curves", help="training curves of runs (metrics.jsonl) as one PNG")
