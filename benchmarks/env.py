@@ -27,7 +27,11 @@ ratio the median of the per-round ratios:
 * ``vector_in_process``: the same through ``VectorEnv(in_process=True)``;
 * ``workers``: VectorEnv with 2 workers x 1 env, 2 x 2 and 2 x 4 (a trainer's 8 envs on two
   cores: the per-step messaging is shared by more env steps), shared memory or pickled, and
-  ``_parent``: 2 blocks of 1 or 4 envs of which the parent steps one (`parent_steps=True`);
+  ``_parent``: 2 blocks of 1 or 4 envs of which the parent steps one (`parent_steps=True`),
+  and ``_groups``: 2 workers x 2 or 4 envs stepped double-buffered, two groups of envs in
+  flight (`VectorEnv.env_groups`; `step_async(envs=)`), so that no worker waits for the
+  other or for the parent, and ``2x4_parent_groups``, the same with the parent stepping
+  its half of each group (two processes on two cores, each with a group of slack);
 * ``independent``: two processes each stepping its own env with nothing between them,
   the ceiling for two workers on this machine at that moment.
 """
@@ -177,6 +181,24 @@ def _vector_chunk(vec: VectorEnv, rng: np.random.Generator, secs: float) -> floa
     return n * vec.num_envs / dt
 
 
+def _grouped_chunk(vec: VectorEnv, rng: np.random.Generator, secs: float) -> float:
+    """Double-buffered: two groups of envs in flight; wait for the oldest, send it again."""
+    groups = vec.env_groups(2)
+    acts = rng.choice(MOVES, size=(1_000_000, vec.num_envs))
+    for g in groups:
+        vec.step_async(acts[0, g], envs=g)
+
+    def one(k: int) -> None:
+        g = groups[k % 2]
+        vec.step_wait(envs=g)
+        vec.step_async(acts[k + 1, g], envs=g)
+
+    n, dt = _timed(one, secs, every=10)
+    for _ in groups:  # the two steps still in flight are not counted
+        vec.step_wait()
+    return n * vec.num_envs / 2 / dt
+
+
 def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
     ctx = mp.get_context("spawn")
     scene = _scene()
@@ -193,10 +215,20 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
         # the parent steps block 0 itself: one worker process, two blocks
         "2x1_parent": VectorEnv([fn] * 2, num_workers=2, parent_steps=True),
         "2x4_parent": VectorEnv([fn] * 8, num_workers=2, parent_steps=True),
+        # double-buffered: 2 groups of 1 or 2 envs per worker in flight (`env_groups`)
+        "2x2_groups": VectorEnv([fn] * 4, num_workers=2),
+        "2x4_groups": VectorEnv([fn] * 8, num_workers=2),
+        # both: the parent steps its half of each group while the worker has the next queued
+        "2x4_parent_groups": VectorEnv([fn] * 8, num_workers=2, parent_steps=True),
     }
-    for v in vecs.values():
+
+    def chunk(key: str, secs: float) -> float:
+        fn = _grouped_chunk if "groups" in key else _vector_chunk
+        return fn(vecs[key], rng, secs)
+
+    for key, v in vecs.items():
         v.reset(seed=seed)
-        _vector_chunk(v, rng, 0.3)
+        chunk(key, 0.3)
     samples: dict[str, list[float]] = {}
 
     def add(key: str, value: float) -> None:
@@ -207,8 +239,8 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
             env_child.conn.send(secs)
             for k, v in env_child.conn.recv().items():
                 add(k, v)
-            for key, v in vecs.items():
-                add("workers_" + key, _vector_chunk(v, rng, secs))
+            for key in vecs:
+                add("workers_" + key, chunk(key, secs))
             for s in solos:
                 s.conn.send(secs)
             add("independent", sum(s.conn.recv()["env"] for s in solos))

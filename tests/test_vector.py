@@ -433,3 +433,60 @@ def test_box_actions_reach_the_workers_envs_as_arrays():
         obs, rewards, *_ = vec.step(acts)
         np.testing.assert_array_equal(obs, acts)
         np.testing.assert_allclose(rewards, acts.sum(axis=1))
+
+
+@pytest.mark.parametrize("parent_steps", [False, True])
+def test_double_buffered_groups_give_each_env_its_own_stream(parent_steps):
+    """Two groups in flight at once (`env_groups`, `step_async(envs=)`), in two workers or in
+    the parent and one worker: every env sees the same observations, rewards and auto-resets
+    as in a plain lock-step run; out-of-order waits, overlapping steps and commands while
+    steps are pending are clear errors."""
+    fns = env_fns() * 2  # envs 0, 2 in room_a; 1, 3 in room_b
+    n_steps = MAX_STEPS + 3
+    acts = np.random.default_rng(4).integers(FWD, RIGHT + 1, size=(n_steps, 4))
+    acts[2, 1] = STOP
+    with VectorEnv(fns, in_process=True) as ref:
+        want = rollout(ref, 9, acts)
+    with deadline(60), VectorEnv(fns, num_workers=2, parent_steps=parent_steps) as vec:
+        groups = vec.env_groups(2)
+        assert groups == [[0, 2], [1, 3]]  # a share of each worker's block in each group
+        obs, _ = vec.reset(seed=9)
+        got = [{k: v.copy() for k, v in obs.items()}]
+        for g in groups:
+            vec.step_async(acts[0, g], envs=g)
+        with pytest.raises(RuntimeError, match="still pending"):
+            vec.step_async(acts[1, groups[0]], envs=groups[0])
+        with pytest.raises(RuntimeError, match="pending"):
+            vec.get_attr("distance_to_goal")
+        with pytest.raises(RuntimeError, match="order sent"):
+            vec.step_wait(envs=groups[1])
+        rows: dict[int, list] = {i: [] for i in range(4)}
+        sent = [1, 1]
+        while min(len(r) for r in rows.values()) < n_steps:
+            for gi, g in enumerate(groups):
+                o, rew, term, trunc, _ = vec.step_wait(envs=g)
+                for k, i in enumerate(g):
+                    rows[i].append(({key: o[key][k] for key in o}, rew[k], term[k] | trunc[k]))
+                if sent[gi] < n_steps:
+                    vec.step_async(acts[sent[gi], g], envs=g)
+                    sent[gi] += 1
+        for t in range(n_steps):
+            got.append(
+                {
+                    **{key: np.stack([rows[i][t][0][key] for i in range(4)]) for key in obs},
+                    "reward": np.array([rows[i][t][1] for i in range(4)]),
+                    "done": np.array([rows[i][t][2] for i in range(4)]),
+                }
+            )
+        assert want[3]["done"][1]  # the stream goes through an auto-reset
+        assert_same_stream(want, got)
+        pids = vec.worker_pids
+        for g in groups:  # closing with both groups in flight drains them
+            vec.step_async(acts[0, g], envs=g)
+        with pytest.raises(RuntimeError, match="reset.*pending"):
+            vec.reset()
+        with pytest.raises(ValueError, match="groups must be an integer from 1 to 2"):
+            vec.env_groups(3)
+        with pytest.raises(ValueError, match="distinct env indices"):
+            vec.step_async([FWD], envs=[7])
+    assert_all_gone(pids)

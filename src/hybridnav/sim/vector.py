@@ -41,6 +41,15 @@ stepped there after the other workers have their messages, so the parent works i
 waiting, and one process fewer shares the cores (on 2 cores: the parent and one worker).
 Its results are the same; its errors are `WorkerError`s that say "in-process".
 
+Double buffering. In lock-step every worker waits for the slowest one (a reset's goal
+field, a frame with more to draw) and all of them for the caller. ``step_async(actions,
+envs=g)`` steps only the envs `g`, and several such steps may be in flight at once when
+their envs are disjoint; `step_wait` collects them oldest first. With two groups from
+`env_groups(2)` (each holds half of every worker's block) the caller waits for group 0,
+sends it its next actions, then waits for group 1, ...: each worker always has the other
+group's message queued, so it never idles while the caller works or another worker lags.
+Each env's stream is the same as in lock-step (it sees only its own actions and draws).
+
 Failures never hang the caller: an exception in an env comes back as `WorkerError` naming the
 worker, the env and its scene, with the worker's traceback; a worker that dies (killed,
 segfault, out of memory) is seen through its process sentinel while waiting for its reply
@@ -66,6 +75,7 @@ import select
 import signal
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from multiprocessing import shared_memory as shm_module
 from multiprocessing.connection import Connection, wait
@@ -209,10 +219,14 @@ class _Runner:
             infos.append(info)
         return obs, infos
 
-    def step(self, actions: Sequence[Any]) -> tuple[list, list, list, list, list[dict]]:
+    def step(
+        self, actions: Sequence[Any], which: Sequence[int] | None = None
+    ) -> tuple[list, list, list, list, list[dict]]:
+        """Step the envs `which` (local indices, all by default), actions in that order."""
         obs, rewards, terms, truncs, infos = [], [], [], [], []
-        for j, env in enumerate(self.envs):
-            o, r, term, trunc, info = self._guard(j, env.step, actions[j])
+        for k, j in enumerate(range(len(self.envs)) if which is None else which):
+            env = self.envs[j]
+            o, r, term, trunc, info = self._guard(j, env.step, actions[k])
             self.returns[j] += float(r)
             self.lengths[j] += 1
             if term or trunc:
@@ -301,14 +315,19 @@ def _error_payload(f: _EnvFailure | None, exc: BaseException) -> dict[str, Any]:
 def _serve(runner: _Runner, bufs: Mapping[Any, np.ndarray], first: int, cmd: str, arg: Any) -> Any:
     """The reply to one command on a block of envs, the same in a worker and in the parent:
     Box observations go into the shared rows `bufs` (from row `first` on), the rest back."""
-    if cmd in ("reset", "step"):
+    if cmd in ("reset", "step", "step_some"):
+        which = None
         if cmd == "reset":
             obs, infos = runner.reset(*arg)
             rest: tuple = (infos,)
-        else:
+        elif cmd == "step":
             obs, *rest = runner.step(arg)
+        else:  # ([local env indices], [their actions])
+            which, acts = arg
+            obs, *rest = runner.step(acts, which)
         pipe_obs = []
-        for j, o in enumerate(obs):
+        for k, o in enumerate(obs):
+            j = k if which is None else which[k]
             for key, buf in bufs.items():
                 _write_row(buf, first + j, _get(o, key), key, first + j)
             if None in bufs:
@@ -331,10 +350,12 @@ class _ParentBlock:
     and a parent that wakes for every batch make three processes for two cores. With this
     block the parent steps envs too and one process fewer is scheduled. It speaks the
     workers' protocol: a message is kept and run when its reply is asked for, i.e. after the
-    messages to the real workers are out, so that it runs while they do."""
+    messages to the real workers are out, so that it runs while they do. Messages queue up
+    as in a pipe, so double-buffered groups work here too: while the parent steps its part
+    of one group, the workers step theirs and have the next group's queued."""
 
     def __init__(self, fns: Sequence[EnvFn]) -> None:
-        self._msg: tuple | None = None
+        self._msgs: deque[tuple] = deque()
         try:
             self.runner: _Runner | None = _Runner(fns)
             self._reply: tuple = ("ok", self.runner.spaces())
@@ -344,13 +365,12 @@ class _ParentBlock:
         self.bufs: dict[Any, np.ndarray] = {}
 
     def send(self, msg: tuple) -> None:
-        self._msg = msg
+        self._msgs.append(msg)
 
     def recv(self) -> tuple:
-        msg, self._msg = self._msg, None
-        if msg is None:  # the start-up reply
+        if not self._msgs:  # the start-up reply
             return self._reply
-        cmd, arg = msg
+        cmd, arg = self._msgs.popleft()
         try:
             if cmd == "attach":
                 self.bufs = dict(arg)
@@ -521,7 +541,7 @@ class VectorEnv:
         self.timeout = timeout
         self.closed = False
         self._broken: str | None = None
-        self._waiting = False
+        self._pending: deque[tuple] = deque()  # (envs or None, actions, workers sent)
         self._has_reset = False
         self._scenes: list[str | None] = [None] * n
         self.env_seeds: list[int | None] = [None] * n
@@ -754,25 +774,32 @@ class VectorEnv:
         return [self._recv(w, doing) for w in range(self.num_workers)]
 
     # -- batching -----------------------------------------------------------------------------
-    def _batch(self, pipe_obs: list) -> Any:
+    def _batch(self, pipe_obs: list, idx: tuple[int, ...] | None = None) -> Any:
         out = {}
         for key in self._keys:
-            if key in self._bufs:
-                out[key] = self._bufs[key].copy()
+            if key in self._bufs:  # a fancy index copies too
+                out[key] = self._bufs[key].copy() if idx is None else self._bufs[key][list(idx)]
             else:
                 out[key] = np.stack([np.asarray(_get(o, key)) for o in pipe_obs])
         return out[None] if self._keys == [None] else out
 
-    def _gather(self, replies: list, n_rest: int) -> tuple:
+    def _gather(
+        self,
+        replies: list,
+        n_rest: int,
+        workers: Sequence[int] | None = None,
+        idx: tuple[int, ...] | None = None,
+    ) -> tuple:
         pipe_obs: list = []
         rest: list[list] = [[] for _ in range(n_rest)]
-        for w, (obs, *more, scenes) in enumerate(replies):
+        workers = range(self.num_workers) if workers is None else workers
+        for w, (obs, *more, scenes) in zip(workers, replies, strict=True):
             pipe_obs.extend(obs)
             for k in range(n_rest):
                 rest[k].extend(more[k])
             for i, s in zip(self.worker_envs[w], scenes, strict=True):
                 self._scenes[i] = s
-        return self._batch(pipe_obs), rest
+        return self._batch(pipe_obs, idx), rest
 
     # -- public API ---------------------------------------------------------------------------
     def reset(
@@ -785,8 +812,7 @@ class VectorEnv:
         seed per env; None continues each env's generator. `options`: one dict for all envs
         or one per env (e.g. ``[{"episode": ep}, ...]`` for PointNavEnv)."""
         self._check_usable()
-        if self._waiting:
-            raise RuntimeError("reset() while a step_async() is pending; call step_wait() first")
+        self._check_idle("reset()")
         n = self.num_envs
         if seed is None or isinstance(seed, int | np.integer):
             seeds = [None] * n if seed is None else derive_seeds(int(seed), n)
@@ -811,43 +837,104 @@ class VectorEnv:
         self._has_reset = True
         return batch, infos
 
-    def step_async(self, actions: Any) -> None:
-        """Send one action per env to the workers; `step_wait` collects the results."""
+    def env_groups(self, groups: int) -> list[list[int]]:
+        """`groups` disjoint lists of env indices that cover every env, each with an equal
+        share (within one) of every worker's block: the halves of double-buffered stepping
+        (``step_async(a, envs=g)`` for each group, then wait for the oldest and send it
+        again; see the module docstring)."""
+        most = min(len(b) for b in self.worker_envs)
+        if isinstance(groups, bool) or not isinstance(groups, int) or not 1 <= groups <= most:
+            raise ValueError(
+                f"groups must be an integer from 1 to {most} (the fewest envs of a worker), "
+                f"got {groups!r}"
+            )
+        out: list[list[int]] = [[] for _ in range(groups)]
+        for b in self.worker_envs:
+            for g, part in enumerate(np.array_split(np.arange(b.start, b.stop), groups)):
+                out[g].extend(int(i) for i in part)
+        return out
+
+    def _subset(self, envs: Sequence[int]) -> tuple[int, ...]:
+        try:
+            idx = tuple(sorted(int(i) for i in envs))
+        except (TypeError, ValueError):
+            raise ValueError(f"envs must be a sequence of env indices, got {envs!r}") from None
+        if not idx or len(set(idx)) != len(idx) or idx[0] < 0 or idx[-1] >= self.num_envs:
+            raise ValueError(
+                f"envs must be distinct env indices in [0, {self.num_envs}), got {list(envs)!r}"
+            )
+        return idx
+
+    def _check_idle(self, doing: str) -> None:
+        if self._pending:
+            raise RuntimeError(f"{doing} while a step_async() is pending; call step_wait() first")
+
+    def step_async(self, actions: Any, envs: Sequence[int] | None = None) -> None:
+        """Send one action per env to the workers; `step_wait` collects the results.
+
+        `envs`: step only these envs (actions in ascending env order); several such steps
+        may be in flight at once if their envs are disjoint, and `step_wait` collects them
+        oldest first. This is double buffering: while the caller works on one group's
+        results, the workers step the other group, so that no worker waits for the
+        slowest one or for the caller (`env_groups` makes the groups)."""
         self._check_usable()
         if not self._has_reset:
             raise RuntimeError("call reset() before step()")
-        if self._waiting:
-            raise RuntimeError("step_async() called twice; call step_wait() in between")
-        acts = np.asarray(actions)
-        if acts.ndim == 0 or len(acts) != self.num_envs:
-            raise ValueError(
-                f"step needs one action per env ({self.num_envs}), got shape {acts.shape}"
+        idx = None if envs is None else self._subset(envs)
+        busy = {i for p in self._pending for i in (range(self.num_envs) if p[0] is None else p[0])}
+        if busy & set(range(self.num_envs) if idx is None else idx):
+            raise RuntimeError(
+                "step_async() for envs whose previous step is still pending; call step_wait() "
+                "first" + ("" if envs is not None else " (or step disjoint groups with envs=)")
             )
-        self._actions = acts
+        n = self.num_envs if idx is None else len(idx)
+        acts = np.asarray(actions)
+        if acts.ndim == 0 or len(acts) != n:
+            raise ValueError(f"step needs one action per env ({n}), got shape {acts.shape}")
+        workers: list[int] = []
         if not self.in_process:
             # Integer actions (Discrete) travel as Python ints: pickling a numpy slice costs
             # ~20 us per worker and step, a list of ints ~1 us. Other actions go as arrays.
             send = acts.tolist() if acts.ndim == 1 and acts.dtype.kind in "iu" else acts
             for w, b in enumerate(self.worker_envs):
-                self._send(w, ("step", send[b.start : b.stop]), "stepping")
-        self._waiting = True
+                if idx is None:
+                    msg: tuple = ("step", send[b.start : b.stop])
+                else:
+                    mine = [k for k, i in enumerate(idx) if b.start <= i < b.stop]
+                    if not mine:
+                        continue
+                    part = [send[k] for k in mine] if isinstance(send, list) else send[mine]
+                    msg = ("step_some", ([idx[k] - b.start for k in mine], part))
+                self._send(w, msg, "stepping")
+                workers.append(w)
+        self._pending.append((idx, acts, workers))
 
-    def step_wait(self) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
-        """(observations, rewards (n,), terminated (n,), truncated (n,), infos) of the step
-        sent by `step_async`."""
+    def step_wait(
+        self, envs: Sequence[int] | None = None
+    ) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        """(observations, rewards, terminated, truncated, infos) of the oldest pending
+        `step_async`: all envs, or the rows of its `envs` in ascending order. `envs`, if
+        given, must be that step's (a check that the caller waits in order)."""
         self._check_usable()
-        if not self._waiting:
+        if not self._pending:
             raise RuntimeError("step_wait() without a pending step_async()")
-        self._waiting = False
-        if self.in_process:
-            obs, rewards, terms, truncs, infos = self._local(
-                lambda: self._runner.step(self._actions)
+        idx, acts, workers = self._pending[0]
+        if envs is not None and self._subset(envs) != (
+            tuple(range(self.num_envs)) if idx is None else idx
+        ):
+            raise RuntimeError(
+                f"step_wait(envs={list(envs)}) but the oldest pending step is of envs "
+                f"{'all' if idx is None else list(idx)}: steps are collected in the order sent"
             )
+        self._pending.popleft()
+        if self.in_process:
+            which = None if idx is None else list(idx)
+            obs, rewards, terms, truncs, infos = self._local(lambda: self._runner.step(acts, which))
             self._note_scenes()
             batch = self._stack(obs)
         else:
-            replies = [self._recv(w, "stepping") for w in range(self.num_workers)]
-            batch, (rewards, terms, truncs, infos) = self._gather(replies, 4)
+            replies = [self._recv(w, "stepping") for w in workers]
+            batch, (rewards, terms, truncs, infos) = self._gather(replies, 4, workers, idx)
         return (
             batch,
             np.asarray(rewards, np.float64),
@@ -866,6 +953,7 @@ class VectorEnv:
         """``env.name(*args, **kwargs)`` (or the attribute, if not callable) in every env;
         one result per env, pickled back from the workers."""
         self._check_usable()
+        self._check_idle("call()")
         if self.in_process:
             return self._local(lambda: self._runner.call(name, args, kwargs))
         replies = self._broadcast([("call", (name, args, kwargs))] * self.num_workers, "calling")
@@ -874,6 +962,7 @@ class VectorEnv:
     def get_attr(self, name: str) -> list:
         """The attribute `name` of every env (e.g. "episode", "distance_to_goal")."""
         self._check_usable()
+        self._check_idle("get_attr()")
         if self.in_process:
             return self._local(lambda: self._runner.get_attr(name))
         replies = self._broadcast([("get_attr", name)] * self.num_workers, "getting " + name)
@@ -905,15 +994,19 @@ class VectorEnv:
                 conn.close()
         conns = [c for c, p in zip(conns, procs, strict=False) if p is not None]
         procs = [p for p in procs if p is not None]
-        for proc, conn in zip(procs, conns, strict=False):
+        pending = list(getattr(self, "_pending", ()))
+        live = [w for w, p in enumerate(getattr(self, "_procs", [])) if p is not None]
+        for w, proc, conn in zip(live, procs, conns, strict=False):
             # Every live worker gets "close", even after a WorkerError (one that raised is
-            # back in its loop); one with a reply in flight is drained first so that it is
+            # back in its loop); one with replies in flight is drained first so that it is
             # not left blocked on a full pipe. Whatever does not exit in time is terminated.
             try:
-                if self._waiting and self._broken is None:
-                    if wait([conn, proc.sentinel], max(deadline - time.monotonic(), 0.0)):
-                        if conn.poll(0):
-                            conn.recv()
+                for _ in range(sum(w in p[2] for p in pending) if self._broken is None else 0):
+                    if not wait([conn, proc.sentinel], max(deadline - time.monotonic(), 0.0)):
+                        break
+                    if not conn.poll(0):
+                        break
+                    conn.recv()
                 if proc.is_alive():
                     conn.send(("close", None))
             except Exception:
