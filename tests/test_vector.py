@@ -489,4 +489,6 @@ def test_double_buffered_groups_give_each_env_its_own_stream(parent_steps):
             vec.env_groups(3)
         with pytest.raises(ValueError, match="distinct env indices"):
             vec.step_async([FWD], envs=[7])
+        with pytest.raises(ValueError, match="ascending order"):  # actions follow envs' order
+            vec.step_async([FWD, LEFT], envs=[2, 0])
     assert_all_gone(pids)

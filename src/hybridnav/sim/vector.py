@@ -856,12 +856,15 @@ class VectorEnv:
 
     def _subset(self, envs: Sequence[int]) -> tuple[int, ...]:
         try:
-            idx = tuple(sorted(int(i) for i in envs))
+            idx = tuple(int(i) for i in envs)
         except (TypeError, ValueError):
             raise ValueError(f"envs must be a sequence of env indices, got {envs!r}") from None
-        if not idx or len(set(idx)) != len(idx) or idx[0] < 0 or idx[-1] >= self.num_envs:
+        # ascending, not sorted here: the actions come in the caller's order of `envs`
+        ok = all(a < b for a, b in zip(idx, idx[1:], strict=False))
+        if not idx or not ok or idx[0] < 0 or idx[-1] >= self.num_envs:
             raise ValueError(
-                f"envs must be distinct env indices in [0, {self.num_envs}), got {list(envs)!r}"
+                f"envs must be distinct env indices in [0, {self.num_envs}) in ascending order, "
+                f"got {list(envs)!r}"
             )
         return idx
 
