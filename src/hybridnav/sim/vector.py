@@ -884,8 +884,9 @@ class VectorEnv:
         if not self._has_reset:
             raise RuntimeError("call reset() before step()")
         idx = None if envs is None else self._subset(envs)
+        # lock-step (nothing pending) skips the overlap check: it is every training step
         busy = {i for p in self._pending for i in (range(self.num_envs) if p[0] is None else p[0])}
-        if busy & set(range(self.num_envs) if idx is None else idx):
+        if busy and busy & set(range(self.num_envs) if idx is None else idx):
             raise RuntimeError(
                 "step_async() for envs whose previous step is still pending; call step_wait() "
                 "first" + ("" if envs is not None else " (or step disjoint groups with envs=)")
