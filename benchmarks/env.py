@@ -32,6 +32,9 @@ ratio the median of the per-round ratios:
   flight (`VectorEnv.env_groups`; `step_async(envs=)`), so that no worker waits for the
   other or for the parent, and ``2x4_parent_groups``, the same with the parent stepping
   its half of each group (two processes on two cores, each with a group of slack);
+  ``_pinned``: the same with each worker process pinned to a core of its own
+  (`pin_workers=True`; with the parent stepping, the first core is left to it), so that a
+  worker that sleeps while the parent works wakes on the core whose caches hold its envs;
 * ``independent``: two processes each stepping its own env with nothing between them,
   the ceiling for two workers on this machine at that moment.
 """
@@ -220,6 +223,14 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
         "2x4_groups": VectorEnv([fn] * 8, num_workers=2),
         # both: the parent steps its half of each group while the worker has the next queued
         "2x4_parent_groups": VectorEnv([fn] * 8, num_workers=2, parent_steps=True),
+        # each worker process pinned to its own core (`pin_workers=True`)
+        "2x4_parent_pinned": VectorEnv(
+            [fn] * 8, num_workers=2, parent_steps=True, pin_workers=True
+        ),
+        "2x4_groups_pinned": VectorEnv([fn] * 8, num_workers=2, pin_workers=True),
+        "2x4_parent_groups_pinned": VectorEnv(
+            [fn] * 8, num_workers=2, parent_steps=True, pin_workers=True
+        ),
     }
 
     def chunk(key: str, secs: float) -> float:

@@ -22,7 +22,7 @@ from hybridnav.scenes.scene import SceneMeta, SemanticClass
 from hybridnav.sim.agent import Action
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 from hybridnav.sim.episodes import Episode, sample_episodes
-from hybridnav.sim.vector import VectorEnv, WorkerError, derive_seeds
+from hybridnav.sim.vector import VectorEnv, WorkerError, derive_seeds, worker_cpus
 
 MAX_STEPS = 6
 CFG = EnvConfig(camera="locobot", depth_noise="redwood+", max_steps=MAX_STEPS, render_threads=0)
@@ -301,6 +301,30 @@ def test_workers_run_as_batch_tasks_so_they_do_not_preempt_the_parent(vec2):
     sent the others theirs; as SCHED_BATCH tasks they wait for the parent's slice."""
     assert os.sched_getscheduler(os.getpid()) != os.SCHED_BATCH
     assert [os.sched_getscheduler(p) for p in vec2.worker_pids] == [os.SCHED_BATCH] * 2
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="CPU affinity is Linux's")
+def test_pinned_workers_each_keep_one_cpu_and_the_same_stream(vec2):
+    """`pin_workers=True`: each worker on its own CPU of those this process may use (with
+    `parent_steps`, the first left to the parent, which stays unpinned); results unchanged;
+    more workers than CPUs are not pinned."""
+    allowed = sorted(os.sched_getaffinity(0))
+    acts = actions(MAX_STEPS + 2)
+    s_ref = rollout(vec2, 7, acts)
+    for parent_steps in (False, True):
+        with deadline(60), VectorEnv(env_fns(), num_workers=2, parent_steps=parent_steps,
+                                     pin_workers=True) as vec:  # fmt: skip
+            got = [os.sched_getaffinity(p) for p in vec.worker_pids]
+            if len(allowed) >= 2:
+                assert got == ([{allowed[1]}] if parent_steps else [{allowed[0]}, {allowed[1]}])
+            else:
+                assert got == [set(allowed)] * (2 - parent_steps)
+            assert os.sched_getaffinity(0) == set(allowed)  # the parent is never pinned
+            assert_same_stream(s_ref, rollout(vec, 7, acts))
+    assert worker_cpus(len(allowed) + 1) == [None] * (len(allowed) + 1)
+    assert worker_cpus(1, parent_steps=True) == [None]
+    with pytest.raises(ValueError, match="pin_workers must be True or False"):
+        VectorEnv(env_fns(), num_workers=2, pin_workers="yes")
 
 
 def test_close_leaves_no_children_and_rejects_use(vec2):

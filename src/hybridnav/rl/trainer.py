@@ -51,6 +51,9 @@ __all__ = ["NeuralTrainer", "make_train_env"]
 CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "weights.pt"
 METRICS = "metrics.jsonl"
+# PPO settings a resume may change: the learning-rate schedule (lr x (1 - update / updates)
+# with linear_lr_decay), e.g. to anneal a long run from the update it resumes on
+RESUMABLE_PPO = ("lr", "linear_lr_decay")
 _WINDOW = 10  # updates in the running means that are logged
 # The warm start's options that change what is learned: the weights' meta keeps them, so that
 # a manifest can say which ones a shipped file was trained with.
@@ -329,11 +332,20 @@ class NeuralTrainer:
         now = self.config.to_dict()
         keep = ("total_steps", "out_dir", "workers", "parent_steps", "device", "torch_threads",
                 "update_threads", "data_dir")  # fmt: skip
-        diff = sorted(k for k in now if k not in keep and saved.get(k) != now[k])
+        diff = sorted(k for k in now if k not in keep and k != "ppo" and saved.get(k) != now[k])
+        # PPO's learning-rate schedule may change from the update resumed on (annealing a
+        # long run); the commands in the weights' metadata record each change.
+        ppo_saved, ppo_now = dict(saved.get("ppo") or {}), dict(now.get("ppo") or {})
+        for name in RESUMABLE_PPO:
+            ppo_saved.pop(name, None)
+            ppo_now.pop(name, None)
+        diff += sorted(f"ppo.{k}" for k in ppo_now.keys() | ppo_saved.keys()
+                       if ppo_saved.get(k) != ppo_now.get(k))  # fmt: skip
         if diff:
+            allowed = [*keep, *(f"ppo.{k}" for k in RESUMABLE_PPO)]
             raise ValueError(
                 f"--resume: the config differs from the checkpoint's in {diff}; resume with the "
-                f"same config (only {', '.join(keep)} may change)"
+                f"same config (only {', '.join(allowed)} may change)"
             )
         self.model.load_state_dict(obj["state_dict"])
         self.optimizer.load_state_dict(obj["optimizer"])

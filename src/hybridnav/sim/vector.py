@@ -91,7 +91,7 @@ try:  # Gymnasium depends on cloudpickle; it ships lambdas and closures to spawn
 except ImportError:  # pragma: no cover
     import pickle as _pickler
 
-__all__ = ["VectorEnv", "WorkerError", "derive_seeds"]
+__all__ = ["VectorEnv", "WorkerError", "derive_seeds", "worker_cpus"]
 
 EnvFn = Callable[[], gym.Env]
 _JOIN_S = 3.0  # grace period for a worker to exit after "close"
@@ -388,9 +388,27 @@ class _ParentBlock:
             self.runner = None
 
 
-def _worker_main(worker: int, conn: Connection, payload: bytes, first: int) -> None:
+def worker_cpus(num_workers: int, parent_steps: bool = False) -> list[int | None]:
+    """The CPU each worker is pinned to by ``VectorEnv(pin_workers=True)``: worker w on the
+    w-th CPU this process may use, or None for all where there are more processes than
+    CPUs (then the scheduler must balance them) or the OS cannot pin. With `parent_steps`,
+    block 0 is this process: it is not pinned, and the first CPU is left to it."""
+    if not hasattr(os, "sched_getaffinity"):
+        return [None] * num_workers
+    allowed = sorted(os.sched_getaffinity(0))
+    if num_workers > len(allowed):
+        return [None] * num_workers
+    return [None if (w == 0 and parent_steps) else allowed[w] for w in range(num_workers)]
+
+
+def _worker_main(
+    worker: int, conn: Connection, payload: bytes, first: int, cpu: int | None = None
+) -> None:
     """Entry point of a spawned worker: build the envs, then serve commands until "close"."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    if cpu is not None:  # before the envs: llvmpipe's threads, if any, inherit it
+        with contextlib.suppress(OSError):  # a sandbox may forbid it: then only slower
+            os.sched_setaffinity(0, {cpu})
     if os.environ.get("HYBRIDNAV_WORKER_BATCH", "1") != "0" and hasattr(os, "SCHED_BATCH"):
         with contextlib.suppress(OSError):  # a sandbox may forbid it: then only slower
             os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
@@ -507,7 +525,9 @@ class VectorEnv:
     other ``num_workers - 1`` blocks run in spawned workers (one process fewer for the same
     split; results are the same). `shared_memory`: Box observations through shared memory
     (faster for images). `timeout`: seconds to wait for a worker's reply (None: as long as it
-    lives; start-up gets at least 120 s).
+    lives; start-up gets at least 120 s). `pin_workers`: each worker process on a CPU of its
+    own (`worker_cpus`; Linux), so that a worker that slept while the parent worked wakes
+    where its envs' caches are; off where there are more processes than CPUs.
     """
 
     def __init__(
@@ -519,6 +539,7 @@ class VectorEnv:
         parent_steps: bool = False,
         shared_memory: bool = True,
         timeout: float | None = 600.0,
+        pin_workers: bool = False,
     ) -> None:
         fns = _env_fns(env_fns)
         n = len(fns)
@@ -530,6 +551,8 @@ class VectorEnv:
             raise ValueError(f"num_workers={num_workers} is more than the {n} envs to host")
         if timeout is not None and not timeout > 0:
             raise ValueError(f"timeout must be None or > 0 seconds, got {timeout!r}")
+        if not isinstance(pin_workers, bool):
+            raise ValueError(f"pin_workers must be True or False, got {pin_workers!r}")
         if in_process or num_workers == 0:
             num_workers = 0
         elif num_workers is None:
@@ -538,6 +561,7 @@ class VectorEnv:
         self.num_workers = num_workers
         self.in_process = num_workers == 0
         self.parent_steps = bool(parent_steps) and not self.in_process
+        self.pin_workers = pin_workers and not self.in_process
         self.timeout = timeout
         self.closed = False
         self._broken: str | None = None
@@ -575,6 +599,11 @@ class VectorEnv:
     # -- start-up ---------------------------------------------------------------------------
     def _start(self, fns: list[EnvFn], use_shm: bool) -> tuple[gym.Space, gym.Space]:
         ctx = mp.get_context("spawn")
+        cpus = (
+            worker_cpus(self.num_workers, self.parent_steps)
+            if self.pin_workers
+            else [None] * self.num_workers
+        )
         for w, block in enumerate(self.worker_envs):
             if w == 0 and self.parent_steps:  # built below, once the workers are starting
                 self._procs.append(None)
@@ -591,7 +620,7 @@ class VectorEnv:
             parent, child = ctx.Pipe(duplex=True)
             proc = ctx.Process(
                 target=_worker_main,
-                args=(w, child, payload, block.start),
+                args=(w, child, payload, block.start, cpus[w]),
                 name=f"hybridnav-vector-{w}",
                 daemon=True,
             )
