@@ -403,6 +403,35 @@ def test_field_does_not_jump_a_narrow_gap_between_parts_of_one_island():
     assert d > 2.0 * (24 - 12) * g.cell, d
 
 
+def test_a_goal_in_plain_sight_nearby_is_at_its_straight_line_distance():
+    """Within 0.5 m, in sight, the walk is the straight line (as on Habitat's navmesh), not
+    FMM's value, which runs ~2 % long at 0.2 m: an agent that stops 0.19 m from the goal
+    has succeeded. Round a corner, the field still counts the way round."""
+    g = grid_of(box_room((5.0, 4.0)))
+    rng = np.random.default_rng(2)
+    goal = np.array([2.513, 0.0, 1.987])
+    field = g.distance_field(goal)
+    longer = 0
+    for r in np.linspace(0.12, 0.49, 38):
+        th = rng.uniform(0.0, 2.0 * math.pi)
+        a = goal + r * np.array([math.cos(th), 0.0, math.sin(th)])
+        straight = math.hypot(a[0] - goal[0], a[2] - goal[2])
+        assert g.geodesic_distance(a, goal) == straight
+        assert g._geodesic_arrays(a, goal) == straight
+        longer += g._interpolate(field, a[[0, 2]]) > straight + 1e-3
+    assert longer > 10  # what FMM alone said: the case this exists for
+    # an L-shaped corridor: a point 0.42 m from the goal, but round the corner
+    nav = np.zeros((30, 30), bool)
+    nav[0:10, 0:30] = True
+    nav[0:30, 20:30] = True
+    lg = _grid_from_mask(nav)
+    a, b = lg.cell_to_world(8, 15), lg.cell_to_world(14, 21)
+    straight = float(np.hypot(a[0] - b[0], a[2] - b[2]))
+    assert straight < 0.5
+    assert lg.geodesic_distance(a, b) > straight + 0.015  # FMM: 0.446 against 0.424
+    assert lg.geodesic_distance(a, b) == lg._geodesic_arrays(a, b)
+
+
 def test_scalar_geodesic_fast_path_equals_the_general_path():
     """The per-step query (one point as floats into the goal's cached field) must give the
     very same number as the checked array path, near the goal, around the door, at the
@@ -419,6 +448,8 @@ def test_scalar_geodesic_fast_path_equals_the_general_path():
                     a = a + np.array([rng.normal(0, grid.cell), 0.0, rng.normal(0, grid.cell)])
                 elif i % 4 == 2:  # close to the goal (inside the start circle, or near it)
                     a = goal + np.array([rng.uniform(-0.1, 0.1), 0.0, rng.uniform(-0.1, 0.1)])
+                elif i % 8 == 3:  # within the sight radius, in sight or behind the wall
+                    a = goal + np.array([rng.uniform(-0.5, 0.5), 0.0, rng.uniform(-0.5, 0.5)])
                 for pa, pb in ((a, goal), (tuple(a.tolist()), list(goal)), (a[[0, 2]], goal)):
                     try:
                         fast = grid.geodesic_distance(pa, pb)

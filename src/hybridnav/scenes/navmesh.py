@@ -39,6 +39,13 @@ FIELD_CACHE_SIZE = 64  # geodesic fields kept per grid (one per goal; float32, r
 MAX_CELLS = 25_000_000  # a grid larger than this almost always means wrong units
 _BAND_EPS = 1e-4  # metres: geometry exactly at floor+max_step / floor+height does not block
 _GOAL_CIRCLE = 2.0  # cells: radius of the zero level set around the goal in FMM
+# metres: closer than this, a goal in plain sight is at its straight-line distance. Why:
+# FMM's start-up error near the goal (+1.8 % median at 0.2 m, +5.8 % at the 90th
+# percentile; val scene 3) put agents that STOP 0.19 m from the goal in straight sight,
+# successes in Habitat (whose navmesh path is the straight line there), at "0.2005 m".
+# Below the 1 m minimum of sampled episodes, so no episode's start distance changes.
+_SIGHT_RADIUS = 0.5
+_SIGHT_STEP = 0.125  # cells between the points of a sight line that are checked
 _CHUNK = 1_000_000  # candidate (polygon, cell) pairs evaluated per numpy batch
 
 
@@ -488,8 +495,9 @@ class NavGrid:
     def geodesic_distance(
         self, a: np.ndarray | list | tuple, b: np.ndarray | list | tuple
     ) -> float:
-        """Walking distance from a to b in metres (field from b, bilinear at a); inf when they
-        are on different islands. ValueError naming the point if a or b is off the navigable
+        """Walking distance from a to b in metres (field from b, bilinear at a; the straight
+        line where b is within 0.5 m and in plain sight); inf when they are on different
+        islands. ValueError naming the point if a or b is off the navigable
         area by more than about a cell."""
         axz, bxz = _scalar_xz(a), _scalar_xz(b)
         if axz is not None and bxz is not None:
@@ -506,8 +514,24 @@ class NavGrid:
         straight = math.hypot(axz[0] - bxz[0], axz[1] - bxz[1])
         if straight <= _GOAL_CIRCLE * self.cell:
             return straight  # inside the field's start circle, where it is the straight line
+        ax, az, bx, bz = float(axz[0]), float(axz[1]), float(bxz[0]), float(bxz[1])
+        if straight < _SIGHT_RADIUS and self._in_sight(ax, az, bx, bz):
+            return straight
         value = self._interpolate(self.distance_field(bxz), axz)
         return float(max(value, straight))
+
+    def _in_sight(self, ax: float, az: float, bx: float, bz: float) -> bool:
+        """Whether the segment a-b lies on navigable cells (checked every eighth of a cell,
+        ends included): then the walk from a to b is the straight line."""
+        length = math.hypot(bx - ax, bz - az)
+        n = max(math.ceil(length / (_SIGHT_STEP * self.cell)), 1)
+        t = np.arange(n + 1) / n
+        cols = np.floor((ax + (bx - ax) * t - self.origin[0]) / self.cell).astype(np.intp)
+        rows = np.floor((az + (bz - az) * t - self.origin[1]) / self.cell).astype(np.intp)
+        nz, nx = self.shape
+        if cols.min() < 0 or rows.min() < 0 or cols.max() >= nx or rows.max() >= nz:
+            return False
+        return bool(self.navigable[rows, cols].all())
 
     def _geodesic_scalar(
         self, axz: tuple[float, float], bxz: tuple[float, float], a: object, b: object
@@ -531,6 +555,8 @@ class NavGrid:
             return math.inf
         straight = math.hypot(ax - gx, az - gz)
         if straight <= _GOAL_CIRCLE * self.cell:
+            return straight
+        if straight < _SIGHT_RADIUS and self._in_sight(ax, az, gx, gz):
             return straight
         field = field_box[0]
         if field is None:
