@@ -156,8 +156,9 @@ def test_resume_refuses_a_changed_config_and_fresh_run_refuses_an_existing_dir(t
         NeuralTrainer(_config(trivial, tmp_path / "r", 64, "ppo.rollout_steps=16", "ppo.clip=0.1"),
                       resume=True)  # fmt: skip
     # the learning-rate schedule may change on resume (annealing a long run from there on)
-    NeuralTrainer(_config(trivial, tmp_path / "r", 128, "ppo.rollout_steps=16", "ppo.lr=0.1",
-                          "ppo.linear_lr_decay=true"), resume=True, progress=False).train()  # fmt: skip
+    annealed = _config(trivial, tmp_path / "r", 128, "ppo.rollout_steps=16", "ppo.lr=0.1",
+                       "ppo.linear_lr_decay=true")  # fmt: skip
+    NeuralTrainer(annealed, resume=True, progress=False).train()
     lines = [json.loads(x) for x in (tmp_path / "r" / "metrics.jsonl").read_text().splitlines()]
     n, first = len(lines), len(lines) // 2  # the resumed half
     assert [x["lr"] for x in lines[:first]] == [pytest.approx(2.5e-4)] * first
