@@ -497,8 +497,8 @@ class NavGrid:
     ) -> float:
         """Walking distance from a to b in metres (field from b, bilinear at a; the straight
         line where b is within 0.5 m and in plain sight); inf when they are on different
-        islands. ValueError naming the point if a or b is off the navigable
-        area by more than about a cell."""
+        islands. ValueError naming the point if a or b is off the navigable area by more
+        than about a cell."""
         axz, bxz = _scalar_xz(a), _scalar_xz(b)
         if axz is not None and bxz is not None:
             return self._geodesic_scalar(axz, bxz, a, b)
