@@ -178,9 +178,19 @@ def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path
         assert main([*base, "--agent", agent, *extra, "--out", str(out)]) == 0
         options = json.loads((out / "config.json").read_text())["agent_options"]
         assert options.get("deterministic", options.get("sticky")) is True, options
+    # the fallback switch: the classical planner for 3 steps, then π^n
+    out = tmp_path / "fallback"
+    assert main([*base, "--agent", "fallback-switch", "--fallback-after", "3",
+                 "--out", str(out)]) == 0  # fmt: skip
+    assert json.loads((out / "config.json").read_text())["agent_options"]["after"] == 3
+    rec = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
+    assert rec["decisions"].startswith("000") and set(rec["decisions"][3:]) <= {"1"}
     for agent, flag in (("classical", "--deterministic"), ("classical", "--oracle-sticky"),
                         ("random-switch", "--deterministic")):
         assert main([*base, "--agent", agent, flag, "--out", str(tmp_path / "x")]) == 2
+    for agent, value in (("hybrid", "3"), ("fallback-switch", "-1")):
+        assert main([*base, "--agent", agent, "--fallback-after", value,
+                     "--out", str(tmp_path / "x")]) == 2  # fmt: skip
     from hybridnav.sim.episodes import read_dataset
 
     env = PointNavEnv(EnvConfig(sensors=("depth", "pointgoal_with_gps_compass", "depth_metres",

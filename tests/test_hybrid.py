@@ -15,6 +15,7 @@ from hybridnav.planners.classical import ClassicalPlanner
 from hybridnav.planners.hybrid import (
     CLASSICAL,
     NEURAL,
+    FallbackSwitch,
     HybridAgent,
     OracleSwitch,
     RandomSwitch,
@@ -96,6 +97,29 @@ def test_executed_action_is_the_chosen_planners(env, neural_weights, p):
     if p in (0.0, 1.0):
         assert set(rows[:, 2]) == {int(p)}
     assert stats["switches"] == int(np.count_nonzero(np.diff(rows[:, 2])))
+
+
+def test_fallback_switch_walks_the_classical_path_until_its_step_then_hands_over(
+    env, neural_weights
+):
+    """The first K steps are the classical planner's own episode (same seed, same actions);
+    from step K on every decision is π^n's."""
+    ep, k = env.episodes[1], 3
+    classical = _Recorder(_hybrid(env, neural_weights, RandomSwitch(0.0)))
+    run_episode(env, classical, episode=ep, seed=4)
+    rec = _Recorder(_hybrid(env, neural_weights, FallbackSwitch(k)))
+    run_episode(env, rec, episode=ep, seed=4)
+    assert len(classical.rows) > k and len(rec.rows) > k
+    assert [r[3] for r in rec.rows[:k]] == [r[3] for r in classical.rows[:k]]
+    decisions = [r[2] for r in rec.rows]
+    assert decisions == [CLASSICAL] * k + [NEURAL] * (len(decisions) - k)
+    assert rec.agent.episode_stats()["switches"] == 1
+    rec.agent.reset(ep)  # a new episode starts with the classical planner again
+    assert rec.agent.switch.decide({}, 1, 2) == CLASSICAL
+    assert FallbackSwitch(0).decide({}, 1, 2) == NEURAL
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="after_steps"):
+            FallbackSwitch(bad)
 
 
 def test_both_planners_follow_the_executed_path(env, neural_weights):

@@ -304,7 +304,7 @@ def _agent_options(args: argparse.Namespace) -> dict:
     """The evaluated agent's options from the flags (weights only where the agent has any)."""
     from hybridnav.eval.agents import DEFAULT_NEURAL_WEIGHTS, DEFAULT_SWITCH_WEIGHTS
 
-    learned = ("neural", "hybrid", "random-switch", "oracle-switch")
+    learned = ("neural", "hybrid", "random-switch", "oracle-switch", "fallback-switch")
     margin = getattr(args, "oracle_margin", None)
     if margin is not None:
         if args.agent != "oracle-switch":
@@ -313,6 +313,13 @@ def _agent_options(args: argparse.Namespace) -> dict:
             raise ValueError(f"--oracle-margin must be a distance >= 0 (metres), got {margin}")
     if getattr(args, "oracle_sticky", False) and args.agent != "oracle-switch":
         raise ValueError(f"--oracle-sticky is for the oracle-switch agent, not {args.agent}")
+    after = getattr(args, "fallback_after", None)
+    if after is not None:
+        if args.agent != "fallback-switch":
+            raise ValueError(f"--fallback-after is for the fallback-switch agent, not "
+                             f"{args.agent}")  # fmt: skip
+        if after < 0:
+            raise ValueError(f"--fallback-after must be a step count >= 0, got {after}")
     if args.agent not in learned:
         if args.weights or args.switch_weights or args.deterministic:
             raise ValueError(f"--weights / --switch-weights / --deterministic are for the "
@@ -330,6 +337,8 @@ def _agent_options(args: argparse.Namespace) -> dict:
         options["deterministic"] = True
     if margin is not None:
         options["margin"] = margin
+    if after is not None:
+        options["after"] = after
     if getattr(args, "oracle_sticky", False):
         options["sticky"] = True
     return options
@@ -574,6 +583,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--oracle-sticky", action="store_true",
                    help="oracle-switch agent: the margin protects whichever planner drives "
                         "(hysteresis; the classical one first)")  # fmt: skip
+    v.add_argument("--fallback-after", type=int, default=None, metavar="K",
+                   help="fallback-switch agent: the classical planner for the first K steps, "
+                        "π^n after them (default 250, half the step limit)")  # fmt: skip
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_cmd_evaluate)
 
@@ -633,8 +645,8 @@ def build_parser() -> argparse.ArgumentParser:
     cu.set_defaults(func=_cmd_curves)
 
     an = sub.add_parser("analyze", help="what the switch learned: its choices by what is in view")
-    an.add_argument("run", help="evaluation folder of a hybrid / random-switch / oracle-switch "
-                    "(any agent with --collisions)")
+    an.add_argument("run", help="evaluation folder of a hybrid / random-switch / oracle-switch / "
+                    "fallback-switch (any agent with --collisions)")
     an.add_argument("--out", default=None, help="output folder (default RUN/analysis)")
     an.add_argument("--min-fraction", type=float, default=0.02,
                     help="share of the image a class must cover to count as in view")

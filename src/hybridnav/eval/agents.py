@@ -22,6 +22,7 @@ __all__ = [
     "DEFAULT_NEURAL_WEIGHTS",
     "DEFAULT_SWITCH_WEIGHTS",
     "HYBRID_SENSORS",
+    "make_fallback_switch",
     "make_hybrid",
     "make_neural",
     "make_oracle_switch",
@@ -87,6 +88,12 @@ def make_oracle_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
     torch_threads()
     return load_hybrid(env, weights, "oracle", seed=seed, oracle_margin=margin,
                        oracle_sticky=sticky)  # fmt: skip
+
+
+def make_fallback_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
+                         seed: int = 0, after: int = 250) -> Planner:  # fmt: skip
+    torch_threads()
+    return load_hybrid(env, weights, "fallback", seed=seed, fallback_after=after)
 
 
 def switch_input(policy: dict[str, Any]) -> str:

@@ -66,7 +66,7 @@ def switch_in_view(
     recs = [r for r in recs if "decisions" in r]
     if not recs:
         raise ValueError(f"{run_dir} has no per-step decisions: evaluate a hybrid agent "
-                         "(hybrid, random-switch, oracle-switch)")  # fmt: skip
+                         "(hybrid, random-switch, oracle-switch, fallback-switch)")  # fmt: skip
     if max_episodes is not None:
         recs = recs[:max_episodes]
     config: EnvConfig = dataclasses.replace(

@@ -46,9 +46,10 @@ __all__ = ["Run", "build_report", "load_runs", "paired_differences", "scene_room
            "scene_type_gains", "write_report"]  # fmt: skip
 
 LOW_LEVEL = ("oracle", "classical", "neural")
-TABLE2_ORDER = ("classical", "neural", "random-switch", "hybrid", "oracle-switch")
+TABLE2_ORDER = ("classical", "neural", "random-switch", "fallback-switch", "hybrid",
+                "oracle-switch")  # fmt: skip
 HYBRIDS = ("hybrid",)  # its variants differ in the switch's input (agent_options)
-SWITCHES = ("hybrid", "random-switch", "oracle-switch")
+SWITCHES = ("hybrid", "random-switch", "fallback-switch", "oracle-switch")
 SPL_TIE = 1e-6  # per-episode SPL differences below this count as neither better nor worse
 COLUMNS = ("success", "spl", "spl_succ")
 LABELS = {"success": "Success", "spl": "SPL", "spl_succ": "SPL^succ",
@@ -257,7 +258,8 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
 
 # The options that tell two variants of an agent apart in a label, most telling first; the
 # seed never does (runs that differ only in it are seeds of one variant).
-_LABEL_KEYS = ("switch_input", "margin", "sticky", "deterministic", "switch_weights", "weights")
+_LABEL_KEYS = ("switch_input", "margin", "sticky", "after", "deterministic", "switch_weights",
+               "weights")  # fmt: skip
 
 
 def _variant_key(run: Run) -> str:

@@ -44,6 +44,7 @@ import numpy as np
 from hybridnav.eval.agents import (
     HYBRID_SENSORS,
     describe_options,
+    make_fallback_switch,
     make_hybrid,
     make_neural,
     make_oracle_switch,
@@ -93,6 +94,7 @@ AGENTS: dict[str, AgentEntry] = {
     "hybrid": AgentEntry(make_hybrid, HYBRID_SENSORS),
     "random-switch": AgentEntry(make_random_switch, HYBRID_SENSORS),
     "oracle-switch": AgentEntry(make_oracle_switch, HYBRID_SENSORS),
+    "fallback-switch": AgentEntry(make_fallback_switch, HYBRID_SENSORS),
 }
 # Per-episode figures of hybrid agents (HybridAgent.episode_stats) averaged in the summary.
 _PLANNER_STATS = ("neural_share", "switches", "agreement")

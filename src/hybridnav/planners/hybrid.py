@@ -13,7 +13,10 @@ Switches (the `Switch` protocol: reset, decide(obs, a_c, a_n) -> d, observe(d)):
 * `OracleSwitch` (not in the paper): whichever proposal the true geodesic field prefers —
   a greedy, one-step look at the headroom of switching. It is not an upper bound: a step
   that is locally better can cost later (a turn that breaks the classical planner's plan),
-  and in the demo it scored below the classical planner alone on SPL.
+  and in the demo it scored below the classical planner alone on SPL;
+* `FallbackSwitch` (not in the paper): the classical planner until step K, π^n after it —
+  the plainest rule a learned switch has to beat (the classical planner's failures are
+  mostly episodes it wanders through until the step limit).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ if TYPE_CHECKING:
 __all__ = [
     "CLASSICAL",
     "NEURAL",
+    "FallbackSwitch",
     "HybridAgent",
     "LearnedSwitch",
     "OracleSwitch",
@@ -85,6 +89,29 @@ class RandomSwitch:
 
     def observe(self, decision: int) -> None:
         pass
+
+
+class FallbackSwitch:
+    """The classical planner for the first `after_steps` steps of an episode, π^n for the
+    rest: a watchdog that hands over when the classical planner has taken too long. It
+    needs no training and sees nothing but the step count (a robot's clock)."""
+
+    def __init__(self, after_steps: int = 250) -> None:
+        if isinstance(after_steps, bool) or not isinstance(after_steps, int | np.integer) \
+                or after_steps < 0:  # fmt: skip
+            raise ValueError(f"FallbackSwitch after_steps is a step count >= 0, got "
+                             f"{after_steps!r}")  # fmt: skip
+        self.after_steps = int(after_steps)
+        self.reset()
+
+    def reset(self, episode: Episode | None = None) -> None:
+        self._steps = 0
+
+    def decide(self, obs: Observation, classical_action: int, neural_action: int) -> int:
+        return NEURAL if self._steps >= self.after_steps else CLASSICAL
+
+    def observe(self, decision: int) -> None:
+        self._steps += 1
 
 
 class LearnedSwitch:
@@ -320,11 +347,13 @@ def load_hybrid(
     oracle_margin: float = 0.0,
     deterministic_switch: bool = False,
     oracle_sticky: bool = False,
+    fallback_after: int = 250,
 ) -> HybridAgent:
     """The HybridAgent for `env` with the classical planner, π^n from `neural_weights` and a
     switch: "learned" (π^h from `switch_weights`; `deterministic_switch` takes its most
-    likely decision instead of sampling one), "random" or "oracle" (`OracleSwitch` with
-    `oracle_margin` and `oracle_sticky`)."""
+    likely decision instead of sampling one), "random", "oracle" (`OracleSwitch` with
+    `oracle_margin` and `oracle_sticky`) or "fallback" (`FallbackSwitch` after
+    `fallback_after` steps)."""
     from hybridnav.planners.classical import ClassicalPlanner
     from hybridnav.planners.neural.weights import load_weights
 
@@ -334,6 +363,8 @@ def load_hybrid(
         sw: Switch = RandomSwitch(0.5, seed=seed)
     elif switch == "oracle":
         sw = OracleSwitch(env, margin=oracle_margin, sticky=oracle_sticky)
+    elif switch == "fallback":
+        sw = FallbackSwitch(fallback_after)
     elif switch == "learned":
         if switch_weights is None:
             raise ValueError("the learned switch needs switch weights (weights/hybrid_cpu.pt)")
@@ -342,5 +373,5 @@ def load_hybrid(
         sw = LearnedSwitch(model, deterministic=deterministic_switch, seed=seed, info=info,
                            env=env)
     else:
-        raise ValueError(f"unknown switch {switch!r}: learned, random or oracle")
+        raise ValueError(f"unknown switch {switch!r}: learned, random, oracle or fallback")
     return HybridAgent(classical, neural, sw)
