@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -454,3 +455,90 @@ def test_switch_that_reads_the_proposals(trivial, neural_weights, env, tmp_path)
         NeuralTrainer(load_train_config(None, [*TINY_POLICY, "policy.proposals=true"],
                                         split=None, dataset=str(dataset), scenes=str(scenes),
                                         out_dir=str(tmp_path / "n"), workers=0, num_envs=2))
+
+
+def test_a_switch_with_a_clock_learns_the_fallback_rule(trivial, neural_weights, tmp_path):
+    """`policy.clock` + the fallback teacher: the trainer's clock is steps taken / max_steps
+    (0 after each reset), the labels are FallbackSwitch's rule, and the trained switch,
+    counting the steps itself at evaluation, follows the rule."""
+    from hybridnav.planners.hybrid import load_hybrid
+
+    dataset, scenes = trivial
+    sensors = "env.sensors=[depth, pointgoal_with_gps_compass, depth_metres, odometry]"
+    cfg = load_train_config(
+        None,
+        [*TINY_POLICY, sensors, "policy.clock=true", "env.max_steps=8", "ppo.rollout_steps=16",
+         "imitation.steps=1536", "imitation.teacher=fallback", "imitation.fallback_after=4",
+         "imitation.lr=0.01", "imitation.epochs=4", "imitation.beta_end=1.0"],
+        seed=0, total_steps=1536, num_envs=4, workers=0, split=None, dataset=str(dataset),
+        scenes=str(scenes), out_dir=str(tmp_path / "h"), checkpoint_every=100, torch_threads=1,
+        neural_weights=str(neural_weights),
+    )  # fmt: skip
+    trainer = HybridTrainer(cfg, progress=False)
+    trainer._start_episodes(2)
+    for done in ([False, False], [False, True], [False, False], [False, False]):
+        trainer._after_step(torch.zeros(2, dtype=torch.long), torch.tensor(done))
+    assert trainer._clock.tolist() == [4, 2]
+    assert trainer._labels(torch.tensor([-1, -1]), {}, [{}, {}], torch.Generator()).tolist() == [
+        NEURAL, CLASSICAL]  # fmt: skip
+    clock = trainer._policy_obs({"x": 1}, [{}, {}], torch.Generator())["clock"]
+    assert clock.flatten().tolist() == [0.5, 0.25]
+    trainer._start_episodes(4)
+    trainer.train()
+    env = PointNavEnv(EnvConfig(sensors=SENSORS, max_steps=8), episodes=read_dataset(dataset),
+                      scenes_root=scenes)  # fmt: skip
+    agree = total = 0
+    lengths = []
+    try:
+        hybrid = load_hybrid(env, neural_weights, "learned", tmp_path / "h" / "weights.pt",
+                             deterministic_switch=True)  # fmt: skip
+        for ep in env.episodes[:8]:
+            run_episode(env, hybrid, episode=ep, seed=1)
+            dec = hybrid.episode_stats()["decisions"]
+            rule = "".join("1" if t >= 4 else "0" for t in range(len(dec)))
+            agree += sum(a == b for a, b in zip(dec, rule, strict=True))
+            total += len(dec)
+            lengths.append(len(dec))
+    finally:
+        env.close()
+    late = sum(max(0, n - 4) for n in lengths)  # steps the rule gives π^n
+    assert total > 16 and late >= 0.3 * total and agree >= 0.9 * total, (agree, late, total)
+    with pytest.raises(KeyError, match="clock"):
+        ActorCritic(PolicyConfig(rgb=False, input_size=(16, 16), clock=True), (16, 16)).prepare(
+            {"depth": np.zeros((1, 16, 16, 1), np.float32),
+             "pointgoal_with_gps_compass": np.zeros((1, 2), np.float32)})  # fmt: skip
+    with pytest.raises(ValueError, match="fallback"):
+        from hybridnav.rl.trainer import NeuralTrainer
+
+        NeuralTrainer(load_train_config(
+            None, [*TINY_POLICY, "imitation.steps=64", "imitation.teacher=fallback"],
+            split=None, dataset=str(dataset), scenes=str(scenes), out_dir=str(tmp_path / "x"),
+            workers=0, num_envs=2, torch_threads=1))  # fmt: skip
+
+
+def test_a_planner_with_a_clock_counts_its_own_steps(neural_weights, env, tmp_path):
+    """NeuralPlanner feeds a clock-reading network steps taken / max_steps: the same
+    outputs as handing it that clock explicitly, and a clock that changes them."""
+    torch.manual_seed(1)
+    model = ActorCritic(dataclasses.replace(TINY, clock=True), (120, 160))
+    assert model.config.goal_size == TINY.goal_size + 1
+    own = NeuralPlanner(model, max_steps=10)
+    told = NeuralPlanner(model, max_steps=10)
+    obs, _ = env.reset(seed=0, options={"episode": env.episodes[0]})
+    own.reset(env.episode)
+    told.reset(env.episode)
+    for t in range(4):
+        own.act(obs)
+        told.act({**obs, "clock": np.array([t / 10], np.float32)})
+        assert np.allclose(own.last_probs, told.last_probs, atol=1e-6), t
+        own.observe(1)
+        told.observe(1)
+    late = NeuralPlanner(model, max_steps=10)
+    late.reset(env.episode)
+    late.act({**obs, "clock": np.array([0.9], np.float32)})
+    first = NeuralPlanner(model, max_steps=10)
+    first.reset(env.episode)
+    first.act(obs)
+    assert not np.allclose(late.last_probs, first.last_probs)
+    with pytest.raises(ValueError, match="max_steps"):
+        NeuralPlanner(model, max_steps=0)

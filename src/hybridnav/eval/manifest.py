@@ -64,6 +64,7 @@ _NOT_IN_PAPER = {
                    "directions joins the GRU's input and the heads",
     "stop_within": "STOP is masked where the goal sensor reads the goal farther than this "
                    "(metres), in training and at evaluation",
+    "clock": "the share of the episode's step budget already spent joins G_t",
 }
 
 
@@ -98,6 +99,12 @@ def not_in_paper(
         for k, why in _IMITATION_NOT_IN_PAPER.items():
             if (imitation or {}).get(k):
                 out[f"imitation.{k}={value(imitation[k])}"] = why
+        if teacher == "fallback":
+            k = (imitation or {}).get("fallback_after")
+            out[f"imitation.fallback_after={k}"] = (
+                "the switch's labels: the classical planner for this many steps of an "
+                "episode, π^n after them (FallbackSwitch's rule)"
+            )
     return out
 
 

@@ -128,7 +128,9 @@ class LearnedSwitch:
         if model.config.egomap and env is None:
             raise ValueError("this switch reads Egomap*: give it the env (privileged input)")
         self.env = env if model.config.egomap else None
-        self.planner = NeuralPlanner(model, deterministic=deterministic, seed=seed, info=info)
+        max_steps = env.config.max_steps if env is not None else 500
+        self.planner = NeuralPlanner(model, deterministic=deterministic, seed=seed, info=info,
+                                     max_steps=max_steps)  # fmt: skip
 
     def reset(self, episode: Episode | None = None) -> None:
         self.planner.reset(episode)

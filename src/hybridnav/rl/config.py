@@ -59,7 +59,11 @@ class ImitationConfig:
     matters. switch_sticky: the margin protects the previous executed decision instead
     (`OracleSwitch(margin=..., sticky=True)`, classical at each episode's start): the label
     is the other planner only where it is better by more than the margin, else the previous
-    decision, at every step."""
+    decision, at every step. teacher "fallback" (the switch's warm start only): the
+    `FallbackSwitch` rule — the classical planner for the first `fallback_after` steps of an
+    episode, π^n after them — as the label at every step; a switch that reads the clock
+    (`policy.clock`) can learn it exactly, and PPO then starts from a switch that already
+    beats both planners."""
 
     steps: int = 0
     teacher: str = "oracle"
@@ -73,8 +77,12 @@ class ImitationConfig:
     replay_batches: int = 8
     switch_margin: float = 0.0
     switch_sticky: bool = False
+    fallback_after: int = 250
 
     def __post_init__(self) -> None:
+        k = self.fallback_after
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+            raise ValueError(f"imitation.fallback_after must be a step count >= 0, got {k!r}")
         if not isinstance(self.switch_sticky, bool):
             raise ValueError("imitation.switch_sticky must be true or false, got "
                              f"{self.switch_sticky!r}")
@@ -92,8 +100,9 @@ class ImitationConfig:
                 raise ValueError(f"imitation.{name} is a probability in [0, 1], got {v!r}")
         if not (isinstance(self.lr, int | float) and self.lr > 0):
             raise ValueError(f"imitation.lr must be > 0, got {self.lr!r}")
-        if self.teacher not in ("oracle", "classical"):
-            raise ValueError(f"imitation.teacher must be oracle or classical, got {self.teacher!r}")
+        if self.teacher not in ("oracle", "classical", "fallback"):
+            raise ValueError("imitation.teacher must be oracle or classical (π^n), oracle or "
+                             f"fallback (the switch), got {self.teacher!r}")  # fmt: skip
         if not (isinstance(self.bc_coef, int | float) and self.bc_coef > 0):
             raise ValueError(f"imitation.bc_coef must be > 0, got {self.bc_coef!r}")
         if isinstance(self.epochs, bool) or not isinstance(self.epochs, int) or self.epochs < 1:

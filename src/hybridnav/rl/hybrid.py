@@ -6,7 +6,9 @@ a_t = d_t·a^n_t + (1 − d_t)·a^c_t, where a^c_t comes from the classical plan
 each env (`ClassicalProposals`) and a^n_t from the frozen π^n, batched here, whose recurrent
 state is fed the executed a_t. Train it on the **custom** split: π^n never saw it.
 
-Optional warm start (`imitation.steps > 0`, teacher "oracle"): DAgger from the oracle switch
+Optional warm start (`imitation.steps > 0`): teacher "fallback", the `FallbackSwitch` rule
+(classical planner, then π^n from step `imitation.fallback_after`; with `policy.clock` the
+switch can learn it), or teacher "oracle": DAgger from the oracle switch
 (`hybridnav.planners.hybrid.OracleSwitch`). Where the two proposals differ and the true
 geodesic field prefers one (`proposal_scores`, computed in the envs), that planner is the
 label; elsewhere there is none. PPO alone settles on "always classical" (README, Table II),
@@ -67,9 +69,10 @@ class HybridTrainer(NeuralTrainer):
         if c.neural_weights is None:
             raise ValueError("training the switch needs neural_weights: the frozen π^n "
                              "(e.g. --neural weights/neural_cpu.pt)")  # fmt: skip
-        if c.imitation.steps and c.imitation.teacher != "oracle":
-            raise ValueError("the switch's teacher is the oracle switch: set imitation.teacher "
-                             "to oracle (or imitation.steps to 0)")  # fmt: skip
+        if c.imitation.steps and c.imitation.teacher not in ("oracle", "fallback"):
+            raise ValueError("the switch's teacher is the oracle switch or the fallback rule: "
+                             "set imitation.teacher to oracle or fallback (or imitation.steps "
+                             "to 0)")  # fmt: skip
         missing = [s for s in CLASSICAL_SENSORS if s not in c.env.sensors]
         if missing:
             raise ValueError(f"the classical planner needs the env sensors {missing}; add them "
@@ -92,7 +95,8 @@ class HybridTrainer(NeuralTrainer):
 
     def _wrapper(self) -> dict[str, Any]:
         return {"teacher": False, "classical": True, "egomap": self.config.policy.egomap,
-                "scores": self.config.imitation.steps > 0,
+                "scores": self.config.imitation.steps > 0
+                and self.config.imitation.teacher == "oracle",
                 "memory_ring": self.neural.config.memory_ring}  # fmt: skip
 
     def _teacher_off(self, envs: Any) -> None:
@@ -123,6 +127,7 @@ class HybridTrainer(NeuralTrainer):
         self, obs: Any, infos: list[dict[str, Any]], gen: torch.Generator
     ) -> Any:  # fmt: skip
         """With `policy.proposals` the switch also reads (a^c, a^n)."""
+        obs = super()._policy_obs(obs, infos, gen)
         if not self.config.policy.proposals:
             return obs
         a_c, a_n = self._proposals(obs, infos, gen)
@@ -136,13 +141,16 @@ class HybridTrainer(NeuralTrainer):
         `imitation.switch_margin` m > 0: π^n where it is better by more than m, else the
         classical planner wherever the proposals differ; with `imitation.switch_sticky`,
         the previous decision unless the other planner is better by more than m)."""
+        im = self.config.imitation
+        if im.teacher == "fallback":  # FallbackSwitch's rule, at every step
+            return torch.where(self._clock >= im.fallback_after, NEURAL, CLASSICAL)
         a_c, a_n = self._proposals(obs, infos, gen)
         scores = torch.as_tensor(np.stack([i["action_scores"] for i in infos]))
-        im = self.config.imitation
         return switch_labels(a_c, a_n, scores, im.switch_margin,
                              self._last_decision if im.switch_sticky else None)  # fmt: skip
 
     def _start_episodes(self, n: int) -> None:
+        super()._start_episodes(n)
         self._n_hidden = self.neural.initial_hidden(n, self.device)
         self._n_tokens = torch.full((n,), START_TOKEN, dtype=torch.long)
         self._n_masks = torch.zeros(n)
@@ -168,6 +176,7 @@ class HybridTrainer(NeuralTrainer):
         return {"neural_share": k / n if n else None}
 
     def _after_step(self, env_actions: torch.Tensor, done: torch.Tensor) -> None:
+        super()._after_step(env_actions, done)
         self._pending = None  # a new observation
         self._last_decision = torch.where(done, torch.full_like(self._decision, CLASSICAL),
                                           self._decision)  # fmt: skip

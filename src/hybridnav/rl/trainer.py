@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import yaml
 
-from hybridnav.planners.neural.policy import START_TOKEN, ActorCritic
+from hybridnav.planners.neural.policy import CLOCK_KEY, START_TOKEN, ActorCritic
 from hybridnav.planners.neural.weights import FORMAT, VERSION, atomic_torch_save, save_weights
 from hybridnav.rl.config import TrainConfig
 from hybridnav.rl.ddppo import DistContext, init_distributed
@@ -57,7 +57,8 @@ RESUMABLE_PPO = ("lr", "linear_lr_decay")
 _WINDOW = 10  # updates in the running means that are logged
 # The warm start's options that change what is learned: the weights' meta keeps them, so that
 # a manifest can say which ones a shipped file was trained with.
-_IMITATION_META = ("teacher", "hide_prev_action", "switch_margin", "switch_sticky")
+_IMITATION_META = ("teacher", "hide_prev_action", "switch_margin", "switch_sticky",
+                   "fallback_after")  # fmt: skip
 
 
 def _seed(*parts: int) -> int:
@@ -187,6 +188,9 @@ class NeuralTrainer:
     def _wrapper(self) -> dict[str, Any]:
         """How `make_train_env` wraps each env (here: the teacher's labels for DAgger)."""
         im = self.config.imitation
+        if im.steps > 0 and im.teacher == "fallback":
+            raise ValueError("imitation.teacher fallback is the switch's warm start "
+                             "(`hybridnav train hybrid`); π^n imitates oracle or classical")
         if im.steps > 0 and im.teacher == "classical":
             missing = [s for s in ("depth_metres", "odometry") if s not in self.config.env.sensors]
             if missing:
@@ -199,8 +203,11 @@ class NeuralTrainer:
     def _policy_obs(
         self, obs: Any, infos: list[dict[str, Any]], gen: torch.Generator
     ) -> Any:  # fmt: skip
-        """What the policy being trained reads of the current step (here: the observation)."""
-        return obs
+        """What the policy being trained reads of the current step: the observation, and
+        the clock (steps taken / max_steps) for a policy that reads it."""
+        if not self.config.policy.clock:
+            return obs
+        return {**obs, CLOCK_KEY: (self._clock.float() / self.config.env.max_steps)[:, None]}
 
     def _teacher_off(self, envs: VectorEnv) -> None:
         """The warm start is over: the envs stop labelling."""
@@ -216,6 +223,7 @@ class NeuralTrainer:
 
     def _start_episodes(self, n: int) -> None:
         """Every env starts a new episode (at a checkpoint boundary)."""
+        self._clock = torch.zeros(n, dtype=torch.long)  # steps taken in each env's episode
 
     def _env_actions(
         self, actions: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
@@ -226,6 +234,7 @@ class NeuralTrainer:
 
     def _after_step(self, env_actions: torch.Tensor, done: torch.Tensor) -> None:
         """After every env step, with what was executed and which episodes ended."""
+        self._clock = torch.where(done, torch.zeros_like(self._clock), self._clock + 1)
 
     def _update_metrics(self) -> dict[str, Any]:
         """Extra figures of the update just collected, for metrics.jsonl and TensorBoard."""

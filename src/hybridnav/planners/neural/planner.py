@@ -19,7 +19,7 @@ import torch
 
 from hybridnav.planners.base import Observation
 from hybridnav.planners.neural.memory import MemoryRing
-from hybridnav.planners.neural.policy import MEMORY_KEY, START_TOKEN, ActorCritic
+from hybridnav.planners.neural.policy import CLOCK_KEY, MEMORY_KEY, START_TOKEN, ActorCritic
 from hybridnav.planners.neural.weights import load_weights
 from hybridnav.sim.episodes import Episode
 
@@ -38,7 +38,9 @@ class NeuralPlanner:
     (seed, episode id) so an episode's actions do not depend on what ran before it.
     A network that reads the memory ring (`PolicyConfig.memory_ring`) gets it from a
     `MemoryRing` this planner keeps, when the observation does not carry one; `for_env`
-    builds it for the env's camera and depth range (else see `attach_ring`).
+    builds it for the env's camera and depth range (else see `attach_ring`). A network that
+    reads the clock (`PolicyConfig.clock`) gets steps taken / `max_steps` counted here
+    (`for_env` takes the env's step limit).
     """
 
     def __init__(
@@ -48,7 +50,11 @@ class NeuralPlanner:
         deterministic: bool = False,
         seed: int = 0,
         info: dict[str, Any] | None = None,
+        max_steps: int = 500,
     ) -> None:
+        if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+            raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+        self.max_steps = max_steps
         self.model = model.eval()
         self.deterministic = bool(deterministic)
         self.seed = int(seed)
@@ -91,6 +97,7 @@ class NeuralPlanner:
             )
         cfg = env.config
         planner.attach_ring(env.camera, cfg.min_depth, cfg.max_depth, cfg.forward_step)
+        planner.max_steps = cfg.max_steps
         return planner
 
     # -- Planner protocol ---------------------------------------------------------------------
@@ -99,6 +106,7 @@ class NeuralPlanner:
         self._prev_token = START_TOKEN
         self._mask = 0.0
         self._pending = False
+        self._steps = 0  # executed steps of this episode (the clock input)
         key = zlib.crc32(str(getattr(episode, "episode_id", "")).encode())
         ss = np.random.SeedSequence(entropy=self.seed, spawn_key=(key,))
         self._generator.manual_seed(int(ss.generate_state(1, np.uint32)[0]))
@@ -113,6 +121,8 @@ class NeuralPlanner:
         batch = {k: np.asarray(v)[None] for k, v in obs.items()}
         if self.model.config.memory_ring and MEMORY_KEY not in obs:
             batch[MEMORY_KEY] = self._ring_reading(obs)[None]
+        if self.model.config.clock and CLOCK_KEY not in obs:
+            batch[CLOCK_KEY] = np.array([[self._steps / self.max_steps]], np.float32)
         image, goal = self.model.prepare(batch)
         with torch.no_grad():
             logits, values, self.hidden = self.model(
@@ -139,6 +149,7 @@ class NeuralPlanner:
         self._prev_token = a + 1
         self._mask = 1.0
         self._pending = False
+        self._steps += 1
         if self.ring is not None:
             self.ring.observe(a)
 

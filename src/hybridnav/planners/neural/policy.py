@@ -40,6 +40,7 @@ START_TOKEN = 0  # previous-action token at the start of an episode; action a is
 GOAL_KEY = "pointgoal_with_gps_compass"
 PROPOSALS_KEY = "proposals"  # (a^c_t, a^n_t), for a switch with `proposals`
 ODOMETRY_KEY = "odometry"  # the env sensor: (dx, dz, dyaw) of the last step
+CLOCK_KEY = "clock"  # steps taken / the episode's step limit, for a policy with `clock`
 MEMORY_KEY = "memory_ring"  # `hybridnav.planners.neural.memory`'s input
 _METRES_SCALE, _RADIANS_SCALE = 4.0, 18.0 / math.pi  # one unit: a 0.25 m step, a 10° turn
 
@@ -82,7 +83,14 @@ class PolicyConfig:
     geodesic ≤ 0.2 m, so the mask never forbids a STOP that would succeed. Why: a CPU-trained
     π^n with the memory ring gets near the goal but half its failures are STOPs a median
     0.8 m short (README, "Shipped weights"); the classical planner stops by the same
-    sensor."""
+    sensor.
+    `clock` (not in the paper; off by default): the share of the episode's step budget
+    already spent (steps taken / max_steps, in [0, 1]) joins G_t — what a robot's clock
+    tells it. Why: the classical planner's failures are episodes it wanders through until
+    the step limit, and a switch that hands π^n the rest of any episode after half the
+    budget (`FallbackSwitch`) beats both planners on all of val (README, Table II), a rule
+    a switch can only learn if it knows the time. The planners and the switch trainer count
+    the steps themselves (`NeuralPlanner`, `NeuralTrainer`), so no env sensor is needed."""
 
     rgb: bool = True
     depth: bool = True
@@ -102,6 +110,7 @@ class PolicyConfig:
     odometry: bool = False
     memory_ring: int = 0
     stop_within: float = 0.0
+    clock: bool = False
 
     def __post_init__(self) -> None:
         if not (self.rgb or self.depth or self.egomap):
@@ -113,6 +122,8 @@ class PolicyConfig:
         object.__setattr__(self, "stop_within", float(r))
         if not isinstance(self.odometry, bool):
             raise ValueError(f"PolicyConfig.odometry must be true or false, got {self.odometry!r}")
+        if not isinstance(self.clock, bool):
+            raise ValueError(f"PolicyConfig.clock must be true or false, got {self.clock!r}")
         m = self.memory_ring
         if isinstance(m, bool) or not isinstance(m, int) or m < 0:
             raise ValueError(f"PolicyConfig.memory_ring must be an integer >= 0, got {m!r}")
@@ -150,8 +161,9 @@ class PolicyConfig:
     @property
     def goal_size(self) -> int:
         """The width of the vector beside the image: G_t, the proposals' one-hots, the
-        odometry, the memory ring (last)."""
-        return 3 + 2 * NUM_ACTIONS * self.proposals + 2 * self.odometry + self.memory_ring
+        odometry, the clock, the memory ring (last)."""
+        return (3 + 2 * NUM_ACTIONS * self.proposals + 2 * self.odometry + self.clock
+                + self.memory_ring)  # fmt: skip
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -241,6 +253,15 @@ def prepare_observations(
         moved = torch.hypot(odo[:, 0], odo[:, 1]) * _METRES_SCALE
         turned = odo[:, 2].abs() * _RADIANS_SCALE
         goal = torch.cat([goal, moved[:, None], turned[:, None]], dim=1)
+    if config.clock:
+        if CLOCK_KEY not in obs:
+            raise KeyError(f"the policy reads the {CLOCK_KEY!r} input (steps taken / max_steps); "
+                           f"NeuralPlanner and the trainers count it, or give obs[{CLOCK_KEY!r}]")
+        clock = torch.as_tensor(np.asarray(obs[CLOCK_KEY]), device=device, dtype=torch.float32)
+        clock = clock.reshape(-1, 1)
+        if not torch.isfinite(clock).all():
+            raise ValueError(f"obs[{CLOCK_KEY!r}] contains NaN or inf")
+        goal = torch.cat([goal, clock], dim=1)
     if config.memory_ring:
         if MEMORY_KEY not in obs:
             raise KeyError(f"the policy reads the {MEMORY_KEY!r} input; wrap the env in "
