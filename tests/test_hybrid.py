@@ -516,6 +516,54 @@ def test_a_switch_with_a_clock_learns_the_fallback_rule(trivial, neural_weights,
             workers=0, num_envs=2, torch_threads=1))  # fmt: skip
 
 
+def test_a_shifted_clock_starts_episodes_late_and_labels_by_the_shifted_clock(
+    trivial, neural_weights, tmp_path
+):
+    """`imitation.clock_start_max`: while imitating, new episodes' clocks start at seeded
+    random steps in [0, K] (the same for the same seed), the fallback labels follow that
+    clock, the input stops at 1; it needs `policy.clock` and K below max_steps."""
+    dataset, scenes = trivial
+    sensors = "env.sensors=[depth, pointgoal_with_gps_compass, depth_metres, odometry]"
+
+    def trainer(*extra: str) -> HybridTrainer:
+        return HybridTrainer(load_train_config(
+            None, [*TINY_POLICY, sensors, "env.max_steps=8", "imitation.steps=64",
+                   "imitation.teacher=fallback", "imitation.fallback_after=4", *extra],
+            seed=0, num_envs=2, workers=0, split=None, dataset=str(dataset),
+            scenes=str(scenes), out_dir=str(tmp_path / "h"), torch_threads=1,
+            neural_weights=str(neural_weights)), progress=False)  # fmt: skip
+
+    t = trainer("policy.clock=true", "imitation.clock_start_max=6")
+    t._start_episodes(64)
+    assert t._clock.tolist() == [0] * 64  # no generator: outside imitation, from 0
+    starts = []
+    for _ in range(2):
+        t._clock_draws = torch.Generator().manual_seed(3)
+        t._start_episodes(64)
+        starts.append(t._clock.tolist())
+    assert starts[0] == starts[1] and set(starts[0]) == set(range(7)), starts
+    t._clock_draws = torch.Generator().manual_seed(4)
+    t._start_episodes(2)
+    t._clock = torch.tensor([6, 1])
+    t._after_step(torch.zeros(2, dtype=torch.long), torch.tensor([False, False]))
+    t._after_step(torch.zeros(2, dtype=torch.long), torch.tensor([False, False]))
+    assert t._clock.tolist() == [8, 3]
+    assert t._labels(torch.tensor([-1, -1]), {}, [{}, {}], torch.Generator()).tolist() == [
+        NEURAL, CLASSICAL]  # fmt: skip
+    t._after_step(torch.zeros(2, dtype=torch.long), torch.tensor([False, False]))
+    clock = t._policy_obs({"x": 1}, [{}, {}], torch.Generator())["clock"]
+    assert clock.flatten().tolist() == [1.0, 0.5]  # 9 steps on a clock of 8 reads 1
+    ends = []
+    for _ in range(40):  # an ended episode's clock restarts at a draw in [0, 6]
+        t._after_step(torch.zeros(2, dtype=torch.long), torch.tensor([True, False]))
+        ends.append(int(t._clock[0]))
+    assert set(ends) <= set(range(7)) and len(set(ends)) > 3, ends
+    with pytest.raises(ValueError, match="policy.clock"):
+        trainer("imitation.clock_start_max=6")
+    with pytest.raises(ValueError, match="below env.max_steps"):
+        trainer("policy.clock=true", "imitation.clock_start_max=8")
+
+
 def test_a_planner_with_a_clock_counts_its_own_steps(neural_weights, env, tmp_path):
     """NeuralPlanner feeds a clock-reading network steps taken / max_steps: the same
     outputs as handing it that clock explicitly, and a clock that changes them."""

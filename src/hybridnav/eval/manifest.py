@@ -75,6 +75,8 @@ _IMITATION_NOT_IN_PAPER = {
                      "more than this (metres)",
     "switch_sticky": "the switch's labels keep the previous decision unless the other "
                      "planner is better by more than the margin (hysteresis)",
+    "clock_start_max": "while imitating, each episode's clock started at a random step up "
+                       "to this one, so the labels covered late-episode clocks",
 }
 
 

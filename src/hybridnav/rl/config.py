@@ -63,7 +63,11 @@ class ImitationConfig:
     `FallbackSwitch` rule — the classical planner for the first `fallback_after` steps of an
     episode, π^n after them — as the label at every step; a switch that reads the clock
     (`policy.clock`) can learn it exactly, and PPO then starts from a switch that already
-    beats both planners."""
+    beats both planners. clock_start_max (steps, needs `policy.clock`): while imitating,
+    each episode's clock starts at a uniform random step in [0, clock_start_max] instead of
+    0, so that the labels cover late-episode clocks in every kind of place: on the custom
+    split the classical planner finishes almost every episode long before the fallback
+    step, so with a clock from 0 the rule's second half is almost never seen."""
 
     steps: int = 0
     teacher: str = "oracle"
@@ -78,11 +82,15 @@ class ImitationConfig:
     switch_margin: float = 0.0
     switch_sticky: bool = False
     fallback_after: int = 250
+    clock_start_max: int = 0
 
     def __post_init__(self) -> None:
         k = self.fallback_after
         if isinstance(k, bool) or not isinstance(k, int) or k < 0:
             raise ValueError(f"imitation.fallback_after must be a step count >= 0, got {k!r}")
+        k = self.clock_start_max
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+            raise ValueError(f"imitation.clock_start_max must be a step count >= 0, got {k!r}")
         if not isinstance(self.switch_sticky, bool):
             raise ValueError("imitation.switch_sticky must be true or false, got "
                              f"{self.switch_sticky!r}")
@@ -173,6 +181,13 @@ class TrainConfig:
                 f"ppo.num_minibatches ({self.ppo.num_minibatches}) must not exceed num_envs "
                 f"({self.num_envs}): a minibatch is whole env sequences"
             )
+        k = self.imitation.clock_start_max
+        if k and not self.policy.clock:
+            raise ValueError("imitation.clock_start_max shifts the clock input: it needs "
+                             "policy.clock: true")  # fmt: skip
+        if k >= self.env.max_steps:
+            raise ValueError(f"imitation.clock_start_max ({k}) must be below env.max_steps "
+                             f"({self.env.max_steps})")  # fmt: skip
         if 0 < self.imitation.replay_steps < self.ppo.rollout_steps:
             raise ValueError(
                 f"imitation.replay_steps ({self.imitation.replay_steps}) must be 0 or at least "

@@ -145,6 +145,7 @@ class NeuralTrainer:
                                           eps=config.ppo.eps)  # fmt: skip
         self._wrapper()  # the env wrappers' needs are checked before any work
         self.update = 0
+        self._clock_draws: torch.Generator | None = None  # see _clock_starts
         self.wall_s = 0.0
         self.episodes_done = 0
         self.replay = self._build_replay()
@@ -207,7 +208,9 @@ class NeuralTrainer:
         the clock (steps taken / max_steps) for a policy that reads it."""
         if not self.config.policy.clock:
             return obs
-        return {**obs, CLOCK_KEY: (self._clock.float() / self.config.env.max_steps)[:, None]}
+        max_steps = self.config.env.max_steps  # a shifted clock (clock_start_max) stops at 1
+        clock = self._clock.clamp(max=max_steps).float() / max_steps
+        return {**obs, CLOCK_KEY: clock[:, None]}
 
     def _teacher_off(self, envs: VectorEnv) -> None:
         """The warm start is over: the envs stop labelling."""
@@ -223,7 +226,16 @@ class NeuralTrainer:
 
     def _start_episodes(self, n: int) -> None:
         """Every env starts a new episode (at a checkpoint boundary)."""
-        self._clock = torch.zeros(n, dtype=torch.long)  # steps taken in each env's episode
+        self._clock = self._clock_starts(n)  # steps taken in each env's episode
+
+    def _clock_starts(self, n: int) -> torch.Tensor:
+        """Where n new episodes' clocks start: at 0, or while imitating with
+        `imitation.clock_start_max`, at uniform random steps up to it (from the update's
+        seeded generator, so a resumed run draws the same)."""
+        if self._clock_draws is None:
+            return torch.zeros(n, dtype=torch.long)
+        k = self.config.imitation.clock_start_max
+        return torch.randint(0, k + 1, (n,), generator=self._clock_draws)
 
     def _env_actions(
         self, actions: torch.Tensor, obs: Any, infos: list[dict[str, Any]],
@@ -234,7 +246,7 @@ class NeuralTrainer:
 
     def _after_step(self, env_actions: torch.Tensor, done: torch.Tensor) -> None:
         """After every env step, with what was executed and which episodes ended."""
-        self._clock = torch.where(done, torch.zeros_like(self._clock), self._clock + 1)
+        self._clock = torch.where(done, self._clock_starts(done.numel()), self._clock + 1)
 
     def _update_metrics(self) -> dict[str, Any]:
         """Extra figures of the update just collected, for metrics.jsonl and TensorBoard."""
@@ -417,6 +429,8 @@ class NeuralTrainer:
                 u = self.update
                 t0 = time.perf_counter()
                 gen = torch.Generator().manual_seed(_seed(c.seed, self.dist.rank, u))
+                shift = c.imitation.clock_start_max and self._imitating(u)
+                self._clock_draws = gen if shift else None
                 if teacher_on and not self._imitating(u):  # labels no longer needed
                     self._teacher_off(envs)
                     teacher_on = False
