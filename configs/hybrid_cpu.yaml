@@ -1,16 +1,20 @@
 # The high-level switch π^h, sized for 2 CPU cores: the architecture of the CPU neural
 # planner (its visual encoder starts from π^n's), trained on the custom split (which π^n
 # never saw), π^n frozen, π^c fixed, 12 envs per batch as in the paper, with Redwood+ depth
-# noise (the paper also trains with it). 60 updates (46,080 steps, ~36 min on 2 cores with
+# noise (the paper also trains with it). 60 updates (46,080 steps, ~11 min on 2 cores with
 # the sim-eval camera):
 #   hybridnav train hybrid --config configs/hybrid_cpu.yaml --neural weights/neural_cpu.pt
-# The first 38,400 steps are a DAgger warm start from the sticky oracle switch held back by
-# 0.05 m (imitation.switch_margin / switch_sticky: the other planner is the label only
-# where it is better by more than 0.05 m on the true geodesic field, else the previous
-# decision; the last 12,288 labelled steps replayed); PPO, at the paper's learning rate,
-# the last 7,680. It reads the two proposals (`policy.proposals`, not in the paper), so that
-# it can refuse π^n's STOP where it otherwise trusts π^n (README, "Measured"). The camera is
-# the shipped π^n's (sim-eval, 64x64 input).
+# It reads the clock (`policy.clock`, not in the paper: steps taken / max_steps) and the two
+# proposals (`policy.proposals`, not in the paper). The first 38,400 steps are a DAgger warm
+# start on the fallback rule (imitation.teacher: fallback — the classical planner for the
+# first 250 steps of an episode, π^n after them), with each episode's clock starting at a
+# random step up to 400 (imitation.clock_start_max: on the custom split the classical
+# planner finishes almost every episode long before step 250, so the rule's second half
+# would go unseen) and no previous decision shown (imitation.hide_prev_action: with it the
+# switch learns to repeat its last decision, the copycat shortcut); the last 12,288
+# labelled steps replayed. PPO, at a tenth of the paper's learning rate, the last 7,680
+# steps (at the paper's rate its 10 updates undid the warm start). README, "Measured".
+# The camera is the shipped π^n's (sim-eval, 64x64 input).
 seed: 0
 total_steps: 46080
 num_envs: 12
@@ -41,11 +45,12 @@ policy:
   embed_size: 32
   head_hidden: 128
   proposals: true
+  clock: true
 ppo:
   rollout_steps: 64
   epochs: 2
   num_minibatches: 2
-  lr: 2.5e-4
+  lr: 2.5e-5
   gamma: 0.99
   gae_lambda: 0.95
   clip: 0.2
@@ -54,7 +59,9 @@ ppo:
   max_grad_norm: 0.5
 imitation:
   steps: 38400
+  teacher: fallback
+  fallback_after: 250
+  clock_start_max: 400
+  hide_prev_action: true
   replay_steps: 12288
   replay_batches: 4
-  switch_margin: 0.05
-  switch_sticky: true

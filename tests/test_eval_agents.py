@@ -300,3 +300,14 @@ def test_manifest_discloses_the_options_that_are_not_the_papers(tmp_path):
                                          "imitation.switch_sticky=true",
                                          "policy.proposals=true"]  # fmt: skip
     assert "hysteresis" in m["not_in_paper"]["imitation.switch_sticky=true"]
+    # with the fallback teacher the margin and hysteresis shape nothing: not listed
+    imitation = {**imitation, "teacher": "fallback", "fallback_after": 250,
+                 "clock_start_max": 400}  # fmt: skip
+    w = save_weights(ActorCritic(sw, (120, 160), num_actions=2), tmp_path / "f.pt",
+                     camera={"width": 160, "height": 120, "hfov_deg": 56.0},
+                     env={"max_depth": 10.0},
+                     meta={"imitation_steps": 512, "imitation": imitation})  # fmt: skip
+    m = json.loads(export_weights(w, tmp_path / "ship" / "f.pt").read_text())
+    assert sorted(m["not_in_paper"]) == ["imitation.clock_start_max=400",
+                                         "imitation.fallback_after=250", "imitation.steps=512",
+                                         "policy.proposals=true"]  # fmt: skip

@@ -99,6 +99,8 @@ def not_in_paper(
             "follows)"
         )
         for k, why in _IMITATION_NOT_IN_PAPER.items():
+            if k.startswith("switch_") and teacher == "fallback":
+                continue  # the margin and hysteresis shape the oracle switch's labels only
             if (imitation or {}).get(k):
                 out[f"imitation.{k}={value(imitation[k])}"] = why
         if teacher == "fallback":
