@@ -240,8 +240,23 @@ def test_paired_table_and_variants_against_the_records(trio, tmp_path):
                 assert (row[m]["lo"], row[m]["hi"]) == pytest.approx(bootstrap_ci(d, 1000, seed=0))
                 assert row[m]["better"] == int((d > 1e-6).sum())
                 assert row[m]["worse"] == int((d < -1e-6).sum())
+    # when each switch trusts π^n: its share of the decisions per window of steps (the
+    # step limit 40 in 10 windows of 4), seeds pooled, from the records' decisions
+    prof = {r["switch"]: r["windows"] for r in rep["handover_numbers"]}
+    assert set(prof) == {s for s, _ in rows}
+    for switch, runs_of in (("hybrid", ["hybrid"]), ("random-switch (2 seeds)", ["r0", "r1"])):
+        decisions = [recs[k][e]["decisions"] for k in runs_of for e in eps]
+        assert max(map(len, decisions)) > 4  # more than one window to compare
+        for w in prof[switch]:
+            window = "".join(d[w["from"] : w["to"] + 1] for d in decisions)
+            assert w["to"] - w["from"] == 3 and w["steps"] == len(window) > 0
+            assert w["neural_share"] == pytest.approx(window.count("1") / len(window))
+        assert sum(w["steps"] for w in prof[switch]) == sum(map(len, decisions))
     paths = write_report(load_runs([*trio.values(), *extra.values()]), tmp_path / "rep")
     assert "Table II, paired" in paths["md"].read_text()
+    assert "When each switch trusts" in paths["md"].read_text()
+    with paths["handover"].open() as f:
+        assert len(list(csv.DictReader(f))) == 4
     with paths["table2_paired"].open() as f:
         assert len(list(csv.DictReader(f))) == 8
 

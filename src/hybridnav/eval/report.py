@@ -238,11 +238,15 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
     used |= scene_used
     paired, paired_numbers, paired_used = _paired_table(runs, settings)
     used |= paired_used
+    handover, handover_numbers, handover_used = _handover_table(runs, settings)
+    used |= handover_used
     return {
         "table1": t1,
         "table2": t2,
         "table2_paired": paired,
         "table2_paired_numbers": paired_numbers,
+        "handover": handover,
+        "handover_numbers": handover_numbers,
         "table3": t3,
         "scene_types": scenes,
         "scene_types_numbers": scene_numbers,
@@ -410,6 +414,48 @@ def paired_differences(
     return out
 
 
+HANDOVER_WINDOWS = 10  # the step limit cut into this many windows
+
+
+def handover_profile(runs: Sequence[Run], width: int) -> list[dict[str, Any]]:
+    """π^n's share of the decisions taken in each `width`-step window of an episode, over
+    every episode of `runs` (seeds pooled). It shows *when* a switch trusts π^n: a watchdog
+    hands over at one step (0 before it, 1 after), a switch that reads the scene wherever
+    it meets one; the step counts show how many episodes were still running."""
+    counts: dict[int, list[int]] = {}
+    for r in runs:
+        for rec in _records(r).values():
+            dec = str(rec.get("decisions") or "")
+            for k in range(0, len(dec), width):
+                chunk = dec[k : k + width]
+                c = counts.setdefault(k // width, [0, 0])
+                c[0] += chunk.count("1")
+                c[1] += len(chunk)
+    return [{"from": k * width, "to": (k + 1) * width - 1, "steps": n, "neural_share": a / n}
+            for k, (a, n) in sorted(counts.items())]  # fmt: skip
+
+
+def _handover_table(runs: list[Run], settings: list[str]) -> tuple[list, list, set]:
+    """(table rows of strings, the numbers, the runs used): each switch's hand-over profile."""
+    rows, numbers, used = [], [], set()
+    for s in settings:
+        for agent in SWITCHES:
+            for label, rs in variants([r for r in runs if r.agent == agent and r.noise == s]):
+                max_steps = int(rs[0].summary.get("env_config", {}).get("max_steps") or 500)
+                prof = handover_profile(rs, max(1, max_steps // HANDOVER_WINDOWS))
+                if not prof:
+                    continue  # records without decisions (a run of an older version)
+                used.update(r.path for r in rs)
+                name = label + (f" ({len(rs)} seeds)" if len(rs) > 1 else "")
+                numbers.append({"noise": s, "switch": name, "windows": prof})
+                row = {"noise": s, "switch": name}
+                for w in prof:
+                    row[f"steps {w['from']}–{w['to']}"] = (
+                        f"{100 * w['neural_share']:.1f} ({w['steps']:,})")
+                rows.append(row)
+    return rows, numbers, used
+
+
 def _paired_table(runs: list[Run], settings: list[str]) -> tuple[list, list, set]:
     """(table rows of strings, the numbers, the runs used): every switch run against the
     classical and the neural run of its setting on the same episodes."""
@@ -474,8 +520,8 @@ def _markdown(rows: list[dict[str, str]]) -> str:
 
 
 def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
-    """report.md, report.json, table{1,2,2_paired,3}.csv and scene_types.csv in `out`; returns
-    their paths."""
+    """report.md, report.json, table{1,2,2_paired,3}.csv, handover.csv and scene_types.csv
+    in `out`; returns their paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rep = build_report(runs)
@@ -485,6 +531,9 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
                   "mean ± std over seeds)",
         "table2_paired": "Table II, paired — each switch minus each low-level planner on the "
                          "same episodes (percentage points, 95 % CI paired over episodes)",
+        "handover": "When each switch trusts π^n — its share of the decisions in each "
+                    "window of episode steps (%; in brackets the steps taken there, all "
+                    "episodes)",
         "table3": "Table III — the switch's input (%, 95 % CI)",
         "scene_types": "Success by scene type — the hybrid's gain over the best single "
                        "planner of each type (%, 95 % CI paired over episodes)",
@@ -505,7 +554,7 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
     paths = {"md": out / "report.md", "json": out / "report.json"}
     paths["md"].write_text("\n".join(md) + "\n")
     paths["json"].write_text(json.dumps(rep, indent=1, ensure_ascii=False) + "\n")
-    for key in ("table1", "table2", "table2_paired", "table3", "scene_types"):
+    for key in ("table1", "table2", "table2_paired", "handover", "table3", "scene_types"):
         p = out / f"{key}.csv"
         rows = rep[key]
         cols = list(dict.fromkeys(k for r in rows for k in r))
