@@ -257,6 +257,14 @@ def test_paired_table_and_variants_against_the_records(trio, tmp_path):
     assert "When each switch trusts" in paths["md"].read_text()
     with paths["handover"].open() as f:
         assert len(list(csv.DictReader(f))) == 4
+    from PIL import Image
+
+    from hybridnav.eval.curves import COLOURS
+
+    assert "](handover.png)" in paths["md"].read_text()
+    pic = np.asarray(Image.open(paths["handover_png"]).convert("RGB"))
+    for colour in COLOURS[:4]:  # a line (and legend) per switch row
+        assert (pic == colour).all(axis=-1).sum() > 50, colour
     with paths["table2_paired"].open() as f:
         assert len(list(csv.DictReader(f))) == 8
 

@@ -217,3 +217,48 @@ def write_curves(
             "spl_mean": float(running_mean(_series(rows, "spl")[1], smooth)[-1]),
         }
     return {"path": out, "size": img.size, "runs": summary}
+
+
+def handover_picture(profiles: Sequence[tuple[str, list[dict[str, Any]]]]) -> Image.Image:
+    """When each switch trusts π^n: its share of the decisions per window of episode steps
+    (`hybridnav.eval.report.handover_profile`), one line per switch, the windows' step
+    counts in grey bars behind them (how many episodes were still running there)."""
+    if not profiles:
+        raise ValueError("no switch runs to draw")
+    w_img, h_plot, top = 560, 240, 14 * len(profiles) + 10
+    img = Image.new("RGB", (w_img, top + h_plot + 40), "white")
+    d = ImageDraw.Draw(img)
+    font = ImageFont.load_default()
+    x0, x1, y0, y1 = 40, w_img - 12, top + 8, top + h_plot
+    x_max = max(w["to"] + 1 for _, ws in profiles for w in ws)
+    most = max(w["steps"] for _, ws in profiles for w in ws)
+
+    def px(x: float) -> float:
+        return x0 + (x1 - x0) * x / x_max
+
+    def py(y: float) -> float:
+        return y1 - (y1 - y0) * y
+
+    for w in profiles[0][1]:  # the first switch's step counts, as a backdrop
+        bar = 0.25 * w["steps"] / most
+        d.rectangle([px(w["from"]) + 1, py(bar), px(w["to"] + 1) - 1, y1], fill=(232, 232, 232))
+    d.rectangle([x0, y0, x1, y1], outline=(150, 150, 150))
+    for frac in (0.25, 0.5, 0.75):
+        d.line([(x0, py(frac)), (x1, py(frac))], fill=(215, 215, 215))
+    for i, (name, ws) in enumerate(profiles):
+        colour = COLOURS[i % len(COLOURS)]
+        pts = [(px((w["from"] + w["to"] + 1) / 2), py(w["neural_share"])) for w in ws]
+        if len(pts) > 1:
+            d.line(pts, fill=colour, width=2)
+        for x, y in pts:
+            d.ellipse([x - 2, y - 2, x + 2, y + 2], fill=colour)
+        d.rectangle([8, 6 + 14 * i, 22, 14 + 14 * i], fill=colour)
+        d.text((28, 4 + 14 * i), name, fill="black", font=font)
+    d.text((4, y0 - 4), "100%", fill=(90, 90, 90), font=font)
+    d.text((16, y1 - 10), "0%", fill=(90, 90, 90), font=font)
+    d.text((x0, y1 + 4), "0", fill=(90, 90, 90), font=font)
+    label = f"{x_max} steps into the episode"
+    d.text((x1 - 6 * len(label), y1 + 4), label, fill=(90, 90, 90), font=font)
+    d.text((x0, y1 + 20), "pi^n's share of each switch's decisions; grey: steps taken "
+           "(first switch)", fill=(90, 90, 90), font=font)  # fmt: skip
+    return img

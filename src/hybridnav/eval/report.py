@@ -552,6 +552,15 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
     if rep["unused"]:
         md += ["", "Runs in no table: " + ", ".join(f"`{u}`" for u in rep["unused"])]
     paths = {"md": out / "report.md", "json": out / "report.json"}
+    if rep["handover_numbers"]:  # a picture of the hand-over table, linked under it
+        from hybridnav.eval.curves import handover_picture
+        from hybridnav.eval.viz import save_png
+
+        profiles = [(f"{h['switch']} · {h['noise']}", h["windows"])
+                    for h in rep["handover_numbers"]]  # fmt: skip
+        paths["handover_png"] = save_png(handover_picture(profiles), out / "handover.png")
+        at = md.index(f"## {titles['handover']}") + 3
+        md.insert(at, "![when each switch trusts π^n](handover.png)\n")
     paths["md"].write_text("\n".join(md) + "\n")
     paths["json"].write_text(json.dumps(rep, indent=1, ensure_ascii=False) + "\n")
     for key in ("table1", "table2", "table2_paired", "handover", "table3", "scene_types"):
