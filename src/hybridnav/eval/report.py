@@ -439,21 +439,28 @@ def _handover_table(runs: list[Run], settings: list[str]) -> tuple[list, list, s
     """(table rows of strings, the numbers, the runs used): each switch's hand-over profile."""
     rows, numbers, used = [], [], set()
     for s in settings:
-        for agent in SWITCHES:
-            for label, rs in variants([r for r in runs if r.agent == agent and r.noise == s]):
-                max_steps = int(rs[0].summary.get("env_config", {}).get("max_steps") or 500)
-                prof = handover_profile(rs, max(1, max_steps // HANDOVER_WINDOWS))
-                if not prof:
-                    continue  # records without decisions (a run of an older version)
-                used.update(r.path for r in rs)
-                name = label + (f" ({len(rs)} seeds)" if len(rs) > 1 else "")
-                numbers.append({"noise": s, "switch": name, "windows": prof})
-                row = {"noise": s, "switch": name}
-                for w in prof:
-                    row[f"steps {w['from']}–{w['to']}"] = (
-                        f"{100 * w['neural_share']:.1f} ({w['steps']:,})")
-                rows.append(row)
+        for name, rs in _switch_groups(runs, s):
+            max_steps = int(rs[0].summary.get("env_config", {}).get("max_steps") or 500)
+            prof = handover_profile(rs, max(1, max_steps // HANDOVER_WINDOWS))
+            if not prof:
+                continue  # records without decisions (a run of an older version)
+            used.update(r.path for r in rs)
+            numbers.append({"noise": s, "switch": name, "windows": prof})
+            row = {"noise": s, "switch": name}
+            for w in prof:
+                row[f"steps {w['from']}–{w['to']}"] = (
+                    f"{100 * w['neural_share']:.1f} ({w['steps']:,})")
+            rows.append(row)
     return rows, numbers, used
+
+
+def _switch_groups(runs: list[Run], setting: str) -> list[tuple[str, list[Run]]]:
+    """Every switch variant of `setting` with its runs (seeds pooled), named for the tables."""
+    groups = []
+    for agent in SWITCHES:
+        for label, rs in variants([r for r in runs if r.agent == agent and r.noise == setting]):
+            groups.append((label + (f" ({len(rs)} seeds)" if len(rs) > 1 else ""), rs))
+    return groups
 
 
 def _paired_table(runs: list[Run], settings: list[str]) -> tuple[list, list, set]:
@@ -463,11 +470,7 @@ def _paired_table(runs: list[Run], settings: list[str]) -> tuple[list, list, set
     for s in settings:
         planners = {a: sorted((r for r in runs if r.agent == a and r.noise == s),
                               key=lambda r: r.seed) for a in ("classical", "neural")}  # fmt: skip
-        groups: list[tuple[str, list[Run]]] = []
-        for agent in SWITCHES:
-            for label, rs in variants([r for r in runs if r.agent == agent and r.noise == s]):
-                groups.append((label + (f" ({len(rs)} seeds)" if len(rs) > 1 else ""), rs))
-        for name, sw in groups:
+        for name, sw in _switch_groups(runs, s):
             digests = {r.summary.get("episodes_digest") for r in sw}
             for ref_agent, refs in planners.items():
                 ref = next((r for r in refs if {r.summary.get("episodes_digest")} == digests),
