@@ -299,3 +299,43 @@ def test_partial_reports_an_unfinished_run_over_the_episodes_it_holds(trio, tmp_
     assert main(["report", str(trio["classical"]), str(unfinished), "--partial",
                  "--pictures", "0", "--out", str(tmp_path / "rep")]) == 0  # fmt: skip
     assert "unfinished" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_table3_rows_are_the_switch_inputs_from_their_records(trio, tmp_path):
+    """Table III: one row per switch input, first-person alone, beside Egomap*, Egomap*
+    alone; two switches on one input are two rows named by their weights; each row's
+    numbers are its records' means, with n."""
+    import dataclasses
+
+    import torch
+
+    from hybridnav.planners.hybrid import switch_model_from
+    from hybridnav.planners.neural.weights import load_weights, save_weights
+
+    root = trio["classical"].parent.parent
+    neural, info = load_weights(root / "neural.pt")
+    meta = {"camera": info["camera"], "env": {"max_depth": 10.0}}
+    dirs = {"depth": trio["hybrid"]}
+    torch.manual_seed(1)
+    for name, change in (("depth-b", {}), ("depth+egomap", {"egomap": True}),
+                         ("egomap", {"egomap": True, "depth": False})):  # fmt: skip
+        cfg = dataclasses.replace(neural.config, **change)
+        switch = save_weights(switch_model_from(neural, cfg), tmp_path / f"{name}.pt", **meta)
+        dirs[name] = tmp_path / name
+        evaluate("hybrid", EnvConfig(max_steps=40), dataset=root / "rooms.json.gz", scenes=root,
+                 out_dir=dirs[name], progress=False, n_boot=50,
+                 agent_options={"weights": str(root / "neural.pt"),
+                                "switch_weights": str(switch)})  # fmt: skip
+    rep = build_report(load_runs([trio["classical"], *dirs.values()]))
+    t3 = rep["table3"]
+    assert [r["switch input"] for r in t3] == ["depth · switch_weights=switch.pt",
+                                               "depth · switch_weights=depth-b.pt",
+                                               "depth+egomap*", "egomap*"]  # fmt: skip
+    for row, name in zip(t3, ("depth", "depth-b", "depth+egomap", "egomap"), strict=True):
+        recs = read_records(dirs[name] / "episodes.jsonl")
+        assert row["n"] == str(len(recs)) == "8"
+        for m, col in (("success", "Success"), ("spl", "SPL"), ("neural_share", "π^n share")):
+            mean = 100 * np.mean([float(r[m]) for r in recs])
+            assert row[col].startswith(f"{mean:.1f} ["), (name, col)
+    # one input is no ablation
+    assert build_report(load_runs([dirs["depth"], dirs["depth-b"]]))["table3"] == []

@@ -9,8 +9,10 @@ intervals. The report groups the runs:
 * Table II — the hybrid against its baselines, per noise setting: classical, neural,
   random switch (mean ± std over its seeds, as the paper reports it), hybrid, oracle
   switch; Success, SPL, SPL^succ and the share of steps given to the neural planner;
-* Table III — the switch's input ablation: one row per hybrid run, labelled by the input its
-  switch reads (rgb-d, rgb-d+egomap*, egomap*; recorded from the weights at evaluation);
+* Table III — the switch's input ablation: one row per hybrid variant, labelled by the input
+  its switch reads (rgb-d, rgb-d+egomap*, egomap*, in that order; recorded from the weights
+  at evaluation) and, where two switches read the same input, by their weights; Success,
+  SPL, SPL^succ, π^n's share of the steps and n;
 * Table II, paired — each switch (hybrid variants, random switch, oracle switch) minus each
   low-level planner on the same episodes: the mean per-episode difference in Success and
   SPL with a paired 95 % bootstrap interval, and how many episodes it did better or worse.
@@ -222,18 +224,8 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
                     row[LABELS[m]] = _mean_std(rs, m)
                 row["n"] = str(rs[0].n) + (" (partial)" if _partial(rs) else "")
                 t2.append(row)
-    t3 = []
-    order = {"rgb-d": 0, "rgb-d+egomap*": 1, "egomap*": 2}
-    for s in settings:
-        hybrids = [r for r in runs if r.noise == s and r.agent in HYBRIDS]
-        for r in sorted(hybrids, key=lambda r: order.get(r.options.get("switch_input", ""), 9)):
-            used.add(r.path)
-            row = {"noise": s, "switch input": str(r.options.get("switch_input", "rgb-d"))}
-            for m in COLUMNS:
-                row[LABELS[m]] = _cell(r, m)
-            t3.append(row)
-    if len({row["switch input"] for row in t3}) < 2:
-        t3 = []  # one variant is no ablation
+    t3 = _table3(runs, settings)
+    used.update(r.path for r in runs if r.agent in HYBRIDS and t3)
     scenes, scene_numbers, scene_used = _scene_table(runs, settings, latest)
     used |= scene_used
     paired, paired_numbers, paired_used = _paired_table(runs, settings)
@@ -258,6 +250,46 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
 
 
 # -- success by scene type ------------------------------------------------------------------
+
+
+_INPUT_ORDER = {"rgb-d": 0, "rgb-d+egomap*": 1, "egomap*": 2}  # the paper's Table III rows
+
+
+def _switch_input(run: Run) -> str:
+    """The input a hybrid run's switch read (recorded at evaluation from its weights; a run
+    of the default weights records none: the shipped switch, first-person RGB-D)."""
+    return str(run.options.get("switch_input", "rgb-d"))
+
+
+def _table3(runs: Sequence[Run], settings: Sequence[str]) -> list[dict[str, str]]:
+    """Table III: a row per hybrid variant, the paper's three inputs first (the extras a
+    switch also reads, such as "+proposals", do not change its place), seeds pooled; where
+    two variants read the same input, the options that tell them apart join the label.
+    Empty unless at least two inputs were evaluated: one input is no ablation."""
+    rows = []
+    for s in settings:
+        by_input: dict[str, list[Run]] = {}
+        for r in runs:
+            if r.noise == s and r.agent in HYBRIDS:
+                by_input.setdefault(_switch_input(r), []).append(r)
+
+        def place(name: str) -> tuple[int, str]:
+            # first-person alone, then beside Egomap*, then Egomap* alone (the paper's rows)
+            base = name.replace("+proposals", "")
+            return _INPUT_ORDER.get(base, ("egomap*" in base) + base.startswith("egomap*")), name
+
+        for switch_input in sorted(by_input, key=place):
+            for label, rs in variants(by_input[switch_input]):
+                row = {"noise": s, "switch input": switch_input}
+                if label != rs[0].agent:  # which of the runs on this input
+                    row["switch input"] += " · " + label.partition(" (")[2].rstrip(")")
+                for m in (*COLUMNS, "neural_share"):
+                    row[LABELS[m]] = _mean_std(rs, m)
+                row["n"] = str(rs[0].n) + (" (partial)" if _partial(rs) else "")
+                rows.append(row)
+    if len({_switch_input(r) for r in runs if r.agent in HYBRIDS}) < 2:
+        return []
+    return rows
 
 
 # The options that tell two variants of an agent apart in a label, most telling first; the
