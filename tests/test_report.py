@@ -317,10 +317,16 @@ def test_table3_rows_are_the_switch_inputs_from_their_records(trio, tmp_path):
     meta = {"camera": info["camera"], "env": {"max_depth": 10.0}}
     dirs = {"depth": trio["hybrid"]}
     torch.manual_seed(1)
-    for name, change in (("depth-b", {}), ("depth+egomap", {"egomap": True}),
-                         ("egomap", {"egomap": True, "depth": False})):  # fmt: skip
+    # (name, policy change, the decision its head is pinned to: 1 = π^n, 0 = π^c, None
+    # untouched), so that the paired columns have differences to check
+    for name, change, pin in (("depth-b", {}, 1), ("depth+egomap", {"egomap": True}, None),
+                              ("egomap", {"egomap": True, "depth": False}, 0)):  # fmt: skip
         cfg = dataclasses.replace(neural.config, **change)
-        switch = save_weights(switch_model_from(neural, cfg), tmp_path / f"{name}.pt", **meta)
+        model = switch_model_from(neural, cfg)
+        if pin is not None:
+            with torch.no_grad():
+                model.actor[2].bias.copy_(torch.tensor([-20.0, 20.0][:: 1 if pin else -1]))
+        switch = save_weights(model, tmp_path / f"{name}.pt", **meta)
         dirs[name] = tmp_path / name
         evaluate("hybrid", EnvConfig(max_steps=40), dataset=root / "rooms.json.gz", scenes=root,
                  out_dir=dirs[name], progress=False, n_boot=50,
@@ -337,5 +343,16 @@ def test_table3_rows_are_the_switch_inputs_from_their_records(trio, tmp_path):
         for m, col in (("success", "Success"), ("spl", "SPL"), ("neural_share", "π^n share")):
             mean = 100 * np.mean([float(r[m]) for r in recs])
             assert row[col].startswith(f"{mean:.1f} ["), (name, col)
+    # each row minus the first, paired on the episodes, from the records
+    first = {r["episode_id"]: r for r in read_records(dirs["depth"] / "episodes.jsonl")}
+    assert t3[0]["ΔSPL vs first"] == ""
+    for row, name in zip(t3[1:], ("depth-b", "depth+egomap", "egomap"), strict=True):
+        recs = read_records(dirs[name] / "episodes.jsonl")
+        for m, col in (("success", "ΔSuccess vs first"), ("spl", "ΔSPL vs first")):
+            d = np.array([float(r[m]) - float(first[r["episode_id"]][m]) for r in recs])
+            lo, hi = bootstrap_ci(d[np.argsort([r["index"] for r in recs])], 1000, seed=0)
+            assert row[col] == f"{100 * d.mean():+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+    assert {t3[1]["π^n share"], t3[3]["π^n share"]} == {"100.0 [100.0, 100.0]", "0.0 [0.0, 0.0]"}
+    assert t3[1]["ΔSPL vs first"] != t3[3]["ΔSPL vs first"]
     # one input is no ablation
     assert build_report(load_runs([dirs["depth"], dirs["depth-b"]]))["table3"] == []

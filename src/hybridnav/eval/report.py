@@ -278,6 +278,7 @@ def _table3(runs: Sequence[Run], settings: Sequence[str]) -> list[dict[str, str]
             base = name.replace("+proposals", "")
             return _INPUT_ORDER.get(base, ("egomap*" in base) + base.startswith("egomap*")), name
 
+        first: list[Run] = []
         for switch_input in sorted(by_input, key=place):
             for label, rs in variants(by_input[switch_input]):
                 row = {"noise": s, "switch input": switch_input}
@@ -286,10 +287,27 @@ def _table3(runs: Sequence[Run], settings: Sequence[str]) -> list[dict[str, str]
                 for m in (*COLUMNS, "neural_share"):
                     row[LABELS[m]] = _mean_std(rs, m)
                 row["n"] = str(rs[0].n) + (" (partial)" if _partial(rs) else "")
+                row.update(_against_first(rs, first))
+                first = first or rs
                 rows.append(row)
     if len({_switch_input(r) for r in runs if r.agent in HYBRIDS}) < 2:
         return []
     return rows
+
+
+def _against_first(runs: list[Run], first: list[Run]) -> dict[str, str]:
+    """Table III's paired columns: this switch minus the first row's (one run) on the same
+    episodes, as Table II, paired; blank in the first row, "—" where they share none."""
+    cols = {f"Δ{LABELS[m]} vs first": "" for m in ("success", "spl")}
+    if not first:
+        return cols
+    same = {r.summary.get("episodes_digest") for r in (*runs, *first)}
+    res = paired_differences(runs, first[0]) if len(first) == 1 and len(same) == 1 else None
+    for m in ("success", "spl"):
+        d = None if res is None else res[m]
+        cols[f"Δ{LABELS[m]} vs first"] = "—" if d is None else (
+            f"{100 * d['mean']:+.1f} [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}]")
+    return cols
 
 
 # The options that tell two variants of an agent apart in a label, most telling first; the
