@@ -167,6 +167,43 @@ def test_resume_refuses_a_changed_config_and_fresh_run_refuses_an_existing_dir(t
     ]
 
 
+def test_fine_tune_starts_from_the_weights_and_keeps_their_lineage(trivial, tmp_path):
+    """`init_weights`: the run starts from the file's parameters (not a random init), and its
+    weights' metadata counts the file's steps and commands before its own, once each, also
+    after a resume."""
+    from hybridnav.planners.neural.weights import file_sha256
+
+    extra = ("ppo.rollout_steps=16",)
+    NeuralTrainer(_config(trivial, tmp_path / "a", 128, *extra, "imitation.steps=64"),
+                  progress=False, command="train A").train()  # fmt: skip
+    start = tmp_path / "a" / "weights.pt"
+    base, base_info = load_weights(start)
+    fresh = NeuralTrainer(_config(trivial, tmp_path / "f", 64, *extra), progress=False)
+    tuned = NeuralTrainer(_config(trivial, tmp_path / "b", 64, *extra, "ppo.lr=1e-3",
+                                  init_weights=str(start), checkpoint_every=2),
+                          progress=False, command="train B")  # fmt: skip
+    a, b, f = base.state_dict(), tuned.model.state_dict(), fresh.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], f[k]) for k in a)
+    tuned.train()
+    NeuralTrainer(_config(trivial, tmp_path / "b", 128, *extra, "ppo.lr=1e-3",
+                          init_weights=str(start), checkpoint_every=2),
+                  resume=True, progress=False, command="train B --resume").train()  # fmt: skip
+    model, info = load_weights(tmp_path / "b" / "weights.pt")
+    assert not all(torch.equal(a[k], model.state_dict()[k]) for k in a)  # it trained on
+    meta, before = info["meta"], base_info["meta"]
+    assert before["commands"] == ["train A"] and before["env_steps"] == 128
+    assert meta["commands"] == ["train A", "train B", "train B --resume"]
+    assert meta["env_steps"] == 128 + 128 and meta["updates"] == before["updates"] + 2 == 4
+    assert meta["imitation_steps"] == 64 and meta["imitation"] == before["imitation"]
+    assert meta["init_weights"]["sha256"] == file_sha256(start)
+    assert meta["init_weights"]["env_steps"] == 128
+    # another network than the file's is refused, naming the key
+    with pytest.raises(ValueError, match=r"policy\.hidden_size: file 32, config 16"):
+        NeuralTrainer(_config(trivial, tmp_path / "c", 64, *extra, "policy.hidden_size=16",
+                              init_weights=str(start)))  # fmt: skip
+
+
 def test_ddppo_two_processes_stay_in_sync(trivial, tmp_path):
     dataset, scenes = trivial
     cfg = _config(trivial, tmp_path / "dd", 256, "ppo.rollout_steps=16").to_dict()

@@ -146,6 +146,8 @@ def export_weights(
         "num_actions": info.get("num_actions", 4),
         "camera": info.get("camera"),
         **({"neural_sha256": meta["neural_sha256"]} if meta.get("neural_sha256") else {}),
+        # a fine-tune: the file it started from (trained_by and the counts include its run)
+        **({"init_weights": meta["init_weights"]} if meta.get("init_weights") else {}),
         "evaluations": evals,
     }
     path = out.with_suffix(".json")

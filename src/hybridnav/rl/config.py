@@ -132,6 +132,9 @@ class TrainConfig:
     env workers step (1 on a 2-core machine: more fight the workers for the cores);
     update_threads: while updating, when the workers are idle (None: torch_threads).
     neural_weights: π^n's weights, for training the hybrid's switch (π^n stays frozen).
+    init_weights: a weights file to start from instead of a random init (fine-tuning: the
+    optimiser starts afresh, the policy must be the file's); the weights' metadata then
+    counts its steps and commands as well.
     checkpoint_every: updates between
     checkpoints; every env restarts its episode there (seeded from the run seed and the
     update), which is what makes a resumed run identical to an uninterrupted one."""
@@ -152,6 +155,7 @@ class TrainConfig:
     update_threads: int | None = None
     half_weights: bool = True
     neural_weights: str | None = None
+    init_weights: str | None = None
     env: EnvConfig = field(default_factory=EnvConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)

@@ -140,6 +140,9 @@ class NeuralTrainer:
         self.camera = {"width": cam.width, "height": cam.height, "hfov_deg": cam.hfov_deg}
         torch.manual_seed(_seed(config.seed, 0))  # the same initial weights on every rank
         self.model = self._build_model((cam.height, cam.width)).to(self.device)
+        # A fine-tune's starting point (on a resume too, for the metadata; the checkpoint's
+        # weights then replace these).
+        self._init = None if config.init_weights is None else self._load_init(config.init_weights)
         self.dist.broadcast_parameters(self.model)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.ppo.lr,
                                           eps=config.ppo.eps)  # fmt: skip
@@ -297,20 +300,67 @@ class NeuralTrainer:
             "update": self.update,
             "wall_s": self.wall_s,
             "episodes_done": self.episodes_done,
+            "commands": list(self.commands),  # this run's own; meta's has the lineage
             "config": self.config.to_dict(),
         }
 
     def _meta(self) -> dict[str, Any]:
-        return {
+        steps = self.update * self.steps_per_update
+        meta = {
             "seed": self.config.seed,
             "updates": self.update,
-            "env_steps": self.update * self.steps_per_update,
-            "imitation_steps": min(self.config.imitation.steps,
-                                   self.update * self.steps_per_update),  # fmt: skip
+            "env_steps": steps,
+            "imitation_steps": min(self.config.imitation.steps, steps),
             "wall_s": round(self.wall_s, 1),
             "world_size": self.dist.world_size,
             "commands": list(self.commands),
             "imitation": {k: getattr(self.config.imitation, k) for k in _IMITATION_META},
+        }
+        if self._init is not None:  # a fine-tune: the whole lineage, and where it started
+            init = self._init
+            meta["commands"] = [*init["commands"], *self.commands]
+            for k in ("updates", "env_steps", "imitation_steps", "wall_s"):
+                meta[k] = round(meta[k] + init[k], 1) if k == "wall_s" else meta[k] + init[k]
+            if init["imitation"]:  # the warm start that shaped the starting point
+                meta["imitation"] = init["imitation"]
+            meta["init_weights"] = {k: init[k] for k in
+                                    ("path", "sha256", "env_steps", "updates")}  # fmt: skip
+        return meta
+
+    def _load_init(self, path: str) -> dict[str, Any]:
+        """Load `path` into the fresh model (a fine-tune's start) and return what its metadata
+        says about how it was trained. The network must be this config's, to the key: a
+        fine-tune that silently changed the architecture would not be one."""
+        from hybridnav.planners.neural.policy import PolicyConfig
+        from hybridnav.planners.neural.weights import file_sha256, load_weights
+
+        model, info = load_weights(path, self.device)  # clear errors for a missing/bad file
+        theirs = PolicyConfig.from_dict(info.get("policy") or {}).to_dict()
+        ours = self.model.config.to_dict()
+        diff = sorted(k for k in ours.keys() | theirs.keys() if ours.get(k) != theirs.get(k))
+        if diff or model.num_actions != self.model.num_actions:
+            what = ", ".join(f"policy.{k}: file {theirs.get(k)!r}, config {ours.get(k)!r}"
+                             for k in diff) or (f"{model.num_actions} actions, the config's "
+                                                f"{self.model.num_actions}")  # fmt: skip
+            raise ValueError(f"init_weights {path} is another network than the config's ({what}); "
+                             "set the same policy keys (the weights' manifest lists them)")
+        cam = info.get("camera") or {}
+        if cam and (int(cam["width"]), int(cam["height"])) != (
+                self.camera["width"], self.camera["height"]):  # fmt: skip
+            raise ValueError(f"init_weights {path} was trained with a {cam['width']}x"
+                             f"{cam['height']} camera, the config's is {self.camera['width']}x"
+                             f"{self.camera['height']}: set env.camera to the weights' camera")
+        self.model.load_state_dict(model.state_dict())
+        meta = info.get("meta") or {}
+        return {
+            "path": str(path),
+            "sha256": file_sha256(path),
+            "commands": list(meta.get("commands") or []),
+            "updates": int(meta.get("updates") or 0),
+            "env_steps": int(meta.get("env_steps") or 0),
+            "imitation_steps": int(meta.get("imitation_steps") or 0),
+            "wall_s": float(meta.get("wall_s") or 0.0),
+            "imitation": meta.get("imitation") if meta.get("imitation_steps") else None,
         }
 
     def _build_replay(self) -> SequenceReplay | None:
@@ -373,7 +423,8 @@ class NeuralTrainer:
         self.update = int(obj["update"])
         self.wall_s = float(obj.get("wall_s", 0.0))
         self.episodes_done = int(obj.get("episodes_done", 0))
-        self.commands = list(obj.get("meta", {}).get("commands", [])) + self.commands
+        own = obj.get("commands", obj.get("meta", {}).get("commands", []))
+        self.commands = list(own) + self.commands
         if self.replay is not None and self._imitating(self.update):
             path = self._replay_path(self.update)
             if not path.exists():
