@@ -188,6 +188,14 @@ def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path
     for agent, flag in (("classical", "--deterministic"), ("classical", "--oracle-sticky"),
                         ("random-switch", "--deterministic")):
         assert main([*base, "--agent", agent, flag, "--out", str(tmp_path / "x")]) == 2
+    # π^n sampled at a temperature: recorded (and so labelled in reports); wrong uses refused
+    out = tmp_path / "neural-t05"
+    assert main([*base, "--agent", "neural", "--temperature", "0.5", "--out", str(out)]) == 0
+    assert json.loads((out / "config.json").read_text())["agent_options"]["temperature"] == 0.5
+    for agent, extra in (("hybrid", ["--switch-weights", sw, "--temperature", "0.5"]),
+                         ("neural", ["--temperature", "0"]),
+                         ("neural", ["--temperature", "0.5", "--deterministic"])):
+        assert main([*base, "--agent", agent, *extra, "--out", str(tmp_path / "x")]) == 2
     for agent, value in (("hybrid", "3"), ("fallback-switch", "-1")):
         assert main([*base, "--agent", agent, "--fallback-after", value,
                      "--out", str(tmp_path / "x")]) == 2  # fmt: skip

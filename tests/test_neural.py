@@ -331,3 +331,36 @@ def test_stop_within_rejects_impossible_values():
     with pytest.raises(ValueError, match="stop_within masks"):
         ActorCritic(replace(TINY, stop_within=0.2), (16, 16), num_actions=2)
     assert PolicyConfig(stop_within=1).stop_within == 1.0
+
+
+def test_temperature_sharpens_sampling_towards_the_argmax():
+    """`temperature`: T = 1 is the trained policy (the same draws as the default), a small T
+    samples the argmax, a large one nearly uniformly; impossible values are refused."""
+    torch.manual_seed(2)
+    model = ActorCritic(TINY, (16, 16))
+    model.actor[-1].bias.data[:] = torch.tensor([-1.0, 1.0, 0.0, 0.0])  # a mild preference
+    frame = _obs(np.random.default_rng(0))
+
+    def actions(**kwargs) -> tuple[list[int], list[np.ndarray]]:
+        planner = NeuralPlanner(model, seed=5, **kwargs)
+        planner.reset()
+        out, probs = [], []
+        for _ in range(60):
+            out.append(planner.act(frame))
+            probs.append(planner.last_probs)
+            planner.observe(1)  # the same executed history for every planner
+        return out, probs
+
+    default, p1 = actions()
+    assert actions(temperature=1.0)[0] == default
+    greedy, _ = actions(deterministic=True)
+    cold, p_cold = actions(temperature=0.05)
+    hot, p_hot = actions(temperature=50.0)
+    assert cold == greedy and len(set(greedy)) == 1
+    assert len(set(default)) > 1 and sum(a != greedy[0] for a in default) >= 10
+    assert np.all(p_cold[0] <= 1.0) and p_cold[0].max() > 0.99
+    assert p_hot[0].max() < 0.3 and len(set(hot)) == 4
+    assert p1[0].max() < p_cold[0].max()
+    for bad in (0.0, -1.0, math.nan, math.inf, True, "0.5"):
+        with pytest.raises(ValueError, match="temperature"):
+            NeuralPlanner(model, temperature=bad)

@@ -320,6 +320,16 @@ def _agent_options(args: argparse.Namespace) -> dict:
                              f"{args.agent}")  # fmt: skip
         if after < 0:
             raise ValueError(f"--fallback-after must be a step count >= 0, got {after}")
+    temperature = getattr(args, "temperature", None)
+    if temperature is not None:
+        if args.agent != "neural":
+            raise ValueError(f"--temperature is for the neural agent, not {args.agent}")
+        if not (math.isfinite(temperature) and temperature > 0):
+            raise ValueError(f"--temperature must be > 0 (1: the trained policy), got "
+                             f"{temperature}")  # fmt: skip
+        if args.deterministic:
+            raise ValueError("--temperature samples; --deterministic takes the argmax: "
+                             "give one of them")  # fmt: skip
     if args.agent not in learned:
         if args.weights or args.switch_weights or args.deterministic:
             raise ValueError(f"--weights / --switch-weights / --deterministic are for the "
@@ -335,6 +345,8 @@ def _agent_options(args: argparse.Namespace) -> dict:
             raise ValueError("--deterministic is for the neural agent (its actions) and the "
                              f"hybrid (its switch's decisions), not {args.agent}")
         options["deterministic"] = True
+    if temperature is not None and temperature != 1.0:  # 1 is the default run, unlabelled
+        options["temperature"] = temperature
     if margin is not None:
         options["margin"] = margin
     if after is not None:
@@ -578,6 +590,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--deterministic", action="store_true",
                    help="neural agent: argmax actions instead of sampling; hybrid: the "
                         "switch's most likely decision (π^n still samples)")
+    v.add_argument("--temperature", type=float, default=None, metavar="T",
+                   help="neural agent: sample from softmax(logits / T) (not in the paper; "
+                        "default 1, the trained policy; below 1 nearer its argmax)")
     v.add_argument("--oracle-margin", type=float, default=None, metavar="M",
                    help="oracle-switch agent: take π^n's proposal only where it is better by "
                         "more than M metres on the true geodesic field (default 0)")  # fmt: skip

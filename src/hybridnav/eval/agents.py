@@ -58,9 +58,11 @@ def torch_threads() -> int:
 
 
 def make_neural(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
-                deterministic: bool = False, seed: int = 0) -> Planner:  # fmt: skip
+                deterministic: bool = False, seed: int = 0,
+                temperature: float = 1.0) -> Planner:  # fmt: skip
     torch_threads()
-    return NeuralPlanner.for_env(env, weights, deterministic=deterministic, seed=seed)
+    return NeuralPlanner.for_env(env, weights, deterministic=deterministic, seed=seed,
+                                 temperature=temperature)  # fmt: skip
 
 
 def make_hybrid(

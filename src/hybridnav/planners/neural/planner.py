@@ -34,8 +34,11 @@ class NeuralPlanner:
     """A Planner around an ActorCritic (one env, batch of one).
 
     deterministic: take argmax actions instead of sampling (sampling is what it was trained
-    with and is the default). seed: the sampling stream, re-derived per episode from
-    (seed, episode id) so an episode's actions do not depend on what ran before it.
+    with and is the default). temperature: sample from softmax(logits / T) (not in the
+    paper; 1, the trained policy, by default): below 1 it sharpens the policy towards its
+    argmax while still sampling, so it can get off a wall that the argmax pushes into.
+    seed: the sampling stream, re-derived per episode from (seed, episode id) so an
+    episode's actions do not depend on what ran before it.
     A network that reads the memory ring (`PolicyConfig.memory_ring`) gets it from a
     `MemoryRing` this planner keeps, when the observation does not carry one; `for_env`
     builds it for the env's camera and depth range (else see `attach_ring`). A network that
@@ -51,7 +54,14 @@ class NeuralPlanner:
         seed: int = 0,
         info: dict[str, Any] | None = None,
         max_steps: int = 500,
+        temperature: float = 1.0,
     ) -> None:
+        if isinstance(temperature, bool) or not isinstance(temperature, int | float) or not (
+            math.isfinite(temperature) and temperature > 0
+        ):
+            raise ValueError(f"temperature must be a number > 0, got {temperature!r} (1: the "
+                             "trained policy; --deterministic for its argmax)")
+        self.temperature = float(temperature)
         if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
             raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
         self.max_steps = max_steps
@@ -132,7 +142,10 @@ class NeuralPlanner:
                 torch.tensor([[self._mask]], device=self._device),
                 self.hidden,
             )
-            probs = torch.softmax(logits[0, 0], dim=-1)
+            logits = logits[0, 0]
+            if self.temperature != 1.0:
+                logits = logits / self.temperature
+            probs = torch.softmax(logits, dim=-1)
             if self.deterministic:
                 action = int(probs.argmax())
             else:
