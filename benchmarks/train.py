@@ -2,12 +2,16 @@
 
     python benchmarks/train.py              # 5 + 6 updates of configs/neural_cpu.yaml (~1 min)
     python benchmarks/train.py --updates 3  # quicker
+    python benchmarks/train.py --resize-ab --set env.camera=sim-eval ...  # both image paths
 
 Prints ONE JSON object:
 * "cpu_preset": env steps per second of `NeuralTrainer` with configs/neural_cpu.yaml on the
   train split (8 envs in 2 worker processes, PPO phase, no imitation labels), the median
   over updates after the first five (which load scenes), and the split of an update's time
   between collecting the rollout and the PPO update. Target (issue 5): >= 500 on 2 cores.
+  `--set KEY=VALUE` changes the preset (e.g. the shipped π^n's recipe: its manifest's
+  policy and camera keys); `--resize-ab` runs it twice, with the images averaged by the
+  trainer (`resize_in_envs=false`) and by the env workers (the default), one after the other.
 * "paper_preset": milliseconds of one ActorCritic step (batch 1: prepare 256x256 RGB-D,
   ResNet18 width 32, 2-layer GRU-512, heads) on the CPU, median of 50, with 1 and with all
   threads, and its parameter count.
@@ -34,7 +38,7 @@ from hybridnav.rl.trainer import NeuralTrainer
 WARMUP = 5  # updates while every env loads its share of the 72 train scenes
 
 
-def cpu_preset(updates: int) -> dict:
+def cpu_preset(updates: int, overrides: tuple[str, ...] = ()) -> dict:
     out = tempfile.mkdtemp(prefix="hybridnav-bench-train-")
     rates, collect, update = [], [], []
 
@@ -44,12 +48,12 @@ def cpu_preset(updates: int) -> dict:
         update.append(rec["update_s"])
 
     cfg = load_train_config(
-        "configs/neural_cpu.yaml", ["imitation.steps=0", "checkpoint_every=1000"],
+        "configs/neural_cpu.yaml", ["imitation.steps=0", "checkpoint_every=1000", *overrides],
         out_dir=out,
     )  # fmt: skip
     steps = cfg.ppo.rollout_steps * cfg.num_envs
     cfg = load_train_config(
-        "configs/neural_cpu.yaml", ["imitation.steps=0", "checkpoint_every=1000"],
+        "configs/neural_cpu.yaml", ["imitation.steps=0", "checkpoint_every=1000", *overrides],
         out_dir=out, total_steps=steps * (updates + WARMUP),
     )  # fmt: skip
     try:
@@ -59,6 +63,8 @@ def cpu_preset(updates: int) -> dict:
     steady = slice(WARMUP, None)
     return {
         "config": "configs/neural_cpu.yaml",
+        "overrides": list(overrides),
+        "resize_in_envs": cfg.resize_in_envs,
         "num_envs": cfg.num_envs,
         "workers": cfg.workers,
         "steps_per_update": steps,
@@ -99,9 +105,22 @@ def paper_preset() -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--updates", type=int, default=6, help="measured updates (after 5 warm-up)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a key of configs/neural_cpu.yaml (repeatable)")
+    ap.add_argument("--resize-ab", action="store_true",
+                    help="measure with resize_in_envs false, then true")
     args = ap.parse_args()
-    res = {"cpu_preset": cpu_preset(args.updates), "paper_preset": paper_preset(),
-           "cpus": os.cpu_count(), "load_average_1min": round(os.getloadavg()[0], 2)}  # fmt: skip
+    sets = tuple(args.set)
+    if args.resize_ab:
+        off = cpu_preset(args.updates, (*sets, "resize_in_envs=false"))
+        on = cpu_preset(args.updates, (*sets, "resize_in_envs=true"))
+        res = {"cpu_preset_resize_in_trainer": off, "cpu_preset": on,
+               "resize_in_envs_speedup": round(on["steps_per_s_median"]
+                                               / off["steps_per_s_median"], 3)}  # fmt: skip
+    else:
+        res = {"cpu_preset": cpu_preset(args.updates, sets)}
+    res.update({"paper_preset": paper_preset(), "cpus": os.cpu_count(),
+                "load_average_1min": round(os.getloadavg()[0], 2)})  # fmt: skip
     print(json.dumps(res, indent=2))
 
 

@@ -364,3 +364,52 @@ def test_temperature_sharpens_sampling_towards_the_argmax():
     for bad in (0.0, -1.0, math.nan, math.inf, True, "0.5"):
         with pytest.raises(ValueError, match="temperature"):
             NeuralPlanner(model, temperature=bad)
+
+
+@pytest.mark.filterwarnings("ignore:.*different from the unwrapped")
+def test_policy_images_are_the_networks_own_average_of_a_real_frame(tmp_path):
+    """`PolicyImages` on a rendered env: its rgb_small / depth_small are the bits that
+    `prepare_observations` computes from the raw frames (batched or not), at a size that
+    divides the frame (a pool) and one that does not (area interpolation); the raw sensors
+    leave the observation; bad sizes and parts are refused."""
+    from gymnasium.utils.env_checker import check_env
+
+    from hybridnav.planners.neural.images import PolicyImages
+    from hybridnav.planners.neural.policy import SMALL_KEYS
+    from hybridnav.scenes.primitives import box_room
+    from hybridnav.scenes.scene import SceneMeta
+    from hybridnav.sim.env import EnvConfig, PointNavEnv
+
+    scene = box_room((4.0, 3.0)).build(SceneMeta("room"))
+    sensors = ("rgb", "depth", "pointgoal_with_gps_compass")
+    for size in ((60, 80), (16, 16)):  # 120x160 frames: /2 pools, 16x16 interpolates
+        env = PointNavEnv(EnvConfig(sensors=sensors), scenes=[scene])
+        wrapped = PolicyImages(env, size)
+        assert set(wrapped.observation_space.spaces) == {
+            "rgb_small", "depth_small", "pointgoal_with_gps_compass"}
+        cfg = replace(TINY, input_size=size)
+        raws, smalls = [], []
+        obs, _ = env.reset(seed=3)
+        small = wrapped._small(obs)
+        for action in (2, 1, 1, 3, 1):
+            raws.append(obs)
+            smalls.append(small)
+            obs, *_ = env.step(action)
+            small = wrapped._small(obs)
+        batch = {k: np.stack([o[k] for o in raws]) for k in sensors}
+        mine = {k: np.stack([o[k] for o in smalls]) for k in smalls[0]}
+        want, goal = prepare_observations(batch, cfg)
+        got, goal2 = prepare_observations(mine, cfg)
+        assert torch.equal(want, got) and torch.equal(goal, goal2)
+        assert want.shape == (5, 4, *size) and float(want[:, :3].std()) > 0.01
+        assert smalls[0][SMALL_KEYS["rgb"]].shape == (3, *size)
+        env.close()
+    check_env(PolicyImages(PointNavEnv(EnvConfig(sensors=sensors), scenes=[scene]), (16, 16)),
+              skip_render_check=True)
+    with pytest.raises(ValueError, match="another size"):
+        prepare_observations(mine, replace(TINY, input_size=(32, 32)))
+    env = PointNavEnv(EnvConfig(sensors=("depth", "pointgoal_with_gps_compass")), scenes=[scene])
+    with pytest.raises(ValueError, match=r"\['rgb'\] missing"):
+        PolicyImages(env, (16, 16))
+    with pytest.raises(ValueError, match="size"):
+        PolicyImages(env, (0, 16), parts=("depth",))

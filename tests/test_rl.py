@@ -147,6 +147,23 @@ def test_parent_stepping_its_block_trains_the_same_weights(trivial, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_images_averaged_in_the_env_workers_train_the_same_weights(trivial, tmp_path):
+    """`resize_in_envs` (the default): the worker processes average RGB-D to the network's
+    size (`PolicyImages`) and the weights are those of the trainer doing it itself."""
+    extra = ("ppo.rollout_steps=16", "policy.rgb=true",
+             "env.sensors=[rgb, depth, pointgoal_with_gps_compass]")  # fmt: skip
+    parent = NeuralTrainer(_config(trivial, tmp_path / "p", 128, *extra, resize_in_envs=False),
+                           progress=False)  # fmt: skip
+    assert parent._policy_images() is None
+    parent.train()
+    workers = NeuralTrainer(_config(trivial, tmp_path / "w", 128, *extra, workers=2),
+                            progress=False)  # fmt: skip
+    assert workers._policy_images() == {"size": [16, 16], "parts": ["rgb", "depth"]}
+    workers.train()
+    a, b = parent.model.state_dict(), workers.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_resume_refuses_a_changed_config_and_fresh_run_refuses_an_existing_dir(trivial, tmp_path):
     NeuralTrainer(_config(trivial, tmp_path / "r", 64, "ppo.rollout_steps=16"),
                   progress=False).train()  # fmt: skip

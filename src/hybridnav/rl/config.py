@@ -132,6 +132,8 @@ class TrainConfig:
     env workers step (1 on a 2-core machine: more fight the workers for the cores);
     update_threads: while updating, when the workers are idle (None: torch_threads).
     neural_weights: π^n's weights, for training the hybrid's switch (π^n stays frozen).
+    resize_in_envs: the env workers average the images to the network's input size
+    (`PolicyImages`; the same bits as the trainer doing it, with 16× less to send).
     init_weights: a weights file to start from instead of a random init (fine-tuning: the
     optimiser starts afresh, the policy must be the file's); the weights' metadata then
     counts its steps and commands as well.
@@ -156,6 +158,7 @@ class TrainConfig:
     half_weights: bool = True
     neural_weights: str | None = None
     init_weights: str | None = None
+    resize_in_envs: bool = True
     env: EnvConfig = field(default_factory=EnvConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -172,6 +175,8 @@ class TrainConfig:
             0 <= self.workers <= self.num_envs
         ):
             raise ValueError(f"workers must be an integer in 0..num_envs, got {self.workers!r}")
+        if not isinstance(self.resize_in_envs, bool):
+            raise ValueError(f"resize_in_envs must be true or false, got {self.resize_in_envs!r}")
         if not isinstance(self.parent_steps, bool):
             raise ValueError(f"parent_steps must be true or false, got {self.parent_steps!r}")
         if self.dataset is None and self.split is None:

@@ -26,7 +26,7 @@ from hybridnav.planners.classical import CLASSICAL_SENSORS
 from hybridnav.planners.hybrid import CLASSICAL, NEURAL, switch_model_from
 from hybridnav.planners.neural.policy import PROPOSALS_KEY, START_TOKEN, ActorCritic
 from hybridnav.planners.neural.weights import file_sha256, load_weights
-from hybridnav.rl.trainer import NeuralTrainer
+from hybridnav.rl.trainer import NeuralTrainer, policy_images_for
 
 __all__ = ["HybridTrainer", "switch_labels"]
 
@@ -87,6 +87,11 @@ class HybridTrainer(NeuralTrainer):
             p.requires_grad_(False)
         self.neural = neural.eval()
         return switch_model_from(neural, c.policy)
+
+    def _policy_images(self) -> dict[str, Any] | None:
+        # π^n (frozen) reads the same observations as the switch
+        return policy_images_for([self.neural.config, self.model.config],
+                                 self.config.resize_in_envs)  # fmt: skip
 
     def _meta(self) -> dict[str, Any]:
         # The π^n this switch is trained beside, so that an evaluation with another one is

@@ -61,6 +61,17 @@ _IMITATION_META = ("teacher", "hide_prev_action", "switch_margin", "switch_stick
                    "fallback_after", "clock_start_max")  # fmt: skip
 
 
+def policy_images_for(policies: list[Any], enabled: bool = True) -> dict[str, Any] | None:
+    """`make_train_env`'s `policy_images` for networks that all read the env's observations:
+    the parts any of them reads, at their common input size; None where they read the
+    images as rendered or at different sizes (then the trainer averages them itself)."""
+    sizes = {None if p.input_size is None else tuple(p.input_size) for p in policies}
+    if not enabled or len(sizes) != 1 or None in sizes:
+        return None
+    parts = [name for name in ("rgb", "depth") if any(getattr(p, name) for p in policies)]
+    return {"size": list(sizes.pop()), "parts": parts} if parts else None
+
+
 def _seed(*parts: int) -> int:
     ss = np.random.SeedSequence(entropy=[int(p) for p in parts])
     return int(ss.generate_state(1, np.uint32)[0])
@@ -76,11 +87,13 @@ def make_train_env(
     egomap: bool = False,
     scores: bool = False,
     memory_ring: int = 0,
+    policy_images: dict[str, Any] | None = None,
 ) -> gym.Env:
     """One training env (module-level so that spawned workers can build it): with the
     oracle's labels (`teacher`), or with the classical planner's proposals (`classical`, and
     the oracle switch's action `scores` for the switch's warm start); `memory_ring`: that
-    many sectors of `MemoryRingSensor`, for a π^n that reads them."""
+    many sectors of `MemoryRingSensor`, for a π^n that reads them; `policy_images`
+    (``size``, ``parts``): `PolicyImages`, the images averaged to the network's size here."""
     from hybridnav.rl.config import TrainConfig  # the EnvConfig round trip through a dict
 
     cfg = TrainConfig.from_dict({"env": env_config}).env
@@ -100,8 +113,14 @@ def make_train_env(
     if classical:
         from hybridnav.rl.proposals import ClassicalProposals
 
-        return ClassicalProposals(env, scores=scores)
-    return TeacherInfo(env, enabled=teacher)
+        env = ClassicalProposals(env, scores=scores)
+    else:
+        env = TeacherInfo(env, enabled=teacher)
+    if policy_images:
+        from hybridnav.planners.neural.images import PolicyImages
+
+        env = PolicyImages(env, policy_images["size"], policy_images["parts"])
+    return env
 
 
 class NeuralTrainer:
@@ -256,10 +275,15 @@ class NeuralTrainer:
         return {}
 
     # -- envs -----------------------------------------------------------------------------------
+    def _policy_images(self) -> dict[str, Any] | None:
+        """What `PolicyImages` averages in the env workers for the network(s) read here
+        (`resize_in_envs`); None where they read the images as rendered."""
+        return policy_images_for([self.model.config], self.config.resize_in_envs)
+
     def _env_kwargs(self) -> list[dict[str, Any]]:
         c = self.config
         env = c.to_dict()["env"]
-        wrap = self._wrapper()
+        wrap = {**self._wrapper(), "policy_images": self._policy_images()}
         n, rank, world = c.num_envs, self.dist.rank, self.dist.world_size
         if c.dataset is not None:
             return [dict(env_config=env, dataset=c.dataset, scenes_root=c.scenes, **wrap)
@@ -402,7 +426,7 @@ class NeuralTrainer:
         saved = TrainConfig.from_dict(obj.get("config", {})).to_dict()
         now = self.config.to_dict()
         keep = ("total_steps", "out_dir", "workers", "parent_steps", "device", "torch_threads",
-                "update_threads", "data_dir")  # fmt: skip
+                "update_threads", "data_dir", "resize_in_envs")  # fmt: skip
         diff = sorted(k for k in now if k not in keep and k != "ppo" and saved.get(k) != now[k])
         # PPO's learning-rate schedule may change from the update resumed on (annealing a
         # long run); the commands in the weights' metadata record each change.

@@ -190,6 +190,43 @@ def _area_resize(image: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.interpolate(image, size=size, mode="area")
 
 
+# An image part the env has already averaged to the network's input size (the trainer's
+# envs do it in their worker processes: `hybridnav.planners.neural.images.PolicyImages`).
+SMALL_KEYS = {"rgb": "rgb_small", "depth": "depth_small"}
+
+
+def image_part(
+    obs: Mapping[str, Any], name: str, size: tuple[int, int] | None,
+    device: torch.device | str = "cpu",
+) -> torch.Tensor:  # fmt: skip
+    """One image part ("rgb" or "depth") of batched observations as the network reads it:
+    (B, c, h, w) float32, rgb in [0, 1], area-averaged to `size` (None: as rendered). Read
+    from ``obs[SMALL_KEYS[name]]`` where an env has done this already (the same bits: the
+    average is per image), else computed from the raw sensor."""
+    small = obs.get(SMALL_KEYS[name]) if size is not None else None
+    if small is not None:
+        x = torch.as_tensor(np.asarray(small), device=device, dtype=torch.float32)
+        if tuple(x.shape[-2:]) != tuple(size):
+            raise ValueError(f"obs[{SMALL_KEYS[name]!r}] is {tuple(x.shape[-2:])}, the network "
+                             f"reads {tuple(size)}: the env's PolicyImages has another size")
+        return x
+    if name not in obs:
+        raise KeyError(f"the policy needs the {name!r} sensor; add it to the env's sensors")
+    if name == "rgb":
+        rgb = torch.as_tensor(np.asarray(obs["rgb"]), device=device)
+        x = rgb.permute(0, 3, 1, 2).contiguous().float().div_(255.0)
+    else:
+        depth = torch.as_tensor(np.asarray(obs["depth"]), device=device, dtype=torch.float32)
+        if depth.ndim == 3:
+            depth = depth[..., None]
+        x = depth.permute(0, 3, 1, 2).contiguous()
+    if size is not None and tuple(x.shape[-2:]) != tuple(size):
+        # each part on its own: the pool is per channel, and the concatenation then copies
+        # 16x fewer values
+        x = _area_resize(x, size)
+    return x
+
+
 def prepare_observations(
     obs: Mapping[str, Any], config: PolicyConfig, device: torch.device | str = "cpu"
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -199,25 +236,10 @@ def prepare_observations(
     ``depth`` (B, H, W, 1) normalised to [0, 1], ``pointgoal_with_gps_compass`` (B, 2).
     Images are area-averaged to `config.input_size` (an exact mean when the size divides).
     """
-    parts = []
-    if config.rgb:
-        if "rgb" not in obs:
-            raise KeyError("the policy needs the 'rgb' sensor; add it to the env's sensors")
-        rgb = torch.as_tensor(np.asarray(obs["rgb"]), device=device)
-        parts.append(rgb.permute(0, 3, 1, 2).contiguous().float().div_(255.0))
-    if config.depth:
-        if "depth" not in obs:
-            raise KeyError("the policy needs the 'depth' sensor; add it to the env's sensors")
-        depth = torch.as_tensor(np.asarray(obs["depth"]), device=device, dtype=torch.float32)
-        if depth.ndim == 3:
-            depth = depth[..., None]
-        parts.append(depth.permute(0, 3, 1, 2).contiguous())
     size = config.input_size
+    parts = [image_part(obs, name, size, device)
+             for name, on in (("rgb", config.rgb), ("depth", config.depth)) if on]  # fmt: skip
     if parts:
-        if size is not None and tuple(parts[0].shape[-2:]) != size:
-            # each part on its own: the pool is per channel, and the concatenation then
-            # copies 16x fewer values
-            parts = [_area_resize(x, size) for x in parts]
         image = parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
         # after the resize, fewer values to check: a NaN or inf pixel leaves its mean NaN
         # or inf
