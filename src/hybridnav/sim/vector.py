@@ -157,7 +157,10 @@ class _EnvFailure(Exception):
 
 
 def _call(env: gym.Env, name: str, args: tuple, kwargs: dict) -> Any:
-    attr = getattr(env, name)
+    # Down the wrapper stack (gymnasium's Wrapper no longer forwards attributes): a method
+    # of an inner wrapper (a trainer's `set_teacher`) is found under an outer one.
+    get = getattr(env, "get_wrapper_attr", None)
+    attr = get(name) if get is not None else getattr(env, name)
     return attr(*args, **kwargs) if callable(attr) else attr
 
 

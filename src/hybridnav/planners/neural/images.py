@@ -28,10 +28,10 @@ __all__ = ["PolicyImages"]
 class PolicyImages(gym.Wrapper):
     """Replaces the env's `parts` ("rgb", "depth") by ``obs[SMALL_KEYS[part]]``: (c, h, w)
     float32 images area-averaged to `size` (h, w), rgb scaled to [0, 1], as the network reads
-    them. `keep_raw` keeps the full-size sensors too (for a consumer that reads them)."""
+    them; the full-size sensors leave the observation."""
 
-    def __init__(self, env: gym.Env, size: Sequence[int], parts: Sequence[str] = ("rgb", "depth"),
-                 keep_raw: bool = False) -> None:  # fmt: skip
+    def __init__(self, env: gym.Env, size: Sequence[int],
+                 parts: Sequence[str] = ("rgb", "depth")) -> None:  # fmt: skip
         super().__init__(env)
         h, w = (int(v) for v in size)
         if h < 1 or w < 1:
@@ -42,32 +42,23 @@ class PolicyImages(gym.Wrapper):
         if unknown or missing:
             raise ValueError(f"PolicyImages averages the rgb and depth sensors; got {unknown} "
                              f"unknown and {missing} missing from the env")  # fmt: skip
-        self.size, self.parts, self.keep_raw = (h, w), tuple(parts), bool(keep_raw)
+        self.size, self.parts = (h, w), tuple(parts)
         for p in self.parts:
             channels = space[p].shape[-1] if len(space[p].shape) == 3 else 1
             space[SMALL_KEYS[p]] = spaces.Box(0.0, 1.0, (channels, h, w), np.float32)
-            if not self.keep_raw:
-                del space[p]
+            del space[p]
         self.observation_space = spaces.Dict(space)
         if multiprocessing.parent_process() is not None:
             # An env worker process: one thread, as the trainer's own collection runs (more
             # would fight the other workers for the cores).
             torch.set_num_threads(1)
 
-    def __getattr__(self, name: str) -> Any:
-        # The trainers call their wrappers' methods through the VectorEnv (`set_teacher`,
-        # `set_scores`); this wrapper goes outside them, so it passes such calls on.
-        if name.startswith("_"):
-            raise AttributeError(name)
-        return getattr(self.env, name)
-
     def _small(self, obs: dict[str, Any]) -> dict[str, Any]:
         out = dict(obs)
         for p in self.parts:
             x = image_part({p: np.asarray(obs[p])[None]}, p, self.size)
             out[SMALL_KEYS[p]] = x[0].numpy()
-            if not self.keep_raw:
-                del out[p]
+            del out[p]
         return out
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
