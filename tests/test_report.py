@@ -356,3 +356,61 @@ def test_table3_rows_are_the_switch_inputs_from_their_records(trio, tmp_path):
     assert t3[1]["ΔSPL vs first"] != t3[3]["ΔSPL vs first"]
     # one input is no ablation
     assert build_report(load_runs([dirs["depth"], dirs["depth-b"]]))["table3"] == []
+
+
+def test_two_variants_of_an_agent_are_two_rows_and_paired_against_the_first(trio, tmp_path):
+    """Two π^n weights files are two rows of Table I, each with its own run's numbers,
+    never one mean ± std as if they were seeds; "Variants, paired" gives a second switch
+    (here one pinned to the classical planner) minus the first, per episode, from the
+    records."""
+    import torch
+
+    from hybridnav.planners.hybrid import switch_model_from
+    from hybridnav.planners.neural.weights import load_weights, save_weights
+
+    root = trio["classical"].parent.parent
+    neural, info = load_weights(root / "neural.pt")
+    meta = {"camera": info["camera"], "env": {"max_depth": 10.0}}
+    pinned = switch_model_from(neural)
+    with torch.no_grad():  # always the classical planner
+        pinned.actor[2].bias.copy_(torch.tensor([20.0, -20.0]))
+    with torch.no_grad():  # a second π^n that never stops
+        neural.actor[2].bias[0] = -20.0
+    files = {"neural-b": save_weights(neural, tmp_path / "neural-b.pt", **meta),
+             "pinned": save_weights(pinned, tmp_path / "pinned.pt", **meta)}  # fmt: skip
+    dirs = {}
+    for name, agent, opts in (("neural-b", "neural", {"weights": str(files["neural-b"])}),
+                              ("pinned", "hybrid", {"weights": str(root / "neural.pt"),
+                                                    "switch_weights": str(files["pinned"])})):
+        dirs[name] = tmp_path / name
+        evaluate(agent, EnvConfig(max_steps=40), dataset=root / "rooms.json.gz", scenes=root,
+                 out_dir=dirs[name], progress=False, n_boot=50, agent_options=opts)  # fmt: skip
+    runs = load_runs([trio["classical"], trio["neural"], dirs["neural-b"], trio["hybrid"],
+                      dirs["pinned"]])  # fmt: skip
+    rep = build_report(runs)
+    t1 = {row["agent"]: row for row in rep["table1"]}
+    assert set(t1) == {"classical", "neural (weights=neural.pt)", "neural (weights=neural-b.pt)"}
+    for label, d in (("neural (weights=neural.pt)", trio["neural"]),
+                     ("neural (weights=neural-b.pt)", dirs["neural-b"])):  # fmt: skip
+        s = json.loads((d / "summary.json").read_text())["metrics"]["success"]
+        assert t1[label]["none: Success"] == f"{100 * s['mean']:.1f} [{100 * s['lo']:.1f}, " \
+                                             f"{100 * s['hi']:.1f}]"
+    rows = {(r["variant"], r["minus"]): r for r in rep["variants_paired_numbers"]}
+    hy = ("hybrid (switch_weights=pinned.pt)", "hybrid (switch_weights=switch.pt)")
+    ne = ("neural (weights=neural-b.pt)", "neural (weights=neural.pt)")
+    assert set(rows) == {hy, ne}  # the classical planner has one variant: no row
+    recs = {k: {r["episode_id"]: r for r in read_records(d / "episodes.jsonl")}
+            for k, d in (("first", trio["hybrid"]), ("pinned", dirs["pinned"]))}  # fmt: skip
+    eps = sorted(recs["first"], key=lambda e: recs["first"][e]["index"])
+    assert rows[hy]["n"] == len(eps) == 8
+    for m in ("success", "spl"):
+        d = np.array([float(recs["pinned"][e][m]) - float(recs["first"][e][m]) for e in eps])
+        row = rows[hy][m]
+        assert row["mean"] == pytest.approx(d.mean())
+        assert (row["lo"], row["hi"]) == pytest.approx(bootstrap_ci(d, 1000, seed=0))
+        assert (row["better"], row["worse"]) == (int((d > 1e-6).sum()), int((d < -1e-6).sum()))
+    assert any(rows[hy][m]["better"] + rows[hy][m]["worse"] for m in ("success", "spl"))
+    paths = write_report(runs, tmp_path / "rep")
+    assert "Variants, paired" in paths["md"].read_text()
+    with paths["variants_paired"].open() as f:
+        assert sorted(r["variant"] for r in csv.DictReader(f)) == sorted([hy[0], ne[0]])

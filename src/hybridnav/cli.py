@@ -497,8 +497,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
         paths["md"].write_text(paths["md"].read_text() + md)
         n_pics = len(files)
     print(f"{len(runs)} runs: Table I {len(rep['table1'])} rows, Table II {len(rep['table2'])}, "
-          f"hand-over {len(rep['handover'])}, Table III {len(rep['table3'])}, scene types "
-          f"{len(rep['scene_types'])}; wrote "
+          f"hand-over {len(rep['handover'])}, Table III {len(rep['table3'])}, variants paired "
+          f"{len(rep['variants_paired'])}, scene types {len(rep['scene_types'])}; wrote "
           f"{paths['md']} (+ .json, *.csv, {n_pics} pictures)")
     if rep["unused"]:
         print("runs in no table: " + ", ".join(rep["unused"]))

@@ -5,7 +5,8 @@ config (depth noise, actuation noise, camera), the seed and the metrics with 95 
 intervals. The report groups the runs:
 
 * Table I — low-level planners across noise settings: one row per low-level agent
-  (oracle, classical, neural), one column group per noise setting;
+  (oracle, classical, neural) and variant (two weights files are two rows, never pooled as
+  seeds), one column group per noise setting;
 * Table II — the hybrid against its baselines, per noise setting: classical, neural,
   random switch (mean ± std over its seeds, as the paper reports it), hybrid, oracle
   switch; Success, SPL, SPL^succ and the share of steps given to the neural planner;
@@ -19,6 +20,9 @@ intervals. The report groups the runs:
   Table II's intervals overlap when two agents solve mostly the same episodes; the paired
   one says whether a switch is really above a planner. A random switch's seeds are averaged
   per episode first (its expected score there);
+* variants, paired — where one agent ran as several variants (two π^n weights files, two
+  temperatures, two switches) in a setting: each minus the first one given, per episode,
+  with a paired 95 % bootstrap interval;
 * success by scene type — where a hybrid, the classical and the neural planner ran on the
   same episodes in one setting: per scene type the Success of each and the hybrid's gain
   over the best single planner of that type, with a 95 % bootstrap interval paired over
@@ -202,17 +206,15 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
                 and "egomap" not in str(r.options.get("switch_input", ""))]  # fmt: skip
 
     t1 = []
-    for agent in LOW_LEVEL:
-        row: dict[str, str] = {"agent": agent}
-        have = False
-        for s in settings:
-            rs = latest(agent, s)
-            if rs:
-                have = True
-                used.update(r.path for r in rs)
-                for m in ("success", "spl"):
-                    row[f"{s}: {LABELS[m]}"] = _mean_std(rs, m)
-        if have:
+    for agent in LOW_LEVEL:  # a row per variant: two weights of π^n are two rows, not seeds
+        for label, group in variants([r for r in runs if r.agent == agent]):
+            row: dict[str, str] = {"agent": label}
+            for s in settings:
+                rs = [r for r in group if r.noise == s]
+                if rs:
+                    used.update(r.path for r in rs)
+                    for m in ("success", "spl"):
+                        row[f"{s}: {LABELS[m]}"] = _mean_std(rs, m)
             t1.append(row)
     t2 = []
     for s in settings:
@@ -232,6 +234,7 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
     used |= paired_used
     handover, handover_numbers, handover_used = _handover_table(runs, settings)
     used |= handover_used
+    by_variant, by_variant_numbers = _variants_paired(runs, settings)
     return {
         "table1": t1,
         "table2": t2,
@@ -240,6 +243,8 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
         "handover": handover,
         "handover_numbers": handover_numbers,
         "table3": t3,
+        "variants_paired": by_variant,
+        "variants_paired_numbers": by_variant_numbers,
         "scene_types": scenes,
         "scene_types_numbers": scene_numbers,
         "runs": [{"path": str(r.path), "agent": r.agent, "noise": r.noise, "camera": r.camera,
@@ -540,6 +545,37 @@ def _paired_table(runs: list[Run], settings: list[str]) -> tuple[list, list, set
     return rows, numbers, used
 
 
+def _variants_paired(runs: list[Run], settings: list[str]) -> tuple[list, list]:
+    """(table rows of strings, the numbers): where one agent ran as several variants in a
+    setting (two weights files of π^n, two temperatures, two switches), each variant minus
+    the first one given, on the episodes both hold. Two checkpoints' intervals overlap when
+    they solve mostly the same episodes; the paired difference says whether one is better."""
+    rows, numbers = [], []
+    for s in settings:
+        for agent in dict.fromkeys((*LOW_LEVEL, *TABLE2_ORDER)):
+            groups = variants([r for r in runs if r.agent == agent and r.noise == s])
+            if len(groups) < 2 or len(groups[0][1]) != 1:
+                continue  # one variant, or a first one of several seeds: nothing to pair
+            first_label, (first,) = groups[0]
+            digest = first.summary.get("episodes_digest")
+            for label, rs in groups[1:]:
+                if {r.summary.get("episodes_digest") for r in rs} != {digest}:
+                    continue  # other episodes: no pairs
+                res = paired_differences(rs, first)
+                if res is None:
+                    continue
+                name = label + (f" ({len(rs)} seeds)" if len(rs) > 1 else "")
+                numbers.append({"noise": s, "variant": name, "minus": first_label, **res})
+                row = {"noise": s, "variant": name, "minus": first_label, "n": str(res["n"])}
+                for m in ("success", "spl"):
+                    d = res[m]
+                    row[f"Δ{LABELS[m]}"] = (f"{100 * d['mean']:+.1f} [{100 * d['lo']:+.1f}, "
+                                            f"{100 * d['hi']:+.1f}]")  # fmt: skip
+                    row[f"{LABELS[m]} better / worse"] = f"{d['better']} / {d['worse']}"
+                rows.append(row)
+    return rows, numbers
+
+
 def _scene_table(runs: list[Run], settings: list[str], pick: Any) -> tuple[list, list, set]:
     """(table rows of strings, the numbers, the runs used) for every setting that has a
     hybrid, a classical and a neural run on the same episodes."""
@@ -573,8 +609,8 @@ def _markdown(rows: list[dict[str, str]]) -> str:
 
 
 def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
-    """report.md, report.json, table{1,2,2_paired,3}.csv, handover.csv and scene_types.csv
-    in `out`; returns their paths."""
+    """report.md, report.json, table{1,2,2_paired,3}.csv, handover.csv, variants_paired.csv
+    and scene_types.csv in `out`; returns their paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rep = build_report(runs)
@@ -588,6 +624,9 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
                     "window of episode steps (%; in brackets the steps taken there, all "
                     "episodes)",
         "table3": "Table III — the switch's input (%, 95 % CI)",
+        "variants_paired": "Variants, paired — each variant of an agent (weights, options) "
+                           "minus the first one given, on the same episodes (percentage "
+                           "points, 95 % CI paired over episodes)",
         "scene_types": "Success by scene type — the hybrid's gain over the best single "
                        "planner of each type (%, 95 % CI paired over episodes)",
     }  # fmt: skip
@@ -616,7 +655,8 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
         md.insert(at, "![when each switch trusts π^n](handover.png)\n")
     paths["md"].write_text("\n".join(md) + "\n")
     paths["json"].write_text(json.dumps(rep, indent=1, ensure_ascii=False) + "\n")
-    for key in ("table1", "table2", "table2_paired", "handover", "table3", "scene_types"):
+    for key in ("table1", "table2", "table2_paired", "handover", "table3", "variants_paired",
+                "scene_types"):
         p = out / f"{key}.csv"
         rows = rep[key]
         cols = list(dict.fromkeys(k for r in rows for k in r))
