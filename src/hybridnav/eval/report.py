@@ -518,6 +518,18 @@ def _switch_groups(runs: list[Run], setting: str) -> list[tuple[str, list[Run]]]
     return groups
 
 
+def _paired_cells(res: dict[str, Any]) -> dict[str, str]:
+    """The paired tables' cells of one `paired_differences` result: ΔSuccess and ΔSPL in
+    points with their interval, and the episodes better / worse."""
+    cells = {}
+    for m in ("success", "spl"):
+        d = res[m]
+        cells[f"Δ{LABELS[m]}"] = (f"{100 * d['mean']:+.1f} [{100 * d['lo']:+.1f}, "
+                                  f"{100 * d['hi']:+.1f}]")  # fmt: skip
+        cells[f"{LABELS[m]} better / worse"] = f"{d['better']} / {d['worse']}"
+    return cells
+
+
 def _paired_table(runs: list[Run], settings: list[str]) -> tuple[list, list, set]:
     """(table rows of strings, the numbers, the runs used): every switch run against the
     classical and the neural run of its setting on the same episodes."""
@@ -536,12 +548,7 @@ def _paired_table(runs: list[Run], settings: list[str]) -> tuple[list, list, set
                 used.update(r.path for r in (*sw, ref))
                 numbers.append({"noise": s, "switch": name, "minus": ref_agent, **res})
                 row = {"noise": s, "switch": name, "minus": ref_agent, "n": str(res["n"])}
-                for m in ("success", "spl"):
-                    d = res[m]
-                    row[f"Δ{LABELS[m]}"] = (f"{100 * d['mean']:+.1f} [{100 * d['lo']:+.1f}, "
-                                            f"{100 * d['hi']:+.1f}]")  # fmt: skip
-                    row[f"{LABELS[m]} better / worse"] = f"{d['better']} / {d['worse']}"
-                rows.append(row)
+                rows.append({**row, **_paired_cells(res)})
     return rows, numbers, used
 
 
@@ -567,12 +574,7 @@ def _variants_paired(runs: list[Run], settings: list[str]) -> tuple[list, list]:
                 name = label + (f" ({len(rs)} seeds)" if len(rs) > 1 else "")
                 numbers.append({"noise": s, "variant": name, "minus": first_label, **res})
                 row = {"noise": s, "variant": name, "minus": first_label, "n": str(res["n"])}
-                for m in ("success", "spl"):
-                    d = res[m]
-                    row[f"Δ{LABELS[m]}"] = (f"{100 * d['mean']:+.1f} [{100 * d['lo']:+.1f}, "
-                                            f"{100 * d['hi']:+.1f}]")  # fmt: skip
-                    row[f"{LABELS[m]} better / worse"] = f"{d['better']} / {d['worse']}"
-                rows.append(row)
+                rows.append({**row, **_paired_cells(res)})
     return rows, numbers
 
 
