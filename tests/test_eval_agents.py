@@ -239,6 +239,15 @@ def test_collision_analysis_replays_the_bumps(trained, tmp_path, capsys):
     assert res["all"]["collisions_out_of_view"]["n"] == res["all"]["collisions"]
     q = res["all"]["nearest_in_view_at_collision_m"]
     assert 0 < q["q1"] <= q["median"] <= q["q3"]
+    # where its SPL went, split by the planner that chose each step
+    assert main(["analyze", str(ev), "--spl", "--out", str(tmp_path / "spl")]) == 0
+    spl = json.loads((tmp_path / "spl" / "spl.json").read_text())
+    assert set(spl["lost_by_planner"]) == {"classical", "neural"}
+    for part in ("away", "sideways", "near_goal"):
+        mine = [spl["lost_by_planner"][p][part]["value"] for p in ("classical", "neural")]
+        assert sum(mine) == pytest.approx(spl["lost"][part]["value"], abs=1e-12)
+    assert sum(v["value"] for v in spl["lost"].values()) == pytest.approx(
+        1.0 - sum(r["spl"] for r in recs) / len(recs), abs=1e-9)
     # a record the replay cannot reproduce is an error, not a quietly different tally
     lines = (ev / "episodes.jsonl").read_text().splitlines()
     first = json.loads(lines[0])

@@ -467,6 +467,16 @@ def _cmd_curves(args: argparse.Namespace) -> int:
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from hybridnav.eval.analysis import switch_in_view, write_switch_analysis
 
+    if args.collisions and args.spl:
+        raise ValueError("analyze takes --collisions or --spl, not both: run it twice")
+    if args.spl:
+        from hybridnav.eval.efficiency import spl_breakdown, write_spl_breakdown
+
+        res = spl_breakdown(args.run, args.data_dir, max_episodes=args.episodes, near=args.near)
+        paths = write_spl_breakdown(res, args.out or Path(args.run) / "analysis")
+        print(paths["md"].read_text().rstrip())
+        print(f"{res['episodes']} episodes; wrote {paths['md']}, {paths['json']}")
+        return 0
     if args.collisions:
         from hybridnav.eval.collisions import collision_behaviour, write_collision_behaviour
 
@@ -660,9 +670,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="running mean of success and SPL over N updates (default 5)")  # fmt: skip
     cu.set_defaults(func=_cmd_curves)
 
-    an = sub.add_parser("analyze", help="what the switch learned: its choices by what is in view")
+    an = sub.add_parser("analyze", help="what the switch learned: its choices by what is in "
+                        "view; with --collisions / --spl, how any agent bumps / loses SPL")
     an.add_argument("run", help="evaluation folder of a hybrid / random-switch / oracle-switch / "
-                    "fallback-switch (any agent with --collisions)")
+                    "fallback-switch (any agent with --collisions or --spl)")
     an.add_argument("--out", default=None, help="output folder (default RUN/analysis)")
     an.add_argument("--min-fraction", type=float, default=0.02,
                     help="share of the image a class must cover to count as in view")
@@ -670,6 +681,11 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--collisions", action="store_true",
                     help="instead: what the agent does after bumping into something (any "
                          "agent; per planner for a hybrid)")  # fmt: skip
+    an.add_argument("--spl", action="store_true",
+                    help="instead: where SPL is lost (failures, and the metres solved episodes "
+                         "walk away from, beside or near the goal; any agent)")  # fmt: skip
+    an.add_argument("--near", type=float, default=1.0,
+                    help="with --spl: metres from the goal that count as its approach")
     an.add_argument("--data-dir", default=None, help="where default splits are cached")
     an.set_defaults(func=_cmd_analyze)
 
