@@ -21,7 +21,7 @@ from hybridnav.planners.classical import (
 from hybridnav.scenes.navmesh import build_navgrid
 from hybridnav.scenes.primitives import box_room
 from hybridnav.scenes.procedural import generate_scene
-from hybridnav.scenes.scene import SceneMeta, SemanticClass
+from hybridnav.scenes.scene import Material, SceneMeta, SemanticClass
 from hybridnav.sim.agent import Action
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 from hybridnav.sim.episodes import Episode, sample_episodes
@@ -171,22 +171,27 @@ def test_collision_marks_the_cells_ahead_and_only_after_a_blocked_forward_step()
     scene = box_room((4.0, 3.0)).build(SceneMeta("plain_room"))
     ep = _episode("c", (2.0, 0.0, 0.6), 0.0, (2.0, 0.0, 2.5), scene)  # 0.42 m from a wall
     env = _env(scene, [ep])
-    obs, _ = env.reset(seed=0)
-    pl = ClassicalPlanner(env.camera)
-    pl.reset()
-    pl.update(obs)
-    flags = []
-    # moves 0.25; is blocked after 0.15 (a short step: actuation noise makes those too, so
-    # not yet a collision); is blocked at once (a collision); turns 90°; moves freely
-    for a in [F, F, F] + [L] * 9 + [F]:
-        obs, _r, _t, _tr, info = env.step(a)
-        pl.observe(a)
-        before = pl.egomap.obstacles.sum()
+    marked = {}
+    for mode in ("all", "unexplained"):
+        obs, _ = env.reset(seed=0)
+        pl = ClassicalPlanner(env.camera, ClassicalConfig(collision_marks=mode))
+        pl.reset()
         pl.update(obs)
-        flags.append((pl.collided, info["collided"]))
-        if pl.collided:
-            assert pl.egomap.obstacles.sum() > before
-    assert flags == [(False, False), (False, True), (True, True)] + [(False, False)] * 10
+        flags, marked[mode] = [], 0
+        # moves 0.25; is blocked after 0.15 (a short step: actuation noise makes those too,
+        # so not yet a collision); is blocked at once (a collision); turns 90°; moves freely
+        for a in [F, F, F] + [L] * 9 + [F]:
+            obs, _r, _t, _tr, info = env.step(a)
+            pl.observe(a)
+            before = pl.egomap.obstacles.sum()
+            pl.update(obs)
+            flags.append((pl.collided, info["collided"]))
+            if pl.collided:
+                marked[mode] += int(pl.egomap.obstacles.sum() > before)
+        assert flags == [(False, False), (False, True), (True, True)] + [(False, False)] * 10
+    # every collision marked; or only where the map does not hold what was hit: this wall
+    # was in view all along, so the collision is explained and nothing is added
+    assert marked == {"all": 1, "unexplained": 0}
     # The same blocked step, not reported as forward (observe not called): no marking.
     env.reset(seed=0)
     pl2 = ClassicalPlanner(env.camera)
@@ -196,6 +201,37 @@ def test_collision_marks_the_cells_ahead_and_only_after_a_blocked_forward_step()
     pl2.update(obs)
     assert not pl2.collided
     env.close()
+
+
+def test_a_collision_with_glass_the_map_lacks_is_marked():
+    """A glass pane across the room: depth sees the wall behind it, so the map holds no
+    obstacle where the body hits the pane; the collision is unexplained and marked, under
+    the default as under "all", and "none" marks nothing."""
+    b = box_room((4.0, 3.0))
+    b.add_box((0.0, 0.0, 0.40), (4.0, 2.5, 0.45), SemanticClass.GLASS_PARTITION,
+              Material.GLASS)  # fmt: skip
+    scene = b.build(SceneMeta("glass_room"))
+    ep = _episode("g", (2.0, 0.0, 1.1), 0.0, (2.0, 0.0, 2.5), scene)
+    env = _env(scene, [ep])
+    marked = {}
+    for mode in ("unexplained", "all", "none"):
+        obs, _ = env.reset(seed=0)
+        pl = ClassicalPlanner(env.camera, ClassicalConfig(collision_marks=mode))
+        pl.reset()
+        pl.update(obs)
+        ahead = pl.egomap.obstacles.copy()
+        collided = 0
+        for _ in range(5):
+            obs, _r, _t, _tr, info = env.step(F)
+            pl.observe(F)
+            pl.update(obs)
+            collided += pl.collided
+        assert collided >= 1
+        marked[mode] = int((pl.egomap.obstacles & ~ahead).sum())
+    assert marked["unexplained"] > 0 and marked["all"] > 0 and marked["none"] == 0
+    env.close()
+    with pytest.raises(ValueError, match="collision_marks"):
+        ClassicalConfig(collision_marks="some")
 
 
 def test_actuation_noise_is_not_taken_for_collisions():

@@ -66,6 +66,7 @@ __all__ = ["CLASSICAL_SENSORS", "ClassicalConfig", "ClassicalPlanner", "disc_off
 CLASSICAL_SENSORS = ("depth_metres", "pointgoal_with_gps_compass", "odometry")
 
 REUSE_MODES = ("none", "exact", "path")
+COLLISION_MARKS = ("unexplained", "all", "none")
 _GOAL_CIRCLE = 2.0  # cells: radius of the field's zero level set around the goal
 _NEIGHBOURS = np.array([(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)])
 
@@ -89,6 +90,15 @@ class ClassicalConfig:
     (100 val episodes, Redwood+: Success 63 -> 80 % with LoCoBot noise, 83 -> 93 % at
     Habitat's multiplier 0.5; 40 without actuation noise unchanged). A blocked step that
     still moved more is caught by the next one, which moves ~0.
+    collision_marks: which blocked forward steps get a bar of obstacle cells ahead:
+    "unexplained" (default) only those with no mapped obstacle within `explain_reach`
+    metres of the agent's centre, i.e. where the map does not already hold what was hit,
+    and those right after another blocked step;
+    "all" every one (as before 2026-12-20); "none" never. Under LoCoBot actuation noise a
+    step drifts 0.15 m sideways (σ) and brushes walls the map already has; a bar marked
+    ahead of the body then often lands in free space, a doorway say, and walls it off:
+    the planner detours. Without actuation noise collisions come from what the camera
+    cannot show (glass, low furniture), which the map does not explain, and are marked.
     stuck_collisions: after this many collisions in a row, turn away for
     `recover_turns` turns. thrash_tolerance: keep turning the same way unless reversing
     is better by more than this. plan_margin: the field is marched on obstacles dilated
@@ -116,6 +126,8 @@ class ClassicalConfig:
     max_turns: int = 18
     turn_penalty: float = 0.005
     collision_slack: float = 0.2
+    collision_marks: str = "unexplained"
+    explain_reach: float = 0.28
     stuck_collisions: int = 3
     recover_turns: int = 3
     thrash_tolerance: float = 0.03
@@ -129,7 +141,7 @@ class ClassicalConfig:
         if not isinstance(self.egomap, EgomapConfig):
             raise ValueError(f"ClassicalConfig.egomap must be an EgomapConfig, got {self.egomap!r}")
         for name in ("agent_radius", "turn_penalty", "collision_slack", "thrash_tolerance",
-                     "plan_margin"):  # fmt: skip
+                     "plan_margin", "explain_reach"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"ClassicalConfig.{name} must be a number >= 0, got {v!r}")
@@ -154,6 +166,9 @@ class ClassicalConfig:
             raise ValueError(
                 f"ClassicalConfig.window_margin must be None or a number >= 0, got {w!r}"
             )
+        if self.collision_marks not in COLLISION_MARKS:
+            raise ValueError(f"ClassicalConfig.collision_marks must be one of {COLLISION_MARKS}, "
+                             f"got {self.collision_marks!r}")  # fmt: skip
         if self.reuse not in REUSE_MODES:
             raise ValueError(
                 f"ClassicalConfig.reuse must be one of {REUSE_MODES}, got {self.reuse!r}"
@@ -208,6 +223,7 @@ class ClassicalPlanner:
         plan_cells = (config.agent_radius + config.plan_margin) / cell
         self._plan_disc = disc_offsets(plan_cells)
         self._plan_structure = _disc_structure(plan_cells)
+        self._reach = disc_offsets(config.explain_reach / cell)
         # Where the agent stands in the field's dilation, its value is the lowest one this
         # close (the candidates' step ends lie within it).
         self._near_cells = int(math.ceil(max(plan_cells, config.forward_step / cell))) + 1
@@ -312,9 +328,10 @@ class ClassicalPlanner:
                 if moved < cfg.forward_step - cfg.collision_slack:
                     self.collided = True
                     self._collisions += 1
-                    flat = em.mark_collision()
-                    self._follow_growth()
-                    self._inflate(flat)
+                    if self._marks_collision():
+                        flat = em.mark_collision()
+                        self._follow_growth()
+                        self._inflate(flat)
                 else:
                     self._collisions = 0
         self._started = True
@@ -331,6 +348,23 @@ class ClassicalPlanner:
         self._inflate(flat)
         if cfg.collision_from_depth:
             self._prev_depth = self._central(depth).copy()
+
+    def _marks_collision(self) -> bool:
+        """Whether this blocked step gets a collision bar (`ClassicalConfig.collision_marks`):
+        under "unexplained", only when no mapped obstacle lies within `explain_reach` of
+        the agent's centre (the body's radius plus a few cells: what it touched), or when
+        the step before was blocked too (pushing again where it stood: the map's wall is
+        nearer than the dilation says, as at a corner it brushes)."""
+        mode = self.config.collision_marks
+        if mode != "unexplained" or self._collisions >= 2:
+            return mode != "none"
+        em = self.egomap
+        p = em.pose.position
+        r, c = (int(v) for v in em.world_to_cell(np.array([p[0], p[2]])))
+        rr, cc = r + self._reach[:, 0], c + self._reach[:, 1]
+        nz, nx = em.shape
+        ok = (rr >= 0) & (rr < nz) & (cc >= 0) & (cc < nx)
+        return not bool(em.obstacles[rr[ok], cc[ok]].any())
 
     def _central(self, depth: np.ndarray) -> np.ndarray:
         """The middle half of the depth image (both ways), where a forward step moves the
