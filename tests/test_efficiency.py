@@ -6,6 +6,7 @@ import json
 import math
 
 import pytest
+from PIL import Image
 
 from hybridnav.cli import main
 from hybridnav.eval import runner
@@ -68,6 +69,8 @@ def test_spl_breakdown_puts_a_detour_away_from_the_goal(scripted_run, tmp_path, 
     assert main(["analyze", str(ev), "--spl", "--out", str(tmp_path / "an")]) == 0
     assert "steps away from the goal" in capsys.readouterr().out
     res = json.loads((tmp_path / "an" / "spl.json").read_text())
+    with Image.open(tmp_path / "an" / "spl.png") as img:
+        assert img.width >= 600
     lost = {k: v["value"] for k, v in res["lost"].items()}
     spl = sum(r["spl"] for r in recs.values()) / 3
     assert res["spl"]["value"] == pytest.approx(spl)

@@ -475,7 +475,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         res = spl_breakdown(args.run, args.data_dir, max_episodes=args.episodes, near=args.near)
         paths = write_spl_breakdown(res, args.out or Path(args.run) / "analysis")
         print(paths["md"].read_text().rstrip())
-        print(f"{res['episodes']} episodes; wrote {paths['md']}, {paths['json']}")
+        print(f"{res['episodes']} episodes; wrote {paths['md']}, {paths['png']}, {paths['json']}")
         return 0
     if args.collisions:
         from hybridnav.eval.collisions import collision_behaviour, write_collision_behaviour

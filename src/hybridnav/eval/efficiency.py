@@ -189,12 +189,50 @@ _LABELS = {
 }
 
 
+_COLOURS = {
+    "spl": (60, 150, 80),
+    "timeout": (200, 60, 50),
+    "stopped_short": (240, 150, 40),
+    "away": (70, 110, 200),
+    "sideways": (140, 170, 230),
+    "near_goal": (170, 120, 200),
+}
+
+
+def _picture(result: dict[str, Any], path: Path) -> None:
+    """One bar of 100 points: the SPL kept, then each part lost, with a legend."""
+    from PIL import Image, ImageDraw
+
+    w, left, bar_y, bar_h = 720, 10, 30, 34
+    img = Image.new("RGB", (w, 70 + 18 * (len(PARTS) + 1)), "white")
+    dr = ImageDraw.Draw(img)
+    dr.text((left, 8), f"where the SPL goes: {result['agent']}, {result['episodes']} episodes "
+            f"(100 points = every episode on its geodesic)", fill="black")  # fmt: skip
+    span = w - 2 * left
+    parts = [("spl", result["spl"]["value"], "SPL")] + [
+        (k, result["lost"][k]["value"], "lost: " + _LABELS[k].format(near=result["near_m"]))
+        for k in PARTS
+    ]
+    x = float(left)
+    for key, v, _ in parts:
+        x1 = x + span * max(v, 0.0)
+        if x1 - x >= 1:
+            dr.rectangle([int(x), bar_y, int(x1), bar_y + bar_h], fill=_COLOURS[key])
+        x = x1
+    for i, (key, v, label) in enumerate(parts):
+        y = bar_y + bar_h + 10 + 18 * i
+        dr.rectangle([left, y + 2, left + 12, y + 12], fill=_COLOURS[key])
+        dr.text((left + 20, y), f"{100 * v:5.1f}  {label}", fill="black")
+    img.save(path)
+
+
 def write_spl_breakdown(result: dict[str, Any], out: str | Path) -> dict[str, Path]:
-    """spl.json and spl.md (the table of parts, then what solved episodes and time-outs
-    walked)."""
+    """spl.json, spl.md (the table of parts, then what solved episodes and time-outs
+    walked) and spl.png (the same as one bar)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"json": out / "spl.json", "md": out / "spl.md"}
+    paths = {"json": out / "spl.json", "md": out / "spl.md", "png": out / "spl.png"}
+    _picture(result, paths["png"])
     paths["json"].write_text(json.dumps(result, indent=1) + "\n")
 
     def pts(c: dict[str, float]) -> str:
