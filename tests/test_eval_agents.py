@@ -164,6 +164,13 @@ def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path
     assert set(DEMO_AGENTS) == set(agents)
     md = (tmp_path / "demo" / "report.md").read_text()
     assert "Table II" in md and "trajectories_000.png" in md
+    # where each agent's SPL went: a row per agent whose parts add up to 1 - SPL
+    budget = md.split("## Where the SPL goes")[1].split("\n## ")[0]
+    rows = [r.split("|")[1:-1] for r in budget.splitlines() if r.startswith("| ")][1:]
+    assert [r[0].strip() for r in rows] == list(DEMO_AGENTS)
+    for r in rows:
+        spl, lost = float(r[2]), [float(x) for x in r[3:]]
+        assert len(lost) == 5 and abs(100 * spl + sum(lost) - 100) < 0.6
     assert (tmp_path / "demo" / "trajectories_000.png").stat().st_size > 1000
     # the hybrid with its switch's most likely decisions, and the sticky oracle switch
     from hybridnav.planners.hybrid import load_hybrid

@@ -63,12 +63,22 @@ def test_tables_hold_each_runs_summary(runs, tmp_path):
     assert paths["table1"].read_text().splitlines()[0].startswith("agent,")
 
 
+def main_report_md(tmp_path, dirs) -> str:
+    assert main(["report", str(dirs[("oracle", "none")]), "--out", str(tmp_path / "r0")]) == 0
+    return (tmp_path / "r0" / "report.md").read_text()
+
+
 def test_report_cli_and_bad_input(runs, tmp_path, capsys):
     root, dirs = runs
     assert main(["report", str(dirs[("oracle", "none")]), str(dirs[("classical", "none")]),
-                 "--out", str(tmp_path / "r")]) == 0  # fmt: skip
+                 "--out", str(tmp_path / "r"), "--spl"]) == 0  # fmt: skip
     assert "2 runs" in capsys.readouterr().out
-    assert (tmp_path / "r" / "report.md").exists()
+    md = (tmp_path / "r" / "report.md").read_text()
+    budget = md.split("## Where the SPL goes")[1]  # --spl: a row per run, in the order given
+    rows = [r.split("|")[1:-1] for r in budget.splitlines() if r.startswith("| ")][1:]
+    assert [r[0].strip() for r in rows] == [str(dirs[("oracle", "none")]),
+                                            str(dirs[("classical", "none")])]  # fmt: skip
+    assert "Where the SPL goes" not in main_report_md(tmp_path, dirs)
     (tmp_path / "empty").mkdir()
     with pytest.raises(ReportError, match="no summary.json"):
         load_runs([tmp_path / "empty"])

@@ -506,6 +506,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
         md, files = pictures_for_runs(runs, args.out, args.pictures)
         paths["md"].write_text(paths["md"].read_text() + md)
         n_pics = len(files)
+    if args.spl:
+        from hybridnav.eval.demo import spl_budget_section
+
+        section = spl_budget_section({str(r.path): Path(r.path) for r in runs})
+        paths["md"].write_text(paths["md"].read_text() + section)
     print(f"{len(runs)} runs: Table I {len(rep['table1'])} rows, Table II {len(rep['table2'])}, "
           f"hand-over {len(rep['handover'])}, Table III {len(rep['table3'])}, variants paired "
           f"{len(rep['variants_paired'])}, scene types {len(rep['scene_types'])}; wrote "
@@ -695,6 +700,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--partial", action="store_true",
                    help="also unfinished evaluations (no summary.json yet), over the episodes "
                         "they have recorded: a look at a long run while it goes on")  # fmt: skip
+    r.add_argument("--spl", action="store_true",
+                   help="add where each run's SPL goes (`analyze --spl` of every run: about "
+                        "2 minutes per 1,000 episodes)")  # fmt: skip
     r.add_argument("--pictures", type=int, default=3,
                    help="episodes drawn per setting (Fig. 4 paths; a hybrid's Fig. 6 rollout "
                         "and its failures); 0: tables only")  # fmt: skip

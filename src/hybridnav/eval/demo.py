@@ -145,8 +145,19 @@ def run_demo(
     runs = load_runs(list(run_dirs.values()))
     paths = write_report(runs, out)
     md, pics = report_pictures(run_dirs, out, pictures=pictures, failures=failures)
-    paths["md"].write_text(paths["md"].read_text() + md)
+    paths["md"].write_text(paths["md"].read_text() + spl_budget_section(run_dirs) + md)
     return {"report": build_report(runs), "paths": paths, "pictures": pics}
+
+
+def spl_budget_section(run_dirs: dict[str, Path]) -> str:
+    """The report's "where the SPL goes" table (`hybridnav analyze --spl` of each run:
+    seconds, nothing is rendered), so that a reader sees whether an agent loses SPL to
+    failures or to long paths, and where on them."""
+    from hybridnav.eval.efficiency import spl_breakdown, spl_budget_markdown
+
+    results = {label: spl_breakdown(d, n_boot=200) for label, d in run_dirs.items()}
+    return ("\n## Where the SPL goes (points of SPL lost, `hybridnav analyze RUN --spl`)\n\n"
+            + spl_budget_markdown(results))  # fmt: skip
 
 
 def report_pictures(

@@ -37,7 +37,7 @@ import numpy as np
 from hybridnav.eval.metrics import bootstrap_ci
 from hybridnav.sim.env import PointNavEnv
 
-__all__ = ["PARTS", "spl_breakdown", "write_spl_breakdown"]
+__all__ = ["PARTS", "spl_breakdown", "spl_budget_markdown", "write_spl_breakdown"]
 
 PARTS = ("timeout", "stopped_short", "away", "sideways", "near_goal")
 _STEP_PARTS = ("away", "sideways", "near_goal")
@@ -267,3 +267,18 @@ def write_spl_breakdown(result: dict[str, Any], out: str | Path) -> dict[str, Pa
                f"{q['q3']:.2f} m (quartiles)."]  # fmt: skip
     paths["md"].write_text("\n".join(md) + "\n")
     return paths
+
+
+def spl_budget_markdown(results: dict[str, dict[str, Any]]) -> str:
+    """One table row per run (`results`: label -> `spl_breakdown` result): its SPL and
+    the points each part took; for reports that set several agents side by side."""
+    if not results:
+        return ""
+    near = {r["near_m"] for r in results.values()}
+    head = ["run", "episodes", "SPL", *(_LABELS[k].format(near=min(near)) for k in PARTS)]
+    md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for label, r in results.items():
+        cells = [label, str(r["episodes"]), f"{r['spl']['value']:.3f}"]
+        cells += [f"{100 * r['lost'][k]['value']:.1f}" for k in PARTS]
+        md.append("| " + " | ".join(cells) + " |")
+    return "\n".join(md) + "\n"
