@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from hybridnav.eval.efficiency import quartiles
 from hybridnav.eval.metrics import bootstrap_ratio_ci
 from hybridnav.geometry import Pose2D
 from hybridnav.scenes.scene import Scene
@@ -64,14 +65,6 @@ def nearest_in_view(renderer: Renderer, scene: Scene, pose: Pose2D) -> float:
     return float(hit.min()) if hit.size else float("inf")
 
 
-def _quartiles(values: list[float]) -> dict[str, float] | None:
-    """Quartiles of the nearest depth seen before collisions (inf: nothing in view)."""
-    if not values:
-        return None
-    q = np.quantile(np.asarray(values), [0.25, 0.5, 0.75])
-    return {"q1": float(q[0]), "median": float(q[1]), "q3": float(q[2])}
-
-
 def collision_behaviour(
     run_dir: str | Path,
     data_dir: str | Path | None = None,
@@ -86,14 +79,9 @@ def collision_behaviour(
     nothing nearer than `near` metres in the frame acted on; per planner for a hybrid run."""
     if not (isinstance(near, int | float) and 0 < near < float("inf")):
         raise ValueError(f"near must be a positive number of metres, got {near!r}")
-    from hybridnav.eval.view import load_run  # the run's episodes, found again and checked
+    from hybridnav.eval.view import load_replayable  # the run's episodes, found, checked
 
-    run = load_run(run_dir, data_dir)
-    recs = [run.records[i] for i in sorted(run.records)]
-    if max_episodes is not None:
-        recs = recs[:max_episodes]
-    if not recs:
-        raise ValueError(f"{run_dir} has no finished episodes to replay")
+    run, recs = load_replayable(run_dir, data_dir, max_episodes)
     config = dataclasses.replace(run.env_config, sensors=("pointgoal_with_gps_compass",))
     hybrid = all("decisions" in r for r in recs)
     groups = ("all", "classical", "neural") if hybrid else ("all",)
@@ -168,7 +156,7 @@ def collision_behaviour(
             "actions_after_collision": after[g],
             "collisions_out_of_view": _rate(c["collided_out_of_view"], c["collided"], n_boot,
                                             seed),  # fmt: skip
-            "nearest_in_view_at_collision_m": _quartiles(seen[g]),
+            "nearest_in_view_at_collision_m": quartiles(seen[g]),
         }
     return out
 

@@ -37,7 +37,7 @@ import numpy as np
 from hybridnav.eval.metrics import bootstrap_ci
 from hybridnav.sim.env import PointNavEnv
 
-__all__ = ["PARTS", "spl_breakdown", "spl_budget_markdown", "write_spl_breakdown"]
+__all__ = ["PARTS", "quartiles", "spl_breakdown", "spl_budget_markdown", "write_spl_breakdown"]
 
 PARTS = ("timeout", "stopped_short", "away", "sideways", "near_goal")
 _STEP_PARTS = ("away", "sideways", "near_goal")
@@ -55,7 +55,8 @@ def _interval(x: np.ndarray, n_boot: int, seed: int) -> dict[str, float]:
     return {"value": float(x.mean()), "lo": lo, "hi": hi}
 
 
-def _quartiles(values: list[float]) -> dict[str, float] | None:
+def quartiles(values: list[float]) -> dict[str, float] | None:
+    """Quartiles (q1, median, q3) of `values`; None for none."""
     if not values:
         return None
     q = np.quantile(np.asarray(values), [0.25, 0.5, 0.75])
@@ -74,14 +75,9 @@ def spl_breakdown(
     the module docstring), with the metres of excess per solved episode and how near the
     time-outs came to the goal; per planner for a hybrid run."""
     near = _check_near(near)
-    from hybridnav.eval.view import failure_tag, load_run  # the run's episodes, checked
+    from hybridnav.eval.view import failure_tag, load_replayable  # episodes found, checked
 
-    run = load_run(run_dir, data_dir)
-    recs = [run.records[i] for i in sorted(run.records)]
-    if max_episodes is not None:
-        recs = recs[:max_episodes]
-    if not recs:
-        raise ValueError(f"{run_dir} has no finished episodes to replay")
+    run, recs = load_replayable(run_dir, data_dir, max_episodes)
     if any("actions" not in r for r in recs):
         raise ValueError(f"{run_dir}: its records hold no actions to replay; evaluate again "
                          "with this hybridnav (it records them)")  # fmt: skip
@@ -169,7 +165,7 @@ def spl_breakdown(
         "timeouts": {
             "episodes": len(closest_timeout),
             "came_within_near": int(sum(c < near for c in closest_timeout)),
-            "closest_m": _quartiles(closest_timeout),
+            "closest_m": quartiles(closest_timeout),
         },
     }
     if hybrid:

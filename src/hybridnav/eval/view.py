@@ -48,6 +48,7 @@ __all__ = [
     "episode_picture",
     "failure_sheet",
     "failure_tag",
+    "load_replayable",
     "load_run",
     "parse_steps",
     "replay",
@@ -145,6 +146,20 @@ def load_run(run_dir: str | Path, data_dir: str | Path | None = None) -> Run:
     records = {int(r["index"]): r for r in runner.read_records(path / runner.RECORDS_FILE)}
     env_config = EnvConfig.from_dict(config["env_config"])
     return Run(path, config, records, episodes, root, env_config)
+
+
+def load_replayable(
+    run_dir: str | Path, data_dir: str | Path | None = None, max_episodes: int | None = None
+) -> tuple[Run, list[dict[str, Any]]]:
+    """`load_run` and its records in index order (the first `max_episodes`), for the
+    analyses that replay them; refuses a run with none."""
+    run = load_run(run_dir, data_dir)
+    recs = [run.records[i] for i in sorted(run.records)]
+    if max_episodes is not None:
+        recs = recs[:max_episodes]
+    if not recs:
+        raise ValueError(f"{run_dir} has no finished episodes to replay")
+    return run, recs
 
 
 def parse_steps(text: str) -> list[int | str]:
