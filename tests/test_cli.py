@@ -115,3 +115,43 @@ def test_evaluate_uses_the_camera_the_weights_were_trained_with(tmp_path, capsys
     assert main([*base, "--camera", "locobot", "--out", str(tmp_path / "bad")]) == 2
     err = capsys.readouterr().err
     assert "trained with a 79.0° camera" in err and "Traceback" not in err
+
+
+def test_classical_options_reach_the_planner_and_the_run(tmp_path, capsys):
+    """`--classical-option KEY=VALUE` sets a ClassicalConfig field for the classical agent:
+    recorded in the run (so a report tells the variants apart) and changing its actions
+    where the setting matters; bad keys, values and agents are one clear line."""
+    dataset, scenes = write_trivial_task(tmp_path / "task", n=2)
+    base = ["evaluate", "--agent", "classical", "--dataset", str(dataset), "--scenes",
+            str(scenes), "--quiet"]  # fmt: skip
+    runs = {}
+    for name, extra in (("default", []),
+                        ("far", ["--classical-option", "agent_radius=1.2",
+                                 "--classical-option", "collision_marks=all"])):  # fmt: skip
+        assert main([*base, *extra, "--out", str(tmp_path / name)]) == 0
+        runs[name] = read_records(tmp_path / name / "episodes.jsonl")
+    conf = json.loads((tmp_path / "far" / "config.json").read_text())
+    assert conf["agent_options"] == {"agent_radius": 1.2, "collision_marks": "all"}
+    assert "agent_options" not in json.loads((tmp_path / "default" / "config.json").read_text())
+    # the recorded options build the planner the run used
+    from hybridnav.eval.runner import AGENTS
+    from hybridnav.sim.env import EnvConfig, PointNavEnv
+    from hybridnav.sim.episodes import read_dataset
+
+    env = PointNavEnv(EnvConfig(sensors=AGENTS["classical"].sensors),
+                      episodes=read_dataset(dataset), scenes_root=scenes)  # fmt: skip
+    planner = AGENTS["classical"].make(env, **conf["agent_options"])
+    assert planner.config.agent_radius == 1.2 and planner.config.collision_marks == "all"
+    assert AGENTS["classical"].make(env).config.collision_marks == "unexplained"
+    env.close()
+    assert all(len(v) == 2 for v in runs.values())
+    capsys.readouterr()
+    for extra, says in ((["--classical-option", "turn_penalty=-1"], "turn_penalty"),
+                        (["--classical-option", "nope=1"], "KEY one of"),
+                        (["--classical-option", "reuse"], "KEY=VALUE")):  # fmt: skip
+        assert main([*base, *extra, "--out", str(tmp_path / "x")]) == 2
+        assert says in capsys.readouterr().err
+    assert main(["evaluate", "--agent", "oracle", "--dataset", str(dataset), "--scenes",
+                 str(scenes), "--classical-option", "reuse=exact", "--out",
+                 str(tmp_path / "y")]) == 2  # fmt: skip
+    assert "for the classical agent" in capsys.readouterr().err

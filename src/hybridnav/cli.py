@@ -330,11 +330,12 @@ def _agent_options(args: argparse.Namespace) -> dict:
         if args.deterministic:
             raise ValueError("--temperature samples; --deterministic takes the argmax: "
                              "give one of them")  # fmt: skip
+    classical = _classical_options(getattr(args, "classical_option", None) or [], args.agent)
     if args.agent not in learned:
         if args.weights or args.switch_weights or args.deterministic:
             raise ValueError(f"--weights / --switch-weights / --deterministic are for the "
                              f"{', '.join(learned)} agents, not {args.agent}")  # fmt: skip
-        return {}
+        return classical
     options: dict = {"weights": args.weights or DEFAULT_NEURAL_WEIGHTS, "seed": args.seed}
     if args.agent == "hybrid":
         options["switch_weights"] = args.switch_weights or DEFAULT_SWITCH_WEIGHTS
@@ -354,6 +355,32 @@ def _agent_options(args: argparse.Namespace) -> dict:
     if getattr(args, "oracle_sticky", False):
         options["sticky"] = True
     return options
+
+
+def _classical_options(pairs: list[str], agent: str) -> dict:
+    """`--classical-option KEY=VALUE` pairs: ClassicalConfig fields for the classical
+    agent (values read as YAML: 0.2, true, all), checked by building the config."""
+    if not pairs:
+        return {}
+    import dataclasses
+
+    import yaml
+
+    from hybridnav.planners.classical import ClassicalConfig
+
+    if agent != "classical":
+        raise ValueError(f"--classical-option is for the classical agent, not {agent}")
+    fields = sorted(f.name for f in dataclasses.fields(ClassicalConfig) if f.name != "egomap")
+    out: dict = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.strip()
+        if not sep or key not in fields:
+            raise ValueError(f"--classical-option {pair!r}: give KEY=VALUE with KEY one of "
+                             f"{', '.join(fields)}")  # fmt: skip
+        out[key] = yaml.safe_load(text)
+    ClassicalConfig(**out)  # a bad value is the config's clear error, before any episode
+    return out
 
 
 def _command_line(args: argparse.Namespace) -> list[str]:
@@ -611,6 +638,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--oracle-margin", type=float, default=None, metavar="M",
                    help="oracle-switch agent: take π^n's proposal only where it is better by "
                         "more than M metres on the true geodesic field (default 0)")  # fmt: skip
+    v.add_argument("--classical-option", action="append", default=None, metavar="KEY=VALUE",
+                   help="classical agent: a ClassicalConfig setting (repeatable), e.g. "
+                        "collision_marks=all (the marking before 2026-12-20)")  # fmt: skip
     v.add_argument("--oracle-sticky", action="store_true",
                    help="oracle-switch agent: the margin protects whichever planner drives "
                         "(hysteresis; the classical one first)")  # fmt: skip
