@@ -107,20 +107,20 @@ def test_tiny_ppo_run_learns_the_trivial_task(trivial, tmp_path):
 
 def test_resumed_run_ends_with_the_same_weights(trivial, tmp_path):
     extra = ("ppo.rollout_steps=16", "imitation.steps=128")  # imitation, then PPO
-    full = NeuralTrainer(_config(trivial, tmp_path / "a", 512, *extra, checkpoint_every=2),
-                         progress=False)  # fmt: skip
+    full = NeuralTrainer(_config(trivial, tmp_path / "a", 512, *extra, checkpoint_every=2,
+                                 snapshot_every=4), progress=False)  # fmt: skip
     full.train()
     part = _config(trivial, tmp_path / "b", 192, *extra, checkpoint_every=2)
     NeuralTrainer(part, progress=False).train()  # "killed" after update 3 (checkpoint at 2)
     ckpt = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)
     assert ckpt["update"] == 3
     # a kill between checkpoints: roll the checkpoint back to update 2 by re-running to it
-    NeuralTrainer(_config(trivial, tmp_path / "c", 128, *extra, checkpoint_every=2),
-                  progress=False).train()  # fmt: skip
+    NeuralTrainer(_config(trivial, tmp_path / "c", 128, *extra, checkpoint_every=2,
+                          snapshot_every=4), progress=False).train()  # fmt: skip
     with open(tmp_path / "c" / "metrics.jsonl", "a") as f:
         f.write('{"update": 3, "partial": tr')  # a line cut by the kill
-    resumed = NeuralTrainer(_config(trivial, tmp_path / "c", 512, *extra, checkpoint_every=2),
-                            resume=True, progress=False)  # fmt: skip
+    resumed = NeuralTrainer(_config(trivial, tmp_path / "c", 512, *extra, checkpoint_every=2,
+                                    snapshot_every=4), resume=True, progress=False)  # fmt: skip
     assert resumed.update == 2
     at_resume = {k: v.clone() for k, v in resumed.model.state_dict().items()}
     resumed.train()
@@ -132,6 +132,20 @@ def test_resumed_run_ends_with_the_same_weights(trivial, tmp_path):
     assert lines[-1]["phase"] == "ppo"
     # The resumed run trained on from update 2 (so the equality above is not vacuous).
     assert not all(torch.equal(at_resume[k], b[k]) for k in b)
+    # snapshot_every: the policy every 4 updates, the same files whether or not killed
+    snaps = sorted(p.name for p in (tmp_path / "a").glob("weights.update*.pt"))
+    assert snaps == ["weights.update000004.pt", "weights.update000008.pt"]
+    assert sorted(p.name for p in (tmp_path / "c").glob("weights.update*.pt")) == snaps
+    for name in snaps:
+        sa = torch.load(tmp_path / "a" / name, weights_only=False)["state_dict"]
+        sc = torch.load(tmp_path / "c" / name, weights_only=False)["state_dict"]
+        assert all(torch.equal(sa[k], sc[k]) for k in sa)
+    last = torch.load(tmp_path / "a" / "weights.pt", weights_only=False)["state_dict"]
+    first = torch.load(tmp_path / "a" / snaps[0], weights_only=False)["state_dict"]
+    assert all(torch.equal(sa[k], last[k]) for k in sa)  # update 8 is the end
+    assert not all(torch.equal(first[k], last[k]) for k in last)
+    with pytest.raises(ValueError, match="snapshot_every"):
+        _config(trivial, tmp_path / "d", 128, checkpoint_every=2, snapshot_every=3)
 
 
 def test_parent_stepping_its_block_trains_the_same_weights(trivial, tmp_path):

@@ -139,7 +139,11 @@ class TrainConfig:
     counts its steps and commands as well.
     checkpoint_every: updates between
     checkpoints; every env restarts its episode there (seeded from the run seed and the
-    update), which is what makes a resumed run identical to an uninterrupted one."""
+    update), which is what makes a resumed run identical to an uninterrupted one.
+    snapshot_every: every N updates (a multiple of checkpoint_every; None: never) also
+    write the policy as ``weights.update<U>.pt``. Rounds of PPO move SPL by ±2 points either
+    way, so the last weights are not always the best: snapshots let a run's own points be
+    compared on a split it did not train on (custom for π^n; never val, which reports)."""
 
     seed: int = 0
     total_steps: int = 1_000_000
@@ -152,6 +156,7 @@ class TrainConfig:
     data_dir: str | None = None
     out_dir: str = "runs/train_neural"
     checkpoint_every: int = 25
+    snapshot_every: int | None = None
     device: str = "auto"
     torch_threads: int | None = None
     update_threads: int | None = None
@@ -169,6 +174,11 @@ class TrainConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        k = self.snapshot_every
+        if k is not None and (isinstance(k, bool) or not isinstance(k, int) or k < 1
+                              or k % self.checkpoint_every):  # fmt: skip
+            raise ValueError(f"snapshot_every must be null or a multiple of checkpoint_every "
+                             f"({self.checkpoint_every}), got {k!r}")  # fmt: skip
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
         if isinstance(self.workers, bool) or not isinstance(self.workers, int) or not (

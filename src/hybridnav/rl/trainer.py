@@ -416,6 +416,20 @@ class NeuralTrainer:
                 if p != keep:
                     p.unlink(missing_ok=True)
 
+    def _write_weights(self, path: Path, **meta: Any) -> None:
+        save_weights(self.model, path, camera=self.camera, env=self.config.to_dict()["env"],
+                     meta={**self._meta(), **meta}, half=self.config.half_weights)  # fmt: skip
+
+    def snapshot_path(self, update: int) -> Path:
+        """Where `snapshot_every` writes the policy after `update` updates."""
+        return self.out / f"weights.update{update:06d}.pt"
+
+    def _save_snapshot(self) -> None:
+        """The policy as a weights file beside the checkpoint (`snapshot_every`); right after
+        a checkpoint, so a resumed run writes the same files from there on."""
+        if self.dist.is_main:
+            self._write_weights(self.snapshot_path(self.update))
+
     def _load_checkpoint(self) -> None:
         path = self.out / CHECKPOINT
         if not path.exists():
@@ -624,6 +638,8 @@ class NeuralTrainer:
                     self.on_update(last)
                 if self.update % c.checkpoint_every == 0 or self.update == self.num_updates:
                     self._save_checkpoint()
+                if c.snapshot_every and self.update % c.snapshot_every == 0:
+                    self._save_snapshot()
         finally:
             envs.close()
             if bar is not None:
@@ -634,10 +650,7 @@ class NeuralTrainer:
         if not in_sync:
             raise RuntimeError("DD-PPO processes ended with different weights")
         if self.dist.is_main:
-            save_weights(self.model, self.out / WEIGHTS, camera=self.camera,
-                         env=self.config.to_dict()["env"],
-                         meta={**self._meta(), "in_sync": in_sync},
-                         half=c.half_weights)  # fmt: skip
+            self._write_weights(self.out / WEIGHTS, in_sync=in_sync)
         return {**last, "in_sync": in_sync, "world_size": self.dist.world_size}
 
     @torch.no_grad()
