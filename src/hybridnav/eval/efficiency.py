@@ -125,9 +125,9 @@ def spl_breakdown(
                 )
             spl[e] = float(rec["spl"])
             if not rec["success"]:
-                tag = failure_tag(rec, max_steps)
-                part["timeout" if tag.startswith("timeout") else "stopped_short"][e] = 1.0
-                if tag.startswith("timeout"):
+                timed_out = failure_tag(rec, max_steps).startswith("timeout")
+                part["timeout" if timed_out else "stopped_short"][e] = 1.0
+                if timed_out:
                     closest_timeout.append(float(closest))
                 continue
             loss = 1.0 - spl[e]
@@ -138,9 +138,8 @@ def spl_breakdown(
             kind_of = np.asarray(kinds)
             for k in _STEP_PARTS:
                 excess_m[k].append(float(ex[kind_of == k].sum()))
-            if total <= 0:  # a straight path: what little it lost is rounding
-                part["sideways"][e] += loss
-                continue
+            if total <= 0:  # no step walked beyond its progress: share the rounding evenly
+                ex, total = np.ones_like(ex), float(len(ex))
             for x, k, who in zip(ex, kinds, owners, strict=True):
                 share = loss * float(x) / total
                 part[k][e] += share
