@@ -155,3 +155,44 @@ def test_classical_options_reach_the_planner_and_the_run(tmp_path, capsys):
                  str(scenes), "--classical-option", "reuse=exact", "--out",
                  str(tmp_path / "y")]) == 2  # fmt: skip
     assert "for the classical agent" in capsys.readouterr().err
+
+
+def test_a_robots_own_camera_trains_evaluates_and_deploys(tmp_path, capsys):
+    """`env.camera` as a mapping in a training config: π^n learns from that camera's images,
+    its weights record it, `evaluate` defaults to it (named WxH@HFOV), `--camera WxH@HFOV`
+    gives it, a preset of another field of view is refused, and `RobotAgent` expects it."""
+    from hybridnav.robot import RobotAgent, weights_camera
+    from hybridnav.sim.render import CameraSpec
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from rl_scenes import TINY_POLICY
+
+    dataset, scenes = write_trivial_task(tmp_path / "task", n=2)
+    config = tmp_path / "robot.yaml"
+    config.write_text("env:\n  camera: {width: 48, height: 36, hfov_deg: 69.0}\n")
+    sets = [*TINY_POLICY, "total_steps=32", "num_envs=2", "workers=0", "ppo.rollout_steps=16",
+            "split=null", f"dataset={dataset}", f"scenes={scenes}", "torch_threads=1",
+            "checkpoint_every=1"]  # fmt: skip
+    run = tmp_path / "run"
+    args = ["train", "neural", "--config", str(config), "--out", str(run)]
+    assert main([*args, *(x for s in sets for x in ("--set", s))]) == 0
+    own = CameraSpec(width=48, height=36, hfov_deg=69.0)
+    weights = run / "weights.pt"
+    assert weights_camera(weights) == own
+    base = ["evaluate", "--agent", "neural", "--weights", str(weights), "--dataset",
+            str(dataset), "--scenes", str(scenes), "--episodes", "1", "--quiet"]  # fmt: skip
+    capsys.readouterr()
+    for extra, name in (([], "a"), (["--camera", "48x36@69"], "b")):
+        assert main([*base, *extra, "--out", str(tmp_path / name)]) == 0
+        assert "camera 48x36@69° ·" in capsys.readouterr().out.splitlines()[0]
+        env = json.loads((tmp_path / name / "config.json").read_text())["env_config"]
+        assert (env["camera"]["width"], env["camera"]["hfov_deg"]) == (48, 69.0)
+    assert main([*base, "--camera", "locobot", "--out", str(tmp_path / "bad")]) == 2
+    assert "69.0° camera" in capsys.readouterr().err
+    assert main([*base, "--camera", "48x36", "--out", str(tmp_path / "bad")]) == 2
+    assert "WxH@HFOV" in capsys.readouterr().err
+    robot = RobotAgent.load(weights, None)
+    assert robot.camera == own
+    robot.reset()
+    step = robot.act(depth=np.full((36, 48), 2.0, np.float32), goal=(1.0, 0.0))
+    assert step.action in (0, 1, 2, 3) and step.planner == "neural"

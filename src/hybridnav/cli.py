@@ -11,6 +11,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -19,6 +20,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from hybridnav.sim.env import EnvConfig
+    from hybridnav.sim.render import CameraSpec
 
 
 def _cmd_scenes_generate(args: argparse.Namespace) -> int:
@@ -250,7 +252,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     print(
         f"agent {args.agent} · {source} · noise {args.noise} · actuation "
         f"{_actuation_label(args.actuation, config.actuation_noise_multiplier)} · "
-        f"camera {args.camera} · seed {args.seed} · {res['n']} episodes"
+        f"camera {_camera_label(args.camera)} · seed {args.seed} · {res['n']} episodes"
         + (f" ({res['resumed']} from an earlier run)" if res["resumed"] else "")
     )
     print(format_table(res["metrics"]))
@@ -263,16 +265,39 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _default_camera(camera: str | None, weights: str | None) -> str:
-    """`camera` if given, else the preset the evaluated weights were trained with (another
-    field of view would be refused), else the LoCoBot camera."""
+def _default_camera(camera: str | None, weights: str | None) -> str | CameraSpec:
+    """`camera` if given (a preset name or WxH@HFOV), else the camera the evaluated weights
+    were trained with (another field of view would be refused): a preset's name, or a
+    robot's own camera; else the LoCoBot camera."""
     if camera:
-        return camera
+        return _camera_arg(camera)
     if weights and Path(weights).is_file():
         from hybridnav.planners.neural.weights import trained_camera
+        from hybridnav.robot import weights_camera
 
-        return trained_camera(weights) or "locobot"
+        return trained_camera(weights) or weights_camera(weights)
     return "locobot"
+
+
+def _camera_arg(text: str) -> str | CameraSpec:
+    """--camera: a preset ("locobot", "sim-eval") or a pinhole camera as WxH@HFOV
+    ("160x120@69": 160 by 120 pixels, 69° wide)."""
+    from hybridnav.sim.render import CameraSpec
+
+    m = re.fullmatch(r"(\d+)x(\d+)@(\d+(?:\.\d*)?)", text.strip())
+    if m is None:
+        if text not in CameraSpec.preset_names():
+            presets = ", ".join(CameraSpec.preset_names())
+            raise ValueError(f"--camera {text!r}: give a preset ({presets}) or a pinhole "
+                             "camera as WxH@HFOV, e.g. 160x120@69")
+        return text
+    return CameraSpec(width=int(m[1]), height=int(m[2]), hfov_deg=float(m[3]))
+
+
+def _camera_label(camera: str | CameraSpec) -> str:
+    if not isinstance(camera, str):
+        return f"{camera.width}x{camera.height}@{camera.hfov_deg:g}°"
+    return camera
 
 
 def _env_config(args: argparse.Namespace) -> EnvConfig:
@@ -615,8 +640,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scales the actuation noise (1: PyRobot's LoCoBot noise; Habitat "
                         "Challenge 2020: 0.5); needs --actuation locobot")  # fmt: skip
     v.add_argument("--camera", default=None,
-                   help="camera preset: locobot or sim-eval (default: the one the weights were "
-                        "trained with; locobot for agents without weights)")  # fmt: skip
+                   help="camera preset (locobot, sim-eval) or WxH@HFOV, e.g. 160x120@69 "
+                        "(default: the one the weights were trained with; locobot for agents "
+                        "without weights)")  # fmt: skip
     v.add_argument("--out", default="runs/eval", help="run folder (episodes.jsonl, summary.json)")
     v.add_argument("--seed", type=int, default=0, help="seeds every episode's noise")
     v.add_argument("--workers", type=int, default=1, help="worker processes")

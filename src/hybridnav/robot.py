@@ -58,6 +58,7 @@ __all__ = [
     "fit_to_camera",
     "odometry_between",
     "pointgoal_from_pose",
+    "weights_camera",
 ]
 
 STOP = int(Action.STOP)
@@ -246,14 +247,32 @@ class _Task:
     camera: CameraSpec
 
 
+def weights_camera(path: str | Path) -> CameraSpec:
+    """The camera the weights at `path` were trained with: a preset's or a robot's own
+    (``env.camera`` as a mapping in the training config), mount height included."""
+    _, info = load_weights(path)
+    return _trained_camera(info, path)
+
+
 def _trained_camera(info: dict, path: str | Path) -> CameraSpec:
     cam = info.get("camera") or {}
+    env_cam = (info.get("env") or {}).get("camera")
     try:
-        return CameraSpec(width=int(cam["width"]), height=int(cam["height"]),
-                          hfov_deg=float(cam["hfov_deg"]))  # fmt: skip
+        if isinstance(env_cam, str) and env_cam in CameraSpec.preset_names():
+            spec = CameraSpec.preset(env_cam)
+        elif isinstance(env_cam, dict):
+            spec = CameraSpec(**{k: v for k, v in env_cam.items()
+                                 if k in CameraSpec.__dataclass_fields__})  # fmt: skip
+        else:
+            spec = CameraSpec(width=int(cam["width"]), height=int(cam["height"]),
+                              hfov_deg=float(cam["hfov_deg"]))  # fmt: skip
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"weights {path} do not record their camera ({e}); re-export them "
                          "with `hybridnav weights export`") from None
+    if cam and (int(cam["width"]), int(cam["height"])) != (spec.width, spec.height):
+        raise ValueError(f"weights {path} record two cameras ({cam} and {env_cam}); "
+                         "retrain or re-export them")  # fmt: skip
+    return spec
 
 
 def _action(a: Any, what: str) -> int:

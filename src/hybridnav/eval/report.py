@@ -83,6 +83,16 @@ class Run:
         return None if m is None else m.get("mean")
 
 
+def camera_label(camera: Any) -> str:
+    """A run's camera for tables: a preset's name, or a robot's own as WxH@HFOV."""
+    if isinstance(camera, dict):
+        try:
+            return f"{int(camera['width'])}x{int(camera['height'])}@{float(camera['hfov_deg']):g}°"
+        except (KeyError, TypeError, ValueError):
+            return "?"
+    return str(camera)
+
+
 def _setting(env: dict[str, Any]) -> str:
     """The noise setting, the key runs are grouped by: a scaled actuation noise (Habitat
     Challenge 2020's ×0.5) is another setting than PyRobot's full one."""
@@ -128,8 +138,9 @@ def load_runs(paths: Sequence[str | Path], partial: bool = False) -> list[Run]:
             try:
                 s = json.loads((run / "summary.json").read_text())
                 env = s.get("env_config", {})
-                runs.append(Run(run, str(s["agent"]), _setting(env), str(env.get("camera", "?")),
-                                int(s.get("seed", 0)), int(s.get("n", 0)), dict(s["metrics"]),
+                cam = camera_label(env.get("camera", "?"))
+                runs.append(Run(run, str(s["agent"]), _setting(env), cam, int(s.get("seed", 0)),
+                                int(s.get("n", 0)), dict(s["metrics"]),
                                 dict(s.get("agent_options", {})), s))  # fmt: skip
             except (KeyError, ValueError, TypeError) as exc:
                 raise ReportError(f"{run / 'summary.json'} is not an evaluation summary "
@@ -164,7 +175,7 @@ def _partial_run(run: Path, n_boot: int = 1000) -> Run:
     summary = {"agent": agent, "agent_options": options, **source, "episodes_digest": digest,
                "env_config": env, "seed": seed, "n": len(records), "metrics": metrics,
                "partial": True}  # fmt: skip
-    return Run(run, agent, _setting(env), str(env.get("camera", "?")), seed, len(records),
+    return Run(run, agent, _setting(env), camera_label(env.get("camera", "?")), seed, len(records),
                metrics, options, summary)  # fmt: skip
 
 

@@ -21,6 +21,7 @@ from hybridnav.configs import check_keys
 from hybridnav.planners.neural.policy import PolicyConfig
 from hybridnav.rl.ppo import PPOConfig, _from_dict
 from hybridnav.sim.env import EnvConfig
+from hybridnav.sim.render import CameraSpec
 
 __all__ = ["ConfigError", "ImitationConfig", "TrainConfig", "load_train_config"]
 
@@ -216,9 +217,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in SECTIONS}
         env = dataclasses.asdict(self.env)
-        env["sensors"] = list(self.env.sensors)
-        if not isinstance(self.env.camera, str):
-            raise ConfigError("only camera preset names can be saved in a config file")
+        env["sensors"] = list(self.env.sensors)  # a CameraSpec is already its mapping
         d.update(env=env, policy=self.policy.to_dict(), ppo=self.ppo.to_dict(),
                  imitation=dataclasses.asdict(self.imitation))  # fmt: skip
         return d
@@ -231,6 +230,8 @@ class TrainConfig:
             env = dict(d.pop("env") or {})
             if "sensors" in env:
                 env["sensors"] = tuple(env["sensors"])
+            if isinstance(env.get("camera"), Mapping):
+                env["camera"] = camera_from_mapping(env["camera"])
             sec["env"] = EnvConfig.from_dict(env)
         if "policy" in d:
             sec["policy"] = PolicyConfig.from_dict(d.pop("policy") or {})
@@ -239,6 +240,16 @@ class TrainConfig:
         if "imitation" in d:
             sec["imitation"] = _from_dict(ImitationConfig, d.pop("imitation") or {}, "imitation")
         return cls(**d, **sec)
+
+
+def camera_from_mapping(d: Mapping[str, Any]) -> CameraSpec:
+    """A robot's own camera in a config (``env.camera: {width: 160, height: 120, hfov_deg:
+    69}``, any CameraSpec field), so that π^n learns from the images that robot will see;
+    a preset name stays a name."""
+    try:
+        return CameraSpec(**check_keys(CameraSpec, d, "env.camera"))
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"env.camera: {exc}") from None
 
 
 _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
