@@ -196,3 +196,51 @@ def test_a_robots_own_camera_trains_evaluates_and_deploys(tmp_path, capsys):
     robot.reset()
     step = robot.act(depth=np.full((36, 48), 2.0, np.float32), goal=(1.0, 0.0))
     assert step.action in (0, 1, 2, 3) and step.planner == "neural"
+
+
+def test_weights_show_says_what_a_file_needs(tmp_path, capsys):
+    """`weights show`: the camera a robot must match (its own or a preset's), the task, the
+    options not in the paper, the manifest's numbers, and for a switch its π^n."""
+    import torch
+
+    from hybridnav.eval.manifest import export_weights
+    from hybridnav.planners.neural import ActorCritic, PolicyConfig, save_weights
+    from hybridnav.planners.neural.weights import file_sha256
+
+    torch.manual_seed(0)
+    model = ActorCritic(PolicyConfig(rgb=False, input_size=(16, 16), base_width=4,
+                                     blocks=(1, 1, 1, 1), compressed_size=64, visual_size=32,
+                                     hidden_size=32, embed_size=8, head_hidden=0,
+                                     stop_within=0.2), (36, 48))  # fmt: skip
+    own = {"width": 48, "height": 36, "hfov_deg": 69.0, "near": 0.01, "far": 50.0,
+           "sensor_height": 0.6}  # fmt: skip
+    src = save_weights(model, tmp_path / "run.pt", camera={k: own[k] for k in
+                                                           ("width", "height", "hfov_deg")},
+                       env={"camera": own, "max_depth": 6.0, "forward_step": 0.25},
+                       meta={"env_steps": 4096, "imitation_steps": 0, "updates": 8, "seed": 3,
+                             "commands": ["hybridnav train neural --config x.yaml"]})  # fmt: skip
+    manifest = export_weights(src, tmp_path / "w.pt")
+    assert main(["weights", "show", str(tmp_path / "w.pt")]) == 0
+    out = capsys.readouterr().out
+    assert "a neural planner π^n (4 actions)" in out
+    assert "camera: 48x36, HFOV 69°, VFOV 54.54°, mounted 0.6 m up (a camera of its own)" in out
+    assert "depth ?–6.0 m" in out and "4,096 env steps" in out and "seed 3" in out
+    assert "not in the paper: policy.stop_within=0.2" in out
+    assert f"manifest {manifest}:" in out
+    assert main(["weights", "show", str(tmp_path / "w.pt"), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["sha256"] == file_sha256(tmp_path / "w.pt") and d["manifest"]["sha256_matches"]
+    assert d["parameters"] == sum(p.numel() for p in model.parameters())
+    m = json.loads(manifest.read_text())
+    manifest.write_text(json.dumps({**m, "sha256": "0" * 64}))
+    assert main(["weights", "show", str(tmp_path / "w.pt")]) == 0
+    assert "its SHA-256 differs" in capsys.readouterr().out
+    assert main(["weights", "show", str(tmp_path / "none.pt")]) == 2
+    assert "not found" in capsys.readouterr().err
+    # the shipped switch names the shipped π^n it was trained beside
+    repo = Path(__file__).resolve().parents[1]
+    assert main(["weights", "show", str(repo / "weights/hybrid_cpu.pt")]) == 0
+    out = capsys.readouterr().out
+    assert "the switch π^h" in out and "(preset sim-eval)" in out
+    sha = file_sha256(repo / "weights/neural_cpu.pt")
+    assert f"trained beside the π^n with SHA-256 {sha[:12]}" in out

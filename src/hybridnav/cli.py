@@ -284,7 +284,7 @@ def _camera_arg(text: str) -> str | CameraSpec:
     ("160x120@69": 160 by 120 pixels, 69° wide)."""
     from hybridnav.sim.render import CameraSpec
 
-    m = re.fullmatch(r"(\d+)x(\d+)@(\d+(?:\.\d*)?)", text.strip())
+    m = re.fullmatch(r"(\d+)x(\d+)@(\d+(?:\.\d*)?)°?", text.strip())
     if m is None:
         if text not in CameraSpec.preset_names():
             presets = ", ".join(CameraSpec.preset_names())
@@ -498,6 +498,18 @@ def _cmd_weights_export(args: argparse.Namespace) -> int:
     m = json.loads(path.read_text())
     print(f"wrote {args.out} ({m['size_bytes'] / 1e6:.1f} MB, {m['env_steps']} env steps) and "
           f"{path} with {len(m['evaluations'])} evaluation(s)")  # fmt: skip
+    return 0
+
+
+def _cmd_weights_show(args: argparse.Namespace) -> int:
+    from hybridnav.eval.manifest import describe_weights, format_weights
+
+    path = Path(args.weights)
+    if not path.is_file():
+        raise FileNotFoundError(f"weights file {path} not found (the shipped ones are in "
+                                "weights/)")  # fmt: skip
+    d = describe_weights(path)
+    print(json.dumps(d, indent=1, ensure_ascii=False) if args.json else format_weights(d))
     return 0
 
 
@@ -723,6 +735,11 @@ def build_parser() -> argparse.ArgumentParser:
     we.add_argument("--eval", nargs="+", action="extend", default=[],
                     help="evaluation run folders to quote (several, or the flag repeated)")
     we.set_defaults(func=_cmd_weights_export)
+    ws = wsub.add_parser("show", help="what a weights file is and needs: its camera (what a "
+                                      "robot must match), task, options, training, numbers")
+    ws.add_argument("weights", help="a weights file (.pt) or a training checkpoint")
+    ws.add_argument("--json", action="store_true", help="print the description as JSON")
+    ws.set_defaults(func=_cmd_weights_show)
 
     cu = sub.add_parser("curves", help="training curves of runs (metrics.jsonl) as one PNG")
     cu.add_argument("runs", nargs="+", help="training run folders (`hybridnav train --out`)")

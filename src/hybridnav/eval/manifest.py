@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,7 +21,7 @@ from typing import Any
 from hybridnav.planners.neural.weights import load_weights
 from hybridnav.sim.actuation import format_multiplier
 
-__all__ = ["export_weights", "not_in_paper"]
+__all__ = ["describe_weights", "export_weights", "format_weights", "not_in_paper"]
 
 
 def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
@@ -29,7 +30,10 @@ def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
     metrics = {k: s["metrics"][k] for k in ("success", "spl", "spl_succ") if k in s["metrics"]}
     split = s.get("split")
     src = f"--split {split}" if split else "--dataset ..."
-    cmd = (f"hybridnav evaluate --agent {s['agent']} {src} --camera {env.get('camera')} "
+    from hybridnav.eval.report import camera_label
+
+    cmd = (f"hybridnav evaluate --agent {s['agent']} {src} "
+           f"--camera {camera_label(env.get('camera')).rstrip('°')} "
            f"--noise {env.get('depth_noise', 'none')}")
     if env.get("actuation_noise", "none") != "none":
         cmd += f" --actuation {env['actuation_noise']}"
@@ -153,3 +157,102 @@ def export_weights(
     path = out.with_suffix(".json")
     path.write_text(json.dumps(manifest, indent=1, ensure_ascii=False) + "\n")
     return path
+
+
+def describe_weights(path: str | Path) -> dict[str, Any]:
+    """What a weights file is and needs, from its own metadata (and its manifest, where one
+    lies beside it): the kind of network, the camera and task it was trained for (what a
+    robot must match), the options not in the paper, how it was trained, and the switch's
+    π^n. `hybridnav weights show` prints it."""
+    from hybridnav.planners.neural.policy import count_parameters
+    from hybridnav.planners.neural.weights import file_sha256
+    from hybridnav.robot import weights_camera
+
+    path = Path(path)
+    model, info = load_weights(path)  # refuses anything that is not a weights file
+    meta, env = dict(info.get("meta") or {}), dict(info.get("env") or {})
+    cam = weights_camera(path)
+    out: dict[str, Any] = {
+        "file": str(path),
+        "sha256": file_sha256(path),
+        "size_bytes": path.stat().st_size,
+        "kind": "switch" if model.num_actions == 2 else "neural",
+        "num_actions": model.num_actions,
+        "parameters": count_parameters(model),
+        "camera": {"width": cam.width, "height": cam.height, "hfov_deg": cam.hfov_deg,
+                   "vfov_deg": round(math.degrees(cam.vfov), 2),
+                   "sensor_height": cam.sensor_height,
+                   "preset": env.get("camera") if isinstance(env.get("camera"), str) else None},
+        "task": {k: env[k] for k in ("forward_step", "turn_angle", "min_depth", "max_depth",
+                                     "success_radius", "max_steps", "depth_noise",
+                                     "actuation_noise") if k in env},
+        "policy": info.get("policy"),
+        "not_in_paper": not_in_paper(info.get("policy") or {}, meta.get("imitation_steps"),
+                                     meta.get("imitation")),
+        "training": {k: meta.get(k) for k in ("seed", "env_steps", "imitation_steps", "updates",
+                                              "wall_s", "world_size")},
+        "trained_by": list(meta.get("commands") or []),
+    }  # fmt: skip
+    if meta.get("neural_sha256"):
+        out["neural_sha256"] = meta["neural_sha256"]
+    if meta.get("init_weights"):
+        out["init_weights"] = meta["init_weights"]
+    manifest = path.with_suffix(".json")
+    if manifest.is_file():
+        try:
+            m = json.loads(manifest.read_text())
+            out["manifest"] = {"path": str(manifest), "sha256_matches": m.get("sha256")
+                               == out["sha256"], "evaluations": m.get("evaluations", [])}
+        except (ValueError, AttributeError):
+            out["manifest"] = {"path": str(manifest), "error": "not a JSON manifest"}
+    return out
+
+
+def format_weights(d: dict[str, Any]) -> str:
+    """`describe_weights` as the lines `hybridnav weights show` prints."""
+    c, t, tr = d["camera"], d["task"], d["training"]
+    what = ("the switch π^h (2 actions: classical, neural)" if d["kind"] == "switch"
+            else f"a neural planner π^n ({d['num_actions']} actions)")  # fmt: skip
+    lines = [
+        f"{d['file']}: {what}, {d['parameters']:,} parameters, {d['size_bytes'] / 1e6:.1f} MB, "
+        f"SHA-256 {d['sha256'][:12]}…",
+        f"camera: {c['width']}x{c['height']}, HFOV {c['hfov_deg']:g}°, VFOV {c['vfov_deg']:g}°, "
+        f"mounted {c['sensor_height']:g} m up" + (f" (preset {c['preset']})" if c["preset"]
+                                                  else " (a camera of its own)"),
+    ]  # fmt: skip
+    if t:
+        lines.append(
+            f"task: forward {t.get('forward_step', '?')} m, turns {t.get('turn_angle', '?')}°, "
+            f"depth {t.get('min_depth', '?')}–{t.get('max_depth', '?')} m, success within "
+            f"{t.get('success_radius', '?')} m, {t.get('max_steps', '?')} steps; trained with "
+            f"depth noise {t.get('depth_noise', '?')}, actuation noise "
+            f"{t.get('actuation_noise', '?')}"
+        )
+    if tr.get("env_steps") is not None:
+        wall = tr.get("wall_s")
+        lines.append(f"training: {tr['env_steps']:,} env steps ({tr.get('imitation_steps') or 0:,}"
+                     f" of them imitation), {tr.get('updates')} updates, seed {tr.get('seed')}"
+                     + (f", {wall / 60:.0f} min" if wall else ""))  # fmt: skip
+    for cmd in d["trained_by"]:
+        lines.append(f"  {cmd}")
+    for opt, why in d["not_in_paper"].items():
+        lines.append(f"not in the paper: {opt}: {why}")
+    if "neural_sha256" in d:
+        lines.append(f"trained beside the π^n with SHA-256 {d['neural_sha256'][:12]}…")
+    m = d.get("manifest")
+    if m and "error" not in m:
+        ok = "" if m["sha256_matches"] else " (for another file: its SHA-256 differs)"
+        lines.append(f"manifest {m['path']}{ok}:")
+        for e in m["evaluations"]:
+            ms = e.get("metrics", {})
+
+            def pct(k: str, ms: dict = ms) -> str:
+                v = ms.get(k) or {}
+                return "?" if "mean" not in v else f"{v['mean']:.3f}"
+
+            lines.append(f"  {e.get('agent')} on {e.get('split')} ({e.get('n')} episodes, "
+                         f"noise {e.get('depth_noise')}, actuation {e.get('actuation_noise')}): "
+                         f"Success {pct('success')}, SPL {pct('spl')}")  # fmt: skip
+    elif m:
+        lines.append(f"manifest {m['path']}: {m['error']}")
+    return "\n".join(lines)
