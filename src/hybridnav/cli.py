@@ -295,9 +295,9 @@ def _camera_arg(text: str) -> str | CameraSpec:
 
 
 def _camera_label(camera: str | CameraSpec) -> str:
-    if not isinstance(camera, str):
-        return f"{camera.width}x{camera.height}@{camera.hfov_deg:g}°"
-    return camera
+    from hybridnav.eval.report import camera_label
+
+    return camera_label(camera if isinstance(camera, str) else vars(camera))
 
 
 def _env_config(args: argparse.Namespace) -> EnvConfig:
