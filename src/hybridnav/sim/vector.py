@@ -1050,12 +1050,15 @@ class VectorEnv:
         for proc in procs:
             proc.join(max(deadline - time.monotonic(), 0.0))
         for proc in procs:
+            # On a loaded machine a GL process takes seconds to tear down even after a
+            # signal: wait for it (SIGKILL always ends it), or it outlives close() as a
+            # stray child (CI saw one 2 s after kill beside a 2-worker evaluation).
             if proc.is_alive():
                 proc.terminate()
-                proc.join(1.0)
+                proc.join(5.0)
             if proc.is_alive():  # pragma: no cover - a worker stuck in uninterruptible code
                 proc.kill()
-                proc.join(1.0)
+                proc.join(30.0)
         for conn in conns:
             try:
                 conn.close()
