@@ -258,3 +258,10 @@ def test_shipped_hybrid_loads_for_a_robot_and_decides():
                          odometry=(0.0, 0.0, 0.0))  # fmt: skip
         assert step.action in (0, 1, 2, 3) and step.planner in ("classical", "neural")
         assert step.name in ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT")
+
+
+def test_shipped_defaults_load_from_any_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a robot's launch folder, not the checkout
+    assert RobotAgent.load().kind == "hybrid"
+    with pytest.raises(FileNotFoundError, match="not found"):
+        RobotAgent.load("elsewhere/neural.pt")

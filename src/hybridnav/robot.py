@@ -108,6 +108,8 @@ class RobotAgent:
         """The hybrid agent (π^c, π^n from `neural_weights`, π^h from `switch_weights`), or
         π^n alone with ``switch_weights=None``. Movement amounts, depth range, success
         radius and step limit come from π^n's training run."""
+        neural_weights = _shipped(neural_weights)
+        switch_weights = None if switch_weights is None else _shipped(switch_weights)
         for p in (neural_weights, switch_weights):
             if p is not None and not Path(p).is_file():
                 raise FileNotFoundError(f"weights file {p} not found (the shipped ones are "
@@ -236,6 +238,17 @@ class RobotAgent:
         probs = self.planner.switch.planner.last_probs
         p = None if probs is None else float(np.asarray(probs).reshape(-1)[NEURAL])
         return RobotStep(a, _NAMES[a], "neural" if d == NEURAL else "classical", a_c, a_n, p)
+
+
+def _shipped(path: str | Path) -> Path:
+    """`path`, or for the shipped defaults run from another folder than the checkout, the
+    file in the checkout's weights/ (where an editable install's package lives beside it)."""
+    p = Path(path)
+    if not p.is_file() and str(path) in (DEFAULT_NEURAL, DEFAULT_SWITCH):
+        repo = Path(__file__).resolve().parents[2] / path
+        if repo.is_file():
+            return repo
+    return p
 
 
 @dataclass(frozen=True)
