@@ -58,6 +58,7 @@ __all__ = [
     "fit_to_camera",
     "odometry_between",
     "pointgoal_from_pose",
+    "trained_camera_spec",
     "weights_camera",
 ]
 
@@ -119,7 +120,7 @@ class RobotAgent:
                                     if k in ("min_depth", "max_depth", "max_steps",
                                              "success_radius", "forward_step",
                                              "turn_angle")})  # fmt: skip
-        camera = _trained_camera(info, neural_weights)
+        camera = trained_camera_spec(info, neural_weights)
         sim = _Task(task, camera)
         neural = NeuralPlanner.for_env(sim, neural_weights, seed=seed)
         needs_rgb = neural.model.config.rgb
@@ -130,7 +131,7 @@ class RobotAgent:
             raise ValueError(f"the switch {switch_weights} reads Egomap*, a map built from the "
                              "simulator's own geometry that no robot has; use a switch trained "
                              "on RGB-D (the shipped weights/hybrid_cpu.pt)")  # fmt: skip
-        if _trained_camera(sinfo, switch_weights) != camera:
+        if trained_camera_spec(sinfo, switch_weights) != camera:
             raise ValueError(f"{switch_weights} was trained on another camera than "
                              f"{neural_weights}; train the switch beside this π^n")
         check_pairing(switch_weights, sinfo, neural_weights)
@@ -264,10 +265,12 @@ def weights_camera(path: str | Path) -> CameraSpec:
     """The camera the weights at `path` were trained with: a preset's or a robot's own
     (``env.camera`` as a mapping in the training config), mount height included."""
     _, info = load_weights(path)
-    return _trained_camera(info, path)
+    return trained_camera_spec(info, path)
 
 
-def _trained_camera(info: dict, path: str | Path) -> CameraSpec:
+def trained_camera_spec(info: dict, path: str | Path) -> CameraSpec:
+    """`weights_camera` from a weights file's already loaded `info` (`path` names it in
+    errors)."""
     cam = info.get("camera") or {}
     env_cam = (info.get("env") or {}).get("camera")
     try:

@@ -166,12 +166,12 @@ def describe_weights(path: str | Path) -> dict[str, Any]:
     π^n. `hybridnav weights show` prints it."""
     from hybridnav.planners.neural.policy import count_parameters
     from hybridnav.planners.neural.weights import file_sha256
-    from hybridnav.robot import weights_camera
+    from hybridnav.robot import trained_camera_spec
 
     path = Path(path)
     model, info = load_weights(path)  # refuses anything that is not a weights file
     meta, env = dict(info.get("meta") or {}), dict(info.get("env") or {})
-    cam = weights_camera(path)
+    cam = trained_camera_spec(info, path)
     out: dict[str, Any] = {
         "file": str(path),
         "sha256": file_sha256(path),
