@@ -9,6 +9,8 @@ Prints ONE JSON object:
   train split (8 envs in 2 worker processes, PPO phase, no imitation labels), the median
   over updates after the first five (which load scenes), and the split of an update's time
   between collecting the rollout and the PPO update. Target (issue 5): >= 500 on 2 cores.
+  Its episode length too: from a random init the policy STOPs every few steps, so resets
+  weigh far more than in a real run (`--set policy.stop_within=0.2` masks early STOPs).
   `--set KEY=VALUE` changes the preset (e.g. the shipped π^n's recipe: its manifest's
   policy and camera keys); `--resize-ab` runs it twice, with the images averaged by the
   trainer (`resize_in_envs=false`) and by the env workers (the default), one after the other.
@@ -40,12 +42,13 @@ WARMUP = 5  # updates while every env loads its share of the 72 train scenes
 
 def cpu_preset(updates: int, overrides: tuple[str, ...] = ()) -> dict:
     out = tempfile.mkdtemp(prefix="hybridnav-bench-train-")
-    rates, collect, update = [], [], []
+    rates, collect, update, lengths = [], [], [], []
 
     def note(rec: dict) -> None:
         rates.append(rec["steps_per_s"])
         collect.append(rec["collect_s"])
         update.append(rec["update_s"])
+        lengths.append(rec["episode_length"])  # None: no episode ended in the window
 
     cfg = load_train_config(
         "configs/neural_cpu.yaml", ["imitation.steps=0", "checkpoint_every=1000", *overrides],
@@ -61,6 +64,7 @@ def cpu_preset(updates: int, overrides: tuple[str, ...] = ()) -> dict:
     finally:
         shutil.rmtree(out, ignore_errors=True)
     steady = slice(WARMUP, None)
+    ended = [x for x in lengths[steady] if x is not None]
     return {
         "config": "configs/neural_cpu.yaml",
         "overrides": list(overrides),
@@ -72,6 +76,10 @@ def cpu_preset(updates: int, overrides: tuple[str, ...] = ()) -> dict:
         "steps_per_s_all": [round(r, 1) for r in rates],
         "collect_s_median": round(statistics.median(collect[steady]), 3),
         "update_s_median": round(statistics.median(update[steady]), 3),
+        # an untrained policy STOPs a quarter of the time, so its episodes are a few steps
+        # long and env resets (a new goal's geodesic field, a scene upload) dominate the
+        # collection; a warm-started run's episodes are 100-200 steps long
+        "episode_length_median": round(statistics.median(ended), 1) if ended else None,
         "target_steps_per_s": 500,
     }
 

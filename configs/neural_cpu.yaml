@@ -19,7 +19,12 @@ out_dir: runs/neural_cpu
 checkpoint_every: 10
 device: cpu
 torch_threads: 1          # while env workers step: 2 threads fight them for the cores (8x slower measured)
-update_threads: 1         # also 1 while updating: 2 threads were 10x slower whenever another job ran
+# While PPO updates the env workers are idle, so 2 threads there halve the update on an
+# idle 2-core machine (1.53 against 2.97 s per 512 steps, 2026-12-20); where other jobs share
+# the cores set 1 (`--set update_threads=1`): OpenMP's spinning threads then made the
+# update 10x slower (23.6 against 2.3 s). The thread count changes the float sums, so it is
+# fixed for a run: a run and its resumes must use one value to end with the same weights.
+update_threads: 2
 env:
   camera: locobot
   # depth_metres and odometry feed the classical teacher (the policy reads rgb and depth)

@@ -108,7 +108,7 @@ def test_fit_matches_the_published_table(published: np.ndarray) -> None:
 def test_zero_mask_rule_is_the_tables_border_exactly(published: np.ndarray) -> None:
     for b in range(5):
         np.testing.assert_array_equal(published[..., b] == 0, distortion_zero_mask())
-    assert 0.10 < distortion_zero_mask().mean() < 0.12  # the README's "about 11 %"
+    assert 0.10 < distortion_zero_mask().mean() < 0.12  # the table zeroes about 11 % of cells
 
 
 def test_shipped_coefficients_are_the_least_squares_fit_of_the_table(published) -> None:
