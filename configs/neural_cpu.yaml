@@ -8,7 +8,8 @@
 # `python benchmarks/train.py` times. The shipped weights/neural_cpu.pt is this file with
 # the overrides in weights/neural_cpu.json ("trained_by"): the sim-eval camera at 64x64,
 # hidden a_{t-1} while imitating, DAgger replay, depth scan, odometry, memory ring and the
-# STOP mask, 240k DAgger + 60k PPO in 62 min (74 % on val; README "Shipped weights").
+# STOP mask: 240k DAgger and 1.66M PPO steps over eight command lines, 321 min (89.2 % /
+# SPL 0.702 on val; README "Shipped weights", docs/reproduce.md).
 # `hybridnav train neural --config configs/neural_cpu.yaml`
 seed: 0
 total_steps: 640000
