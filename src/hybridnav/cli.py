@@ -531,8 +531,18 @@ def _cmd_curves(args: argparse.Namespace) -> int:
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from hybridnav.eval.analysis import switch_in_view, write_switch_analysis
 
-    if args.collisions and args.spl:
-        raise ValueError("analyze takes --collisions or --spl, not both: run it twice")
+    if args.collisions + args.spl + args.attribution > 1:
+        raise ValueError("analyze takes one of --collisions, --spl, --attribution: run it "
+                         "once for each")
+    if args.attribution:
+        from hybridnav.eval.attribution import switch_attribution, write_attribution
+
+        res = switch_attribution(args.run, args.data_dir, max_episodes=args.episodes,
+                                 every=args.every, min_steps=args.min_steps)  # fmt: skip
+        paths = write_attribution(res, args.out or Path(args.run) / "analysis")
+        print(paths["md"].read_text().rstrip())
+        print(f"{res['episodes']} episodes; wrote {paths['md']}, {paths['png']}, {paths['json']}")
+        return 0
     if args.spl:
         from hybridnav.eval.efficiency import spl_breakdown, write_spl_breakdown
 
@@ -762,6 +772,14 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--spl", action="store_true",
                     help="instead: where SPL is lost (failures, and the metres solved episodes "
                          "walk away from, beside or near the goal; any agent)")  # fmt: skip
+    an.add_argument("--attribution", action="store_true",
+                    help="instead: which inputs move the learned switch's log-odds for π^n "
+                         "since the episode's start (integrated gradients; --agent hybrid)")
+    an.add_argument("--every", type=int, default=10,
+                    help="with --attribution: explain every N-th step (and every hand-over)")
+    an.add_argument("--min-steps", type=int, default=0,
+                    help="with --attribution: only episodes of at least N steps (the switch "
+                         "hands over in long ones)")
     an.add_argument("--near", type=float, default=1.0,
                     help="with --spl: metres from the goal that count as its approach")
     an.add_argument("--data-dir", default=None, help="where default splits are cached")

@@ -224,6 +224,7 @@ def replay(
     on_step: Callable[[int, Trace, EgomapSnapshot | None], None] | None = None,
     frames: bool = False,
     rerun: bool = True,
+    instrument: Callable[[Any], None] | None = None,
 ) -> Trace:
     """Run episode `index` of `run` again as the evaluation did (same env config, agent
     and seed), keeping snapshots of the agent's Egomap at `steps` (ints, 'last': the last
@@ -235,7 +236,10 @@ def replay(
     runs no network: it executes the recorded actions, and a classical planner fed the
     same observations (what a hybrid's classical planner does at every step, whoever
     acts) keeps the Egomap; the check is then that the episode ends as recorded. Pictures
-    of learned agents' episodes cost seconds instead of a network pass per step."""
+    of learned agents' episodes cost seconds instead of a network pass per step.
+
+    `instrument(planner)` is called with the agent once it is built (with `rerun`), before
+    the episode starts: the analyses that look inside an agent hook in there."""
     if index not in run.records:
         have = sorted(run.records)
         raise ValueError(
@@ -250,6 +254,8 @@ def replay(
             f"{rec['episode_id']!r}; the dataset changed since the evaluation"
         )
     recorded = rec.get("actions")
+    if instrument is not None and not rerun:
+        raise ValueError("instrument needs the agent: replay it with rerun=True")
     if not rerun and recorded is None:
         raise ValueError(
             f"{run.path}: episode {index} has no recorded actions to replay without the agent; "
@@ -271,6 +277,8 @@ def replay(
     try:
         if rerun:
             planner = entry.make(env, **options)
+            if instrument is not None:
+                instrument(planner)
         else:
             from hybridnav.planners.classical import CLASSICAL_SENSORS, ClassicalPlanner
 

@@ -1,0 +1,416 @@
+"""Why the switch decides as it does: its log-odds for π^n, split among its inputs.
+
+π^h samples d_t from p(d_t), i.e. from the log-odds ℓ_t = logit(π^n) − logit(classical) of
+its network, a function of the frame (RGB, depth), the goal vector, the planners'
+proposals, the clock (where the switch reads one), its previous decision and its
+recurrent memory r_{t−1}. Integrated gradients (Sundararajan et al., 2017) split
+ℓ_t − ℓ_baseline into one share per input, exactly up to the discretisation of the path
+(the residual is reported), by integrating the gradient along the straight line from a
+baseline to the step's inputs.
+
+The baseline is the episode's own first step: its first frame, goal vector and proposals,
+the clock at 0, no previous decision (the start token) and an empty memory. ℓ_0 is what
+the switch thought at the start, and the shares answer the question that the hand-over
+raises: *what has changed since the start that makes the switch trust π^n now?* — the
+time spent, the memory of the episode so far, what is in view, the goal, or the
+proposals. (Shares of inputs that did not change are 0 by construction; memory that
+merely echoes the clock shows as memory, since the network reads both.)
+
+`switch_attribution` replays a hybrid evaluation's episodes (the same seeds: the same
+trajectories, checked against the records) with the switch instrumented, and averages the
+shares by window of steps and at the steps where the switch hands over to π^n;
+`write_attribution` writes them as JSON, a Markdown table and a picture.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hybridnav.planners.neural.policy import CLOCK_KEY, ActorCritic
+
+__all__ = [
+    "SwitchInputs",
+    "input_groups",
+    "integrated_gradients",
+    "switch_attribution",
+    "write_attribution",
+]
+
+MEMORY = "memory"  # the recurrent state r_{t-1}
+PREVIOUS = "previous decision"
+WINDOW = 50  # steps per window of the summary (the report's hand-over windows)
+
+
+@dataclass
+class SwitchInputs:
+    """What π^h's network reads at one step: the prepared image (C, h, w), the goal vector
+    with its extras (G,), the previous-decision token, the mask (0 at an episode's first
+    step) and the recurrent state (layers, hidden)."""
+
+    image: torch.Tensor
+    goal: torch.Tensor
+    token: int
+    mask: float
+    hidden: torch.Tensor
+
+
+def input_groups(model: ActorCritic) -> list[tuple[str, str, slice]]:
+    """(name, "image" | "goal", slice) of each input the shares are reported for, in the
+    order `prepare_observations` lays the channels and the goal vector's columns out."""
+    cfg = model.config
+    groups: list[tuple[str, str, slice]] = []
+    c = 0
+    for name, on, n in (("rgb", cfg.rgb, 3), ("depth", cfg.depth, 1)):
+        if on:
+            groups.append((name, "image", slice(c, c + n)))
+            c += n
+    if cfg.egomap:
+        groups.append(("Egomap*", "image", slice(c, None)))
+    g = 3
+    groups += [("goal distance", "goal", slice(0, 1)), ("goal direction", "goal", slice(1, 3))]
+    for name, n in (("proposals", 8 if cfg.proposals else 0), ("odometry", 2 * cfg.odometry),
+                    ("clock", int(cfg.clock)), ("memory ring", cfg.memory_ring)):  # fmt: skip
+        if n:
+            groups.append((name, "goal", slice(g, g + n)))
+            g += n
+    return groups
+
+
+def _log_odds(logits: torch.Tensor) -> torch.Tensor:
+    return logits[..., 1] - logits[..., 0]
+
+
+def integrated_gradients(
+    model: ActorCritic, x: SwitchInputs, base: SwitchInputs, steps: int = 32
+) -> dict[str, Any]:
+    """{"log_odds": ℓ(x), "baseline": ℓ(base), "shares": {input: share}, "residual"}: the
+    shares of ℓ(x) − ℓ(base) along the straight path (midpoint rule, `steps` points, all in
+    one batch). The memory's baseline is `base.hidden` and the previous decision's the
+    embedding of `base.token`; the mask is `x`'s (a zero mask makes the memory irrelevant)."""
+    if model.num_actions != 2:
+        raise ValueError("integrated_gradients explains a switch (2 actions)")
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    alpha = (torch.arange(steps, dtype=torch.float32) + 0.5) / steps
+    a4 = alpha.view(-1, 1, 1, 1)
+    with torch.no_grad():
+        e = model.action_embedding(torch.tensor([x.token, base.token]))
+    d_img, d_goal = x.image - base.image, x.goal - base.goal
+    d_hid, d_emb = x.hidden - base.hidden, e[0] - e[1]
+    img = (base.image[None] + a4 * d_img[None]).requires_grad_()
+    goal = (base.goal[None] + alpha[:, None] * d_goal[None]).requires_grad_()
+    hid = (base.hidden[:, None] + alpha.view(1, -1, 1) * d_hid[:, None]).requires_grad_()
+    emb = (e[1][None] + alpha[:, None] * d_emb[None]).requires_grad_()
+
+    def path_embedding(_module: Any, _inputs: Any, out: torch.Tensor) -> torch.Tensor:
+        return emb.view_as(out)  # the previous decision's embedding along the path
+
+    tokens = torch.full((1, steps), int(x.token), dtype=torch.long)
+    masks = torch.full((1, steps), float(x.mask))
+    handle = model.action_embedding.register_forward_hook(path_embedding)
+    try:
+        with torch.enable_grad():
+            logits, _, _ = model(img, goal, tokens, masks, hid)
+            g_img, g_goal, g_hid, g_emb = torch.autograd.grad(
+                _log_odds(logits[0]).sum(), [img, goal, hid, emb], allow_unused=True
+            )
+    finally:
+        handle.remove()
+    with torch.no_grad():
+        ends = [(x.image, x.goal, x.token, x.hidden), (base.image, base.goal, base.token,
+                                                       base.hidden)]  # fmt: skip
+        lo = []
+        for image, gvec, tok, hidden in ends:
+            out, _, _ = model(image[None], gvec[None], torch.tensor([[tok]]),
+                              torch.tensor([[float(x.mask)]]), hidden[:, None])  # fmt: skip
+            lo.append(float(_log_odds(out[0, 0])))
+
+    def total(grad: torch.Tensor | None, delta: torch.Tensor, axis: int) -> torch.Tensor:
+        if grad is None:  # an input the network does not read
+            return torch.zeros_like(delta)
+        return grad.mean(dim=axis) * delta
+
+    a_img, a_goal = total(g_img, d_img, 0), total(g_goal, d_goal, 0)
+    shares: dict[str, float] = {}
+    for name, kind, sl in input_groups(model):
+        part = a_img[sl] if kind == "image" else a_goal[sl]
+        shares[name] = float(part.sum())
+    shares[PREVIOUS] = float(total(g_emb, d_emb, 0).sum())
+    shares[MEMORY] = float(total(g_hid, d_hid, 1).sum())
+    residual = (lo[0] - lo[1]) - sum(shares.values())
+    return {"log_odds": lo[0], "baseline": lo[1], "shares": shares, "residual": residual}
+
+
+class _Recorder:
+    """Wraps a learned switch's NeuralPlanner.act: keeps what its network read at each step
+    (the inputs, rebuilt as `act` builds them, and its state before the step), checks that
+    the rebuilt inputs give the log-odds the switch acted on, and explains the chosen steps."""
+
+    def __init__(self, agent: Any, every: int, steps: int) -> None:
+        switch = getattr(agent, "switch", None)
+        planner = getattr(switch, "planner", None)
+        if planner is None or getattr(planner.model, "num_actions", None) != 2:
+            raise ValueError("attribution explains a learned switch: evaluate --agent hybrid")
+        if planner.model.config.memory_ring:
+            raise ValueError("attribution does not support a switch that reads a memory ring")
+        self.planner, self.model = planner, planner.model
+        self.every, self.steps = int(every), int(steps)
+        self.rows: list[dict[str, Any]] = []
+        self.worst_check = 0.0
+        self._first: SwitchInputs | None = None
+        self._last_decision: int | None = None
+        self._act = planner.act
+        planner.act = self.act
+
+    def _inputs(self, obs: Any) -> SwitchInputs:
+        p, cfg = self.planner, self.model.config
+        batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+        if cfg.clock and CLOCK_KEY not in obs:
+            batch[CLOCK_KEY] = np.array([[p._steps / p.max_steps]], np.float32)
+        image, goal = self.model.prepare(batch)
+        return SwitchInputs(image[0], goal[0], int(p._prev_token), float(p._mask),
+                            p.hidden[:, 0].clone())  # fmt: skip
+
+    def act(self, obs: Any) -> int:
+        step = int(self.planner._steps)
+        x = self._inputs(obs)
+        if step == 0:
+            self._first, self._last_decision = x, None
+        d = int(self._act(obs))
+        # the rebuilt inputs must be those the switch decided on
+        probs = np.clip(self.planner.last_probs, 1e-12, 1.0)
+        acted = math.log(probs[1] / probs[0]) * self.planner.temperature
+        handover = self._last_decision == 0 and d == 1
+        if step % self.every == 0 or handover or step == 0:
+            res = integrated_gradients(self.model, x, self._first, self.steps)
+            if abs(probs[1] - probs[0]) < 1 - 1e-6:  # log-odds readable from the probs
+                self.worst_check = max(self.worst_check, abs(res["log_odds"] - acted))
+            self.rows.append({"step": step, "decision": d, "handover": handover,
+                              "p_neural": float(probs[1]), **res})  # fmt: skip
+        self._last_decision = d
+        return d
+
+
+def _mean_shares(rows: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[str, Any]:
+    if not rows:
+        return {"n": 0}
+    return {
+        "n": len(rows),
+        "log_odds": float(np.mean([r["log_odds"] for r in rows])),
+        "change": float(np.mean([r["log_odds"] - r["baseline"] for r in rows])),
+        "p_neural": float(np.mean([r["p_neural"] for r in rows])),
+        "shares": {k: float(np.mean([r["shares"][k] for r in rows])) for k in names},
+    }
+
+
+def switch_attribution(
+    run_dir: str | Path,
+    data_dir: str | Path | None = None,
+    max_episodes: int | None = None,
+    every: int = 10,
+    steps: int = 32,
+    min_steps: int = 0,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Replay a learned hybrid's evaluation (its first `max_episodes` episodes of at least
+    `min_steps` steps: the hand-overs happen in long ones) and explain its switch every
+    `every` steps and at every hand-over to π^n (integrated gradients with `steps` points
+    from the episode's first step). Returns the rows per episode and their means by window
+    of `WINDOW` steps and at hand-overs."""
+    from tqdm import tqdm
+
+    from hybridnav.eval.view import load_replayable, replay
+
+    if every < 1:
+        raise ValueError(f"every must be >= 1 step, got {every}")
+    run, recs = load_replayable(run_dir, data_dir)
+    if run.config.get("agent") != "hybrid":
+        raise ValueError(f"{run_dir} is an evaluation of {run.config.get('agent')!r}; "
+                         "attribution explains a learned switch: give a `--agent hybrid` run")
+    recs = [r for r in recs if int(r["steps"]) >= min_steps][:max_episodes]
+    if not recs:
+        raise ValueError(f"{run_dir} has no episode of {min_steps} steps or more")
+    episodes: list[dict[str, Any]] = []
+    worst, names = 0.0, []
+    for rec in tqdm(recs, desc="attribution", unit="ep", disable=not progress):
+        box: dict[str, _Recorder] = {}
+
+        def instrument(agent: Any, box: dict[str, _Recorder] = box) -> None:
+            box["r"] = _Recorder(agent, every, steps)
+
+        replay(run, int(rec["index"]), instrument=instrument)
+        r = box["r"]
+        worst = max(worst, r.worst_check)
+        names = [g for g, _, _ in input_groups(r.model)] + [PREVIOUS, MEMORY]
+        episodes.append({"index": int(rec["index"]), "episode_id": rec["episode_id"],
+                         "success": bool(rec["success"]), "steps": int(rec["steps"]),
+                         "decisions": str(rec.get("decisions", "")), "rows": r.rows})  # fmt: skip
+    rows = [row for ep in episodes for row in ep["rows"]]
+    top = max(row["step"] for row in rows)
+    windows = {}
+    for lo in range(0, top + 1, WINDOW):
+        inside = [r for r in rows if lo <= r["step"] < lo + WINDOW]
+        if inside:
+            windows[f"{lo}-{lo + WINDOW - 1}"] = _mean_shares(inside, names)
+    return {
+        "run": str(run_dir),
+        "episodes": len(episodes),
+        "every": every,
+        "path_steps": steps,
+        "baseline": "the episode's first step",
+        "min_steps": min_steps,
+        "inputs": names,
+        "max_abs_residual": float(max(abs(r["residual"]) for r in rows)),
+        "max_abs_check": worst,  # rebuilt inputs against the switch's own log-odds
+        "windows": windows,
+        "handovers": _mean_shares([r for r in rows if r["handover"]], names),
+        "per_episode": episodes,
+    }
+
+
+def _table(result: dict[str, Any]) -> list[str]:
+    names = result["inputs"]
+    head = "| steps | n | p(π^n) | ℓ − ℓ₀ | " + " | ".join(names) + " |"
+    md = [head, "|" + "---|" * (4 + len(names))]
+    blocks = [*result["windows"].items()]
+    if result["handovers"]["n"]:
+        blocks.append(("**hand-overs**", result["handovers"]))
+    for label, w in blocks:
+        cells = " | ".join(f"{w['shares'][k]:+.2f}" for k in names)
+        md.append(f"| {label} | {w['n']} | {w['p_neural']:.2f} | {w['change']:+.2f} | {cells} |")
+    return md
+
+
+_COLOURS = [(70, 130, 200), (40, 40, 40), (220, 120, 30), (150, 90, 200), (60, 170, 90),
+            (200, 60, 60), (120, 120, 120), (30, 180, 190), (190, 170, 40), (230, 110, 170),
+            (110, 80, 40)]  # fmt: skip
+
+
+def _line_chart(
+    title: str,
+    xs: Sequence[float],
+    series: Sequence[tuple[str, Sequence[float]]],
+    ticks: Sequence[tuple[float, str]],
+    strip: Sequence[tuple[float, float, tuple[int, int, int]]] = (),
+    ref: tuple[float, str] | None = None,
+) -> Any:
+    """Lines of `series` over `xs` (the last series thick black: the change itself), a
+    legend, x `ticks` (position, label), an optional strip of coloured spans under the
+    axis (x0, x1, colour) and a dotted reference level (value, label). PIL's built-in font
+    has no π or ℓ: the labels are ASCII."""
+    from PIL import Image, ImageDraw
+
+    w, h, left, right, top, bottom = 760, 360, 60, 190, 30, 46
+    img = Image.new("RGB", (w, h), "white")
+    dr = ImageDraw.Draw(img)
+    dr.text((left, 8), title, fill="black")
+    vals = [v for _, s in series for v in s] + ([ref[0]] if ref else [])
+    lo, hi = min(0.0, *vals), max(0.0, *vals)
+    hi = hi if hi > lo else lo + 1.0
+    x0, x1 = min(xs), max(xs)
+    x1 = x1 if x1 > x0 else x0 + 1.0
+
+    def px(x: float) -> float:
+        return left + (w - left - right) * (x - x0) / (x1 - x0)
+
+    def py(v: float) -> float:
+        return top + (h - top - bottom) * (hi - v) / (hi - lo)
+
+    dr.line([left, py(0), w - right, py(0)], fill=(170, 170, 170))
+    for v in (lo, hi):
+        dr.text((4, py(v) - 6), f"{v:+.1f}", fill="black")
+    if ref is not None:
+        for x in range(left, w - right, 8):
+            dr.line([x, py(ref[0]), x + 3, py(ref[0])], fill=(90, 90, 90))
+        dr.text((left + 4, py(ref[0]) + 2), ref[1], fill=(90, 90, 90))
+    for x, label in ticks:
+        dr.text((px(x) - 14, h - bottom + 14), label, fill="black")
+    for a, b, colour in strip:
+        dr.rectangle([px(a), h - bottom + 3, max(px(b), px(a) + 1), h - bottom + 10], fill=colour)
+    for j, (label, s) in enumerate(series):
+        total = j == len(series) - 1
+        colour = (0, 0, 0) if total else _COLOURS[j % len(_COLOURS)]
+        pts = [(px(x), py(v)) for x, v in zip(xs, s, strict=True)]
+        if len(pts) > 1:
+            dr.line(pts, fill=colour, width=4 if total else 2)
+        else:
+            dr.ellipse([pts[0][0] - 3, pts[0][1] - 3, pts[0][0] + 3, pts[0][1] + 3], fill=colour)
+        y = top + 16 * j
+        dr.rectangle([w - right + 12, y + 3, w - right + 26, y + 11], fill=colour)
+        dr.text((w - right + 32, y), label, fill="black")
+    return img
+
+
+def attribution_picture(result: dict[str, Any]) -> Any:
+    """One line per input: its mean share of ℓ_t − ℓ_0 by window of steps (thick black:
+    the change itself, the sum of the shares)."""
+    names, wins = result["inputs"], list(result["windows"].values())
+    xs = list(range(len(wins)))
+    series = [(k, [x["shares"][k] for x in wins]) for k in names]
+    series.append(("change (sum)", [x["change"] for x in wins]))
+    every = max(1, len(wins) // 6)
+    ticks = [(i, label) for i, label in enumerate(result["windows"]) if i % every == 0]
+    return _line_chart("what moves the switch's log-odds for the neural planner since the "
+                       "episode's first step (mean by window of steps)", xs, series,
+                       ticks)  # fmt: skip
+
+
+def episode_attribution_picture(episode: dict[str, Any], names: Sequence[str]) -> Any:
+    """One episode: each input's share of ℓ_t − ℓ_0 at the explained steps, and under the
+    axis the planner chosen at every step (orange classical, blue π^n, as in Fig. 4)."""
+    from hybridnav.eval.demo import DECISION_COLOURS
+
+    rows = episode["rows"]
+    xs = [r["step"] for r in rows]
+    series = [(k, [r["shares"][k] for r in rows]) for k in names]
+    series.append(("change (sum)", [r["log_odds"] - r["baseline"] for r in rows]))
+    dec = episode.get("decisions", "")
+    strip, a = [], 0
+    for t in range(1, len(dec) + 1):  # runs of one decision
+        if t == len(dec) or dec[t] != dec[a]:
+            strip.append((a, t, DECISION_COLOURS[int(dec[a])]))
+            a = t
+    top = max(xs[-1], len(dec))
+    ticks = [(x, str(x)) for x in range(0, top + 1, max(50, 50 * (top // 300)))]
+    outcome = "success" if episode["success"] else "failure"
+    base = rows[0]["baseline"]  # where the change reaches -l_0, p(π^n) is 0.5
+    return _line_chart(f"episode {episode['episode_id']} ({episode['steps']} steps, {outcome}): "
+                       f"shares of the switch's log-odds change since step 0 (l_0 = {base:+.1f})",
+                       xs, series, ticks, strip,
+                       ref=(-base, "p(neural) = 0.5 above"))  # fmt: skip
+
+
+def write_attribution(result: dict[str, Any], out: str | Path) -> dict[str, Path]:
+    """attribution.json (every explained step), attribution.md (the table),
+    attribution.png (the picture) and attribution_episode.png (the longest episode's
+    shares step by step) in `out`."""
+    from hybridnav.eval.viz import save_png
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"json": out / "attribution.json", "md": out / "attribution.md",
+             "png": out / "attribution.png"}  # fmt: skip
+    paths["json"].write_text(json.dumps(result, indent=1) + "\n")
+    md = [
+        f"Integrated gradients of the switch's log-odds for π^n (ℓ, {result['path_steps']} "
+        f"path points) from {result['baseline']}, every {result['every']} steps and at every "
+        f"hand-over, {result['episodes']} episodes of {result['run']}: the mean share of "
+        "ℓ_t − ℓ_0 each input takes (the shares sum to the change; largest residual "
+        f"{result['max_abs_residual']:.3f}).",
+        "",
+        *_table(result),
+    ]
+    paths["md"].write_text("\n".join(md) + "\n")
+    save_png(attribution_picture(result), paths["png"])
+    longest = max(result["per_episode"], key=lambda ep: ep["steps"])
+    paths["episode_png"] = save_png(episode_attribution_picture(longest, result["inputs"]),
+                                    out / "attribution_episode.png")  # fmt: skip
+    return paths
