@@ -244,3 +244,49 @@ def test_weights_show_says_what_a_file_needs(tmp_path, capsys):
     assert "the switch π^h" in out and "(preset sim-eval)" in out
     sha = file_sha256(repo / "weights/neural_cpu.pt")
     assert f"trained beside the π^n with SHA-256 {sha[:12]}" in out
+
+
+def _subparser(parser, words):
+    """The (sub)parser that `hybridnav <words...>` reaches, and the words it consumed."""
+    import argparse
+
+    used = 0
+    for word in words:
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs or word not in subs[0].choices:
+            break
+        parser, used = subs[0].choices[word], used + 1
+    return parser, used
+
+
+def test_the_docs_name_only_options_the_commands_have():
+    """Docs that match the code: every `--option` of every `hybridnav ...` line in the shell
+    blocks of README and docs/ is one its (sub)command takes, and their Python blocks are
+    valid Python."""
+    import ast
+    import re
+
+    from hybridnav.cli import build_parser
+
+    root = Path(__file__).parents[1]
+    text = "\n".join(p.read_text() for p in [root / "README.md", *sorted(root.glob("docs/*.md"))])
+    blocks = re.findall(r"```(\w*)\n(.*?)```", text, flags=re.S)
+    for lang, body in blocks:
+        if lang == "python":
+            ast.parse(body)
+    parser, checked = build_parser(), 0
+    lines = [ln for lang, body in blocks if lang == "bash" for ln in body.splitlines()]
+    for line in lines:
+        cmd = line.split("#")[0].split("&&")[-1].strip()
+        if cmd.startswith("torchrun"):
+            cmd = cmd.split("-m ", 1)[-1]
+        if not cmd.startswith("hybridnav "):
+            continue
+        words = cmd.split()[1:]
+        sub, used = _subparser(parser, words)
+        assert used > 0, f"docs: {line!r} names no hybridnav command"
+        known = {s for a in sub._actions for s in a.option_strings}
+        for flag in re.findall(r"(?<![\w-])(--[a-z][a-z0-9-]*)", cmd):
+            assert flag in known, f"docs: {line!r}: `{' '.join(words[:used])}` has no {flag}"
+        checked += 1
+    assert checked > 20  # the Commands block and the examples around it
