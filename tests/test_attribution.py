@@ -60,6 +60,37 @@ def test_input_groups_follow_the_layout_of_the_prepared_inputs():
                      ("proposals", "goal", (3, 11)), ("clock", "goal", (11, 12))]  # fmt: skip
 
 
+def test_input_groups_cover_every_channel_and_column_the_network_reads():
+    """Against `prepare_observations` itself, with every optional input on: the groups
+    tile the image's channels and the goal vector's columns, in order."""
+    import numpy as np
+
+    from hybridnav.planners.neural.policy import (
+        CLOCK_KEY,
+        GOAL_KEY,
+        MEMORY_KEY,
+        ODOMETRY_KEY,
+        PROPOSALS_KEY,
+        prepare_observations,
+    )
+    from hybridnav.sim.privileged import EGOMAP_KEY
+
+    cfg = dataclasses.replace(_SWITCH, egomap=True, odometry=True, memory_ring=6)
+    model = ActorCritic(cfg, (120, 160), num_actions=2)
+    obs = {"rgb": np.zeros((1, 120, 160, 3), np.uint8), "depth": np.zeros((1, 120, 160, 1),
+           np.float32), EGOMAP_KEY: np.zeros((1, 16, 16, 2), np.float32),
+           GOAL_KEY: np.ones((1, 2), np.float32), PROPOSALS_KEY: np.array([[1, 2]]),
+           ODOMETRY_KEY: np.zeros((1, 3), np.float32), CLOCK_KEY: np.zeros((1, 1), np.float32),
+           MEMORY_KEY: np.zeros((1, 6), np.float32)}  # fmt: skip
+    image, goal = prepare_observations(obs, cfg)
+    for kind, width in (("image", image.shape[1]), ("goal", goal.shape[1])):
+        spans = [s.indices(width)[:2] for _, k, s in input_groups(model) if k == kind]
+        assert spans[0][0] == 0 and spans[-1][1] == width
+        assert all(a[1] == b[0] for a, b in zip(spans, spans[1:], strict=False))
+    names = [n for n, _, _ in input_groups(model)]
+    assert names[2] == "Egomap*" and names[-3:] == ["odometry", "clock", "memory ring"]
+
+
 def test_shares_sum_to_the_change_of_the_log_odds():
     model = _switch()
     x, base = _inputs(1), _inputs(2, token=0, mask=0.0, hidden=False)
