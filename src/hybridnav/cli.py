@@ -541,7 +541,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
                                  every=args.every, min_steps=args.min_steps)  # fmt: skip
         paths = write_attribution(res, args.out or Path(args.run) / "analysis")
         print(paths["md"].read_text().rstrip())
-        print(f"{res['episodes']} episodes; wrote {paths['md']}, {paths['png']}, {paths['json']}")
+        print(f"{res['episodes']} episodes; wrote {paths['md']}, {paths['png']}, "
+              f"{paths['episode_png']}, {paths['json']}")
         return 0
     if args.spl:
         from hybridnav.eval.efficiency import spl_breakdown, write_spl_breakdown

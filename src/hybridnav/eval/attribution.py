@@ -19,7 +19,8 @@ merely echoes the clock shows as memory, since the network reads both.)
 `switch_attribution` replays a hybrid evaluation's episodes (the same seeds: the same
 trajectories, checked against the records) with the switch instrumented, and averages the
 shares by window of steps and at the steps where the switch hands over to π^n;
-`write_attribution` writes them as JSON, a Markdown table and a picture.
+`write_attribution` writes them as JSON, a Markdown table and two pictures (the shares by
+window, and the longest episode step by step).
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ from hybridnav.planners.neural.policy import CLOCK_KEY, ActorCritic
 
 __all__ = [
     "SwitchInputs",
+    "attribution_picture",
+    "episode_attribution_picture",
     "input_groups",
     "integrated_gradients",
     "switch_attribution",
