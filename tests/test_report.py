@@ -231,21 +231,26 @@ def test_paired_table_and_variants_against_the_records(trio, tmp_path):
     assert "random-switch (2 seeds)" in t2
     assert "oracle-switch (margin=default)" in t2 and "oracle-switch (margin=0.1)" in t2
     rows = {(r["switch"], r["minus"]): r for r in rep["table2_paired_numbers"]}
-    assert set(rows) == {(s, m) for s in ("hybrid", "random-switch (2 seeds)",
-                                          "oracle-switch (margin=default)",
-                                          "oracle-switch (margin=0.1)")
-                         for m in ("classical", "neural")}  # fmt: skip
+    rnd = "random-switch (2 seeds)"
+    others = ("hybrid", "oracle-switch (margin=default)", "oracle-switch (margin=0.1)")
+    assert set(rows) == ({(s, m) for s in (rnd, *others) for m in ("classical", "neural")}
+                         | {(s, rnd) for s in others})  # the random switch is not its own baseline
     recs = {k: {r["episode_id"]: r for r in read_records(d / "episodes.jsonl")}
             for k, d in {**trio, **extra}.items()}  # fmt: skip
     eps = sorted(recs["classical"], key=lambda e: recs["classical"][e]["index"])
-    for switch, runs_of in (("hybrid", ["hybrid"]), ("random-switch (2 seeds)", ["r0", "r1"]),
+    minus_runs = {"classical": ["classical"], "neural": ["neural"], rnd: ["r0", "r1"]}
+    for switch, runs_of in (("hybrid", ["hybrid"]), (rnd, ["r0", "r1"]),
                             ("oracle-switch (margin=0.1)", ["o1"])):  # fmt: skip
-        for minus in ("classical", "neural"):
+        for minus in ("classical", "neural", rnd):
+            if switch == rnd and minus == rnd:
+                continue
             row = rows[switch, minus]
             assert row["n"] == 8
             for m in ("success", "spl"):
+                # seeds averaged per episode on both sides: each agent's expected score there
                 d = np.array([np.mean([float(recs[k][e][m]) for k in runs_of])
-                              - float(recs[minus][e][m]) for e in eps])  # fmt: skip
+                              - np.mean([float(recs[k][e][m]) for k in minus_runs[minus]])
+                              for e in eps])  # fmt: skip
                 assert row[m]["mean"] == pytest.approx(d.mean())
                 assert (row[m]["lo"], row[m]["hi"]) == pytest.approx(bootstrap_ci(d, 1000, seed=0))
                 assert row[m]["better"] == int((d > 1e-6).sum())
@@ -276,7 +281,7 @@ def test_paired_table_and_variants_against_the_records(trio, tmp_path):
     for colour in COLOURS[:4]:  # a line (and legend) per switch row
         assert (pic == colour).all(axis=-1).sum() > 50, colour
     with paths["table2_paired"].open() as f:
-        assert len(list(csv.DictReader(f))) == 8
+        assert len(list(csv.DictReader(f))) == 11
 
 
 def test_partial_reports_an_unfinished_run_over_the_episodes_it_holds(trio, tmp_path, capsys):

@@ -15,7 +15,8 @@ intervals. The report groups the runs:
   at evaluation) and, where two switches read the same input, by their weights; Success,
   SPL, SPL^succ, π^n's share of the steps and n;
 * Table II, paired — each switch (hybrid variants, random switch, oracle switch) minus each
-  low-level planner on the same episodes: the mean per-episode difference in Success and
+  low-level planner on the same episodes, and each switch but the random one minus the
+  random switch: the mean per-episode difference in Success and
   SPL with a paired 95 % bootstrap interval, and how many episodes it did better or worse.
   Table II's intervals overlap when two agents solve mostly the same episodes; the paired
   one says whether a switch is really above a planner. A random switch's seeds are averaged
@@ -457,22 +458,27 @@ def scene_type_gains(
 
 
 def paired_differences(
-    switch: Sequence[Run], planner: Run, n_boot: int = 1000, seed: int = 0
+    switch: Sequence[Run], planner: Run | Sequence[Run], n_boot: int = 1000, seed: int = 0
 ) -> dict[str, Any] | None:
-    """`switch` (one run, or the seeds of one) minus `planner` over the episodes all of
-    them hold: per metric (success, spl) the mean per-episode difference, its paired
-    percentile-bootstrap interval, and the episodes better / worse; None if none shared."""
+    """`switch` (one run, or the seeds of one) minus `planner` (one run, or the seeds of
+    one: the random switch) over the episodes all of them hold: per metric (success, spl)
+    the mean per-episode difference, its paired percentile-bootstrap interval, and the
+    episodes better / worse; None if none shared. Seeds are averaged per episode first, so
+    an episode's value is the agent's expected score there."""
     from hybridnav.eval.metrics import bootstrap_ci
 
-    ref = _records(planner)
+    refs = [_records(r) for r in ([planner] if isinstance(planner, Run) else planner)]
     seeds = [_records(r) for r in switch]
-    common = sorted(set(ref).intersection(*seeds), key=lambda e: int(ref[e]["index"]))
+    if not refs:
+        return None
+    common = sorted(set(refs[0]).intersection(*refs[1:], *seeds),
+                    key=lambda e: int(refs[0][e]["index"]))  # fmt: skip
     if not common:
         return None
     out: dict[str, Any] = {"n": len(common)}
     for m in ("success", "spl"):
         a = np.array([np.mean([float(s[e][m]) for s in seeds]) for e in common])
-        b = np.array([float(ref[e][m]) for e in common])
+        b = np.array([np.mean([float(r[e][m]) for r in refs]) for e in common])
         d = a - b
         lo, hi = bootstrap_ci(d, n_boot=n_boot, seed=seed)
         better, worse = int((d > SPL_TIE).sum()), int((d < -SPL_TIE).sum())
@@ -543,20 +549,33 @@ def _paired_cells(res: dict[str, Any]) -> dict[str, str]:
 
 def _paired_table(runs: list[Run], settings: list[str]) -> tuple[list, list, set]:
     """(table rows of strings, the numbers, the runs used): every switch run against the
-    classical and the neural run of its setting on the same episodes."""
+    classical and the neural run of its setting on the same episodes, and every switch but
+    the random one against the random switch (its seeds averaged per episode): the target
+    is a switch above both planners *and* above switching at random."""
     rows, numbers, used = [], [], set()
     for s in settings:
         planners = {a: sorted((r for r in runs if r.agent == a and r.noise == s),
                               key=lambda r: r.seed) for a in ("classical", "neural")}  # fmt: skip
+        randoms = _switch_groups([r for r in runs if r.agent == "random-switch"], s)
         for name, sw in _switch_groups(runs, s):
             digests = {r.summary.get("episodes_digest") for r in sw}
+            refs_of: dict[str, list[Run] | None] = {}
             for ref_agent, refs in planners.items():
                 ref = next((r for r in refs if {r.summary.get("episodes_digest")} == digests),
                            None)  # fmt: skip
-                res = None if ref is None else paired_differences(sw, ref)
+                refs_of[ref_agent] = None if ref is None else [ref]
+            if sw[0].agent != "random-switch":
+                # the random switch of these episodes (one variant: two π^n weights' random
+                # switches are two baselines, and the one to pair with is then ambiguous)
+                same = [(label, rs) for label, rs in randoms
+                        if {r.summary.get("episodes_digest") for r in rs} == digests]  # fmt: skip
+                if len(same) == 1:
+                    refs_of[same[0][0]] = same[0][1]
+            for ref_agent, ref_runs in refs_of.items():
+                res = None if ref_runs is None else paired_differences(sw, ref_runs)
                 if res is None:
                     continue
-                used.update(r.path for r in (*sw, ref))
+                used.update(r.path for r in (*sw, *ref_runs))
                 numbers.append({"noise": s, "switch": name, "minus": ref_agent, **res})
                 row = {"noise": s, "switch": name, "minus": ref_agent, "n": str(res["n"])}
                 rows.append({**row, **_paired_cells(res)})
@@ -631,7 +650,8 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
         "table1": "Table I — low-level planners across noise settings (%, 95 % CI)",
         "table2": "Table II — hybrid against its baselines (%, 95 % CI; random switch: "
                   "mean ± std over seeds)",
-        "table2_paired": "Table II, paired — each switch minus each low-level planner on the "
+        "table2_paired": "Table II, paired — each switch minus each low-level planner (and "
+                         "every other switch minus the random one) on the "
                          "same episodes (percentage points, 95 % CI paired over episodes)",
         "handover": "When each switch trusts π^n — its share of the decisions in each "
                     "window of episode steps (%; in brackets the steps taken there, all "
