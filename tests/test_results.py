@@ -1,0 +1,113 @@
+"""The committed evaluation records (results/) and the README's Table II that quotes them.
+
+A table in the README is a claim; the records are the evidence. These tests fail if a
+summary was edited or is stale against its records, if a run was cut short, or if README's
+Table II says something its runs do not."""
+
+from __future__ import annotations
+
+import json
+import re
+import statistics
+from pathlib import Path
+
+import pytest
+
+from hybridnav.eval.runner import read_records, summarise_records
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "results"
+RUNS = sorted(p.parent for p in RESULTS.glob("*/*/summary.json"))
+TABLE2 = "### Table II: the switch and its baselines, Redwood+ depth noise"
+ROW_AGENTS = {"classical planner": "classical", "neural planner": "neural",
+              "random switch": "random-switch", "hybrid": "hybrid"}  # fmt: skip
+
+
+def test_results_hold_runs():
+    assert RUNS, "results/ holds no finished run"
+    assert {p.parent.name for p in RUNS} <= {"val_redwood+"}, "a folder results/README omits"
+
+
+@pytest.mark.parametrize("run", RUNS, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_summary_is_what_its_records_give(run: Path):
+    config = json.loads((run / "config.json").read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    # in dataset order, as the summary bootstrapped them (workers append in finishing order)
+    records = sorted(read_records(run / "episodes.jsonl"), key=lambda r: int(r["index"]))
+    # a finished run on the whole dataset: every episode once, and the run's identity agrees
+    assert summary["n"] == len(records) == len({r["episode_id"] for r in records})
+    assert summary["episodes_requested"] is None
+    for key in ("agent", "episodes_digest", "seed"):
+        assert summary[key] == config[key], key
+    # the config keeps what can change an episode; the summary adds settings that cannot
+    assert {k: summary["env_config"][k] for k in config["env_config"]} == config["env_config"]
+    metrics = summarise_records(records, n_boot=summary["n_boot"], seed=summary["seed"])
+    assert set(metrics) == set(summary["metrics"])
+    for name, m in metrics.items():
+        assert m.to_dict() == pytest.approx(summary["metrics"][name], rel=1e-9), name
+
+
+def _table2_rows() -> dict[str, list[str]]:
+    """README's Table II: {agent: its cells (Success, SPL, SPL^succ, π^n's share)}."""
+    text = (ROOT / "README.md").read_text()
+    assert TABLE2 in text
+    lines = text.split(TABLE2, 1)[1].splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("| agent |"))
+    rows = {}
+    for line in lines[start + 2 :]:
+        if not line.startswith("|"):
+            break
+        label, *cells = [c.strip().replace("**", "") for c in line.strip("|").split("|")]
+        agent = next(a for k, a in ROW_AGENTS.items() if label.startswith(k))
+        rows[agent] = [label, *cells]
+    return rows
+
+
+def _interval(m: dict, percent: bool) -> str:
+    f = (lambda v: f"{100 * v:.1f}") if percent else (lambda v: f"{v:.3f}")
+    return f"{f(m['mean'])}{' %' if percent else ''} [{f(m['lo'])}, {f(m['hi'])}]"
+
+
+def _runs_of(agent: str) -> list[dict]:
+    runs = [json.loads((r / "summary.json").read_text()) for r in RUNS
+            if r.parent.name == "val_redwood+"]  # fmt: skip
+    return [s for s in runs if s["agent"] == agent]
+
+
+def test_readme_table2_is_what_the_committed_runs_say():
+    """Every row of README's Table II whose runs are committed quotes their summaries: the
+    single runs by value and interval, the random switch as mean ± std over the seeds it
+    names (all of them committed)."""
+    rows = _table2_rows()
+    checked = 0
+    for agent in ("classical", "neural", "hybrid"):
+        runs = _runs_of(agent)
+        if not runs:
+            continue
+        (s,) = runs
+        assert s["n"] == 994 and s["env_config"]["depth_noise"] == "redwood+"
+        m = s["metrics"]
+        _, succ, spl, spl_succ, share = rows[agent]
+        assert succ == _interval(m["success"], True)
+        assert spl == _interval(m["spl"], False)
+        assert spl_succ == f"{m['spl_succ']['mean']:.3f}"
+        if agent == "hybrid":
+            assert share == _interval(m["neural_share"], True)
+        checked += 1
+    seeds = _runs_of("random-switch")
+    if seeds:
+        label, succ, spl, spl_succ, share = rows["random-switch"]
+        n = re.search(r"\((\d) seeds\b", label)
+        assert n and int(n.group(1)) == len(seeds), f"{label!r}: {len(seeds)} seeds committed"
+        assert len({s["seed"] for s in seeds}) == len(seeds)
+
+        def mean_std(name: str, scale: float, fmt: str) -> str:
+            vals = [scale * s["metrics"][name]["mean"] for s in seeds]
+            return f"{statistics.mean(vals):{fmt}} ± {statistics.stdev(vals):{fmt}}"
+
+        assert succ == mean_std("success", 100, ".1f") + " %"
+        assert spl == mean_std("spl", 1, ".3f")
+        assert spl_succ == mean_std("spl_succ", 1, ".3f")
+        assert share == mean_std("neural_share", 100, ".1f") + " %"
+        checked += 1
+    assert checked, "no row of Table II has its runs in results/"
