@@ -111,3 +111,18 @@ def test_readme_table2_is_what_the_committed_runs_say():
         assert share == mean_std("neural_share", 100, ".1f") + " %"
         checked += 1
     assert checked, "no row of Table II has its runs in results/"
+
+
+def test_the_val_split_is_still_the_one_the_results_ran_on(tmp_path):
+    """The committed runs pair with a new run only on the same episodes: the default val
+    split, built afresh by today's code, must be the dataset they ran on (a changed scene
+    generator or episode sampler makes every result here stale: re-run them)."""
+    from hybridnav.eval.runner import _episodes_digest
+    from hybridnav.sim.episodes import load_split_episodes
+
+    digests = {json.loads((r / "config.json").read_text())["episodes_digest"] for r in RUNS
+               if r.parent.name == "val_redwood+"}  # fmt: skip
+    assert len(digests) == 1
+    episodes = load_split_episodes("val", data_dir=tmp_path)
+    assert len(episodes) == 994
+    assert _episodes_digest(episodes) == digests.pop()
