@@ -212,7 +212,7 @@ def test_actuation_multipliers_are_different_settings(tmp_path):
     assert rep["unused"] == []
 
 
-def test_paired_table_and_variants_against_the_records(trio, tmp_path):
+def test_paired_table_and_variants_against_the_records(trio, tmp_path, capsys):
     """Table II, paired: each switch minus each planner, per episode, from the records;
     a random switch's seeds are one row (averaged per episode), two oracle switches with
     different margins are two rows labelled by the margin, never pooled as seeds."""
@@ -239,6 +239,11 @@ def test_paired_table_and_variants_against_the_records(trio, tmp_path):
             for k, d in {**trio, **extra}.items()}  # fmt: skip
     eps = sorted(recs["classical"], key=lambda e: recs["classical"][e]["index"])
     minus_runs = {"classical": ["classical"], "neural": ["neural"], rnd: ["r0", "r1"]}
+    verdicts = {v["switch"]: v for v in rep["verdicts"]}
+    assert set(verdicts) == set(others)  # the random switch gets no verdict of its own
+    words = {c.split(" (")[0] for v in verdicts.values() for k, c in v.items()
+             if " vs " in k}  # fmt: skip
+    assert words <= {"above", "level", "below"} and len(verdicts["hybrid"]) == 2 + 6
     for switch, runs_of in (("hybrid", ["hybrid"]), (rnd, ["r0", "r1"]),
                             ("oracle-switch (margin=0.1)", ["o1"])):  # fmt: skip
         for minus in ("classical", "neural", rnd):
@@ -252,7 +257,13 @@ def test_paired_table_and_variants_against_the_records(trio, tmp_path):
                               - np.mean([float(recs[k][e][m]) for k in minus_runs[minus]])
                               for e in eps])  # fmt: skip
                 assert row[m]["mean"] == pytest.approx(d.mean())
-                assert (row[m]["lo"], row[m]["hi"]) == pytest.approx(bootstrap_ci(d, 1000, seed=0))
+                lo, hi = bootstrap_ci(d, 1000, seed=0)
+                assert (row[m]["lo"], row[m]["hi"]) == pytest.approx((lo, hi))
+                if switch != rnd:  # the verdict: the interval's side of 0, in words
+                    word = "above" if lo > 0 else "below" if hi < 0 else "level"
+                    label = {"success": "Success", "spl": "SPL"}[m]
+                    cell = verdicts[switch][f"{label} vs {minus.split(' (')[0]}"]
+                    assert cell == f"{word} ({100 * d.mean():+.1f})"
                 assert row[m]["better"] == int((d > 1e-6).sum())
                 assert row[m]["worse"] == int((d < -1e-6).sum())
     # when each switch trusts π^n: its share of the decisions per window of steps (the
@@ -282,6 +293,13 @@ def test_paired_table_and_variants_against_the_records(trio, tmp_path):
         assert (pic == colour).all(axis=-1).sum() > 50, colour
     with paths["table2_paired"].open() as f:
         assert len(list(csv.DictReader(f))) == 11
+    assert paths["md"].read_text().index("## Verdict") < paths["md"].read_text().index("## Table I")
+    # the command prints the verdicts: the paired table in words, a line per switch
+    assert main(["report", *map(str, [*trio.values(), *extra.values()]),
+                 "--out", str(tmp_path / "rep2")]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    v = verdicts["hybrid"]
+    assert f"  hybrid ({v['noise']}): Success vs classical {v['Success vs classical']}" in out
 
 
 def test_partial_reports_an_unfinished_run_over_the_episodes_it_holds(trio, tmp_path, capsys):

@@ -590,6 +590,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
           f"hand-over {len(rep['handover'])}, Table III {len(rep['table3'])}, variants paired "
           f"{len(rep['variants_paired'])}, scene types {len(rep['scene_types'])}; wrote "
           f"{paths['md']} (+ .json, *.csv, {n_pics} pictures)")
+    for v in rep["verdicts"]:  # the paired table in words: is each switch above its baselines?
+        print(f"  {v['switch']} ({v['noise']}): "
+              + ", ".join(f"{k} {c}" for k, c in v.items() if " vs " in k))
     if rep["unused"]:
         print("runs in no table: " + ", ".join(rep["unused"]))
     return 0

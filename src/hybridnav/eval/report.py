@@ -21,6 +21,9 @@ intervals. The report groups the runs:
   Table II's intervals overlap when two agents solve mostly the same episodes; the paired
   one says whether a switch is really above a planner. A random switch's seeds are averaged
   per episode first (its expected score there);
+* verdict — the paired table in words, first in ``report.md``: per switch (but the random
+  one) whether it is above, level with or below each baseline in Success and SPL (above /
+  below where the paired interval excludes 0);
 * variants, paired — where one agent ran as several variants (two π^n weights files, two
   temperatures, two switches) in a setting: each minus the first one given, per episode,
   with a paired 95 % bootstrap interval;
@@ -250,6 +253,7 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
     return {
         "table1": t1,
         "table2": t2,
+        "verdicts": _verdicts(paired_numbers),
         "table2_paired": paired,
         "table2_paired_numbers": paired_numbers,
         "handover": handover,
@@ -582,6 +586,28 @@ def _paired_table(runs: list[Run], settings: list[str]) -> tuple[list, list, set
     return rows, numbers, used
 
 
+def _verdict(d: dict[str, Any]) -> str:
+    """One paired difference in words: above / below where its interval excludes 0."""
+    word = "above" if d["lo"] > 0 else "below" if d["hi"] < 0 else "level"
+    return f"{word} ({100 * d['mean']:+.1f})"
+
+
+def _verdicts(paired_numbers: Sequence[dict[str, Any]]) -> list[dict[str, str]]:
+    """A row per switch (but the random one) and setting: is it above, level with or below
+    each baseline in Success and SPL, by the paired interval. The issue's target reads off
+    it: a learned switch above both planners and above switching at random, in both."""
+    rows: dict[tuple[str, str], dict[str, str]] = {}
+    for p in paired_numbers:
+        if p["switch"].startswith("random-switch"):
+            continue
+        row = rows.setdefault((p["noise"], p["switch"]),
+                              {"noise": p["noise"], "switch": p["switch"]})  # fmt: skip
+        minus = p["minus"].split(" (")[0]
+        for m in ("success", "spl"):
+            row[f"{LABELS[m]} vs {minus}"] = _verdict(p[m])
+    return list(rows.values())
+
+
 def _variants_paired(runs: list[Run], settings: list[str]) -> tuple[list, list]:
     """(table rows of strings, the numbers): where one agent ran as several variants in a
     setting (two weights files of π^n, two temperatures, two switches), each variant minus
@@ -641,12 +667,15 @@ def _markdown(rows: list[dict[str, str]]) -> str:
 
 
 def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
-    """report.md, report.json, table{1,2,2_paired,3}.csv, handover.csv, variants_paired.csv
-    and scene_types.csv in `out`; returns their paths."""
+    """report.md, report.json, verdicts.csv, table{1,2,2_paired,3}.csv, handover.csv,
+    variants_paired.csv and scene_types.csv in `out`; returns their paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rep = build_report(runs)
     titles = {
+        "verdicts": "Verdict — each switch against its baselines, by the paired 95 % CI "
+                    "(above / below: the interval excludes 0; level: it does not; in "
+                    "brackets the mean difference in points)",
         "table1": "Table I — low-level planners across noise settings (%, 95 % CI)",
         "table2": "Table II — hybrid against its baselines (%, 95 % CI; random switch: "
                   "mean ± std over seeds)",
@@ -688,8 +717,8 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
         md.insert(at, "![when each switch trusts π^n](handover.png)\n")
     paths["md"].write_text("\n".join(md) + "\n")
     paths["json"].write_text(json.dumps(rep, indent=1, ensure_ascii=False) + "\n")
-    for key in ("table1", "table2", "table2_paired", "handover", "table3", "variants_paired",
-                "scene_types"):
+    for key in ("verdicts", "table1", "table2", "table2_paired", "handover", "table3",
+                "variants_paired", "scene_types"):
         p = out / f"{key}.csv"
         rows = rep[key]
         cols = list(dict.fromkeys(k for r in rows for k in r))
