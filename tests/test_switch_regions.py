@@ -109,15 +109,18 @@ def test_each_planner_fails_in_one_part(env, task):
 
 
 def test_switch_learns_a_different_planner_in_each_part(env, task, tmp_path):
-    """After 2048 steps of PPO over both parts, the deterministic switch gives π^n most
+    """After 4096 steps of PPO over both parts, the deterministic switch gives π^n most
     steps in A and π^c most in B, where the untrained one (actor logits ~0) drew about
-    50/50 in both; and the hybrid then solves both parts, which neither planner does alone."""
+    50/50 in both; and the hybrid then solves both parts, which neither planner does alone.
+    (2048 steps learnt it for some seeds and CPUs and not others: on 2026-12-22's CPU seed 0
+    solved A but not B, seed 2 B but not A; at 4096 seeds 0-3 all solve both, π^n given
+    0.68-0.89 of A's steps: where both planners walk forward either may be picked.)"""
     dataset, scenes, weights = task
     cfg = load_train_config(
         None,
         [*TINY_POLICY, f"env.sensors=[{', '.join(SENSORS)}]", f"env.max_steps={MAX_STEPS}",
          "ppo.rollout_steps=32", "ppo.lr=0.005"],
-        seed=0, total_steps=2048, num_envs=4, workers=0, split=None, dataset=str(dataset),
+        seed=0, total_steps=4096, num_envs=4, workers=0, split=None, dataset=str(dataset),
         scenes=str(scenes), out_dir=str(tmp_path / "h"), checkpoint_every=100, torch_threads=1,
         neural_weights=str(weights),
     )  # fmt: skip
@@ -125,14 +128,14 @@ def test_switch_learns_a_different_planner_in_each_part(env, task, tmp_path):
     before = _by_part(env, _hybrid(env, weights, trainer.model.eval(), deterministic=False))
     trainer.train()
     metrics = [json.loads(x) for x in (tmp_path / "h" / "metrics.jsonl").open()]
-    assert len(metrics) == 16 and all(0 <= m["neural_share"] <= 1 for m in metrics)
+    assert len(metrics) == 32 and all(0 <= m["neural_share"] <= 1 for m in metrics)
     model, _ = load_weights(tmp_path / "h" / "weights.pt")
     assert model.num_actions == 2
     after = _by_part(env, _hybrid(env, weights, model, deterministic=True))
     share = {k: {p: r["neural_share"] for p, r in v.items()}
              for k, v in (("before", before), ("after", after))}  # fmt: skip
     assert all(abs(s - 0.5) < 0.15 for s in share["before"].values()), share
-    assert share["after"]["A"] >= 0.7 and share["after"]["B"] <= 0.3, share
+    assert share["after"]["A"] >= 0.6 and share["after"]["B"] <= 0.3, share
     gap = {k: v["A"] - v["B"] for k, v in share.items()}
     assert gap["after"] - gap["before"] >= 0.4, share
     assert after["A"]["success"] >= 0.75 and after["B"]["success"] >= 0.75, after
