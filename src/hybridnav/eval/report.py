@@ -563,11 +563,12 @@ def _paired_table(runs: list[Run], settings: list[str]) -> tuple[list, list, set
         randoms = _switch_groups([r for r in runs if r.agent == "random-switch"], s)
         for name, sw in _switch_groups(runs, s):
             digests = {r.summary.get("episodes_digest") for r in sw}
-            refs_of: dict[str, list[Run] | None] = {}
+            refs_of: dict[str, list[Run]] = {}
             for ref_agent, refs in planners.items():
                 ref = next((r for r in refs if {r.summary.get("episodes_digest")} == digests),
                            None)  # fmt: skip
-                refs_of[ref_agent] = None if ref is None else [ref]
+                if ref is not None:
+                    refs_of[ref_agent] = [ref]
             if sw[0].agent != "random-switch":
                 # the random switch of these episodes (one variant: two π^n weights' random
                 # switches are two baselines, and the one to pair with is then ambiguous)
@@ -576,7 +577,7 @@ def _paired_table(runs: list[Run], settings: list[str]) -> tuple[list, list, set
                 if len(same) == 1:
                     refs_of[same[0][0]] = same[0][1]
             for ref_agent, ref_runs in refs_of.items():
-                res = None if ref_runs is None else paired_differences(sw, ref_runs)
+                res = paired_differences(sw, ref_runs)
                 if res is None:
                     continue
                 used.update(r.path for r in (*sw, *ref_runs))
