@@ -18,14 +18,25 @@ from hybridnav.eval.runner import read_records, summarise_records
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
 RUNS = sorted(p.parent for p in RESULTS.glob("*/*/summary.json"))
-TABLE2 = "### Table II: the switch and its baselines, Redwood+ depth noise"
+# each folder of results/: the README table that quotes it and the noise its runs ran under
+TABLES = {
+    "val_redwood+": ("### Table II: the switch and its baselines, Redwood+ depth noise",
+                     "redwood+", "none"),
+    "val_redwood+_locobot": ("### Table II under LoCoBot actuation noise (and Redwood+)",
+                             "redwood+", "locobot"),
+}  # fmt: skip
 ROW_AGENTS = {"classical planner": "classical", "neural planner": "neural",
-              "random switch": "random-switch", "hybrid": "hybrid"}  # fmt: skip
+              "random switch": "random-switch", "hybrid": "hybrid",
+              "oracle switch": "oracle-switch"}  # fmt: skip
+FOLDERS = sorted({p.parent.name for p in RUNS})
 
 
 def test_results_hold_runs():
     assert RUNS, "results/ holds no finished run"
-    assert {p.parent.name for p in RUNS} <= {"val_redwood+"}, "a folder results/README omits"
+    assert set(FOLDERS) <= set(TABLES), "a folder results/README and TABLES omit"
+    readme = (RESULTS / "README.md").read_text()
+    for folder in FOLDERS:
+        assert f"`{folder}/`" in readme, f"results/README.md does not describe {folder}/"
 
 
 @pytest.mark.parametrize("run", RUNS, ids=lambda p: f"{p.parent.name}/{p.name}")
@@ -47,11 +58,11 @@ def test_summary_is_what_its_records_give(run: Path):
         assert m.to_dict() == pytest.approx(summary["metrics"][name], rel=1e-9), name
 
 
-def _table2_rows() -> dict[str, list[str]]:
-    """README's Table II: {agent: its cells (Success, SPL, SPL^succ, π^n's share)}."""
+def _table2_rows(heading: str) -> dict[str, list[str]]:
+    """A Table II of the README: {agent: its cells (Success, SPL, SPL^succ, π^n's share)}."""
     text = (ROOT / "README.md").read_text()
-    assert TABLE2 in text
-    lines = text.split(TABLE2, 1)[1].splitlines()
+    assert heading in text
+    lines = text.split(heading, 1)[1].splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("| agent |"))
     rows = {}
     for line in lines[start + 2 :]:
@@ -68,38 +79,50 @@ def _interval(m: dict, percent: bool) -> str:
     return f"{f(m['mean'])}{' %' if percent else ''} [{f(m['lo'])}, {f(m['hi'])}]"
 
 
-def _runs_of(agent: str) -> list[dict]:
+def _runs_of(folder: str, agent: str) -> list[dict]:
     runs = [json.loads((r / "summary.json").read_text()) for r in RUNS
-            if r.parent.name == "val_redwood+"]  # fmt: skip
+            if r.parent.name == folder]  # fmt: skip
     return [s for s in runs if s["agent"] == agent]
 
 
-def test_readme_table2_is_what_the_committed_runs_say():
-    """Every row of README's Table II whose runs are committed quotes their summaries: the
-    single runs by value and interval, the random switch as mean ± std over the seeds it
-    names (all of them committed)."""
-    rows = _table2_rows()
+@pytest.mark.parametrize("folder", FOLDERS)
+def test_readme_table2_is_what_the_committed_runs_say(folder: str):
+    """Every row of the folder's Table II in the README whose runs are committed quotes
+    their summaries: the single runs by value and interval, the random switch as mean ± std
+    over the seeds it names (all of them committed)."""
+    heading, depth_noise, actuation = TABLES[folder]
+    rows = _table2_rows(heading)
     checked = 0
-    for agent in ("classical", "neural", "hybrid"):
-        runs = _runs_of(agent)
+    for agent in ("classical", "neural", "hybrid", "oracle-switch"):
+        runs = _runs_of(folder, agent)
         if not runs:
             continue
         (s,) = runs
-        assert s["n"] == 994 and s["env_config"]["depth_noise"] == "redwood+"
+        assert s["n"] == 994
+        assert s["env_config"]["depth_noise"] == depth_noise
+        assert s["env_config"]["actuation_noise"] == actuation
         m = s["metrics"]
+        assert agent in rows, f"{folder}/{agent} is committed but its README row is missing"
         _, succ, spl, spl_succ, share = rows[agent]
-        assert succ == _interval(m["success"], True)
-        assert spl == _interval(m["spl"], False)
-        assert spl_succ == f"{m['spl_succ']['mean']:.3f}"
-        if agent == "hybrid":
-            assert share == _interval(m["neural_share"], True)
+        assert succ == _interval(m["success"], True), agent
+        assert spl == _interval(m["spl"], False), agent
+        assert spl_succ == f"{m['spl_succ']['mean']:.3f}", agent
+        if agent in ("hybrid", "oracle-switch"):
+            assert share == _interval(m["neural_share"], True), agent
         checked += 1
-    seeds = _runs_of("random-switch")
+    seeds = _runs_of(folder, "random-switch")
     if seeds:
         label, succ, spl, spl_succ, share = rows["random-switch"]
-        n = re.search(r"\((\d) seeds\b", label)
+        n = re.search(r"\((\d) seeds?\b", label)
         assert n and int(n.group(1)) == len(seeds), f"{label!r}: {len(seeds)} seeds committed"
         assert len({s["seed"] for s in seeds}) == len(seeds)
+        if len(seeds) == 1:  # one seed so far: quoted as a single run, value and interval
+            m = seeds[0]["metrics"]
+            assert succ == _interval(m["success"], True)
+            assert spl == _interval(m["spl"], False)
+            assert spl_succ == f"{m['spl_succ']['mean']:.3f}"
+            assert share == _interval(m["neural_share"], True)
+            return
 
         def mean_std(name: str, scale: float, fmt: str) -> str:
             vals = [scale * s["metrics"][name]["mean"] for s in seeds]
@@ -121,7 +144,7 @@ def test_the_val_split_is_still_the_one_the_results_ran_on(tmp_path):
     from hybridnav.sim.episodes import load_split_episodes
 
     digests = {json.loads((r / "config.json").read_text())["episodes_digest"] for r in RUNS
-               if r.parent.name == "val_redwood+"}  # fmt: skip
+               if r.parent.name in ("val_redwood+", "val_redwood+_locobot")}  # fmt: skip
     assert len(digests) == 1
     episodes = load_split_episodes("val", data_dir=tmp_path)
     assert len(episodes) == 994
