@@ -141,6 +141,32 @@ def test_switch_analysis_replays_the_decisions(trained, tmp_path, capsys):
     assert "no per-step decisions" in capsys.readouterr().err
 
 
+def test_demo_runs_table2_in_a_setting_with_the_random_switch_over_seeds(trained, tmp_path):
+    """`demo --actuation locobot --random-seeds 2`: the random switch once per seed (each
+    its own run), every run under the actuation noise asked for, the report's row the mean
+    ± std over the seeds."""
+    from hybridnav.eval.demo import run_demo
+
+    root, dataset, scenes, weights, _ = trained
+    res = run_demo(tmp_path / "demo", episodes=2, workers=1, neural_weights=str(weights),
+                   agents=("classical", "random-switch"), split=None, dataset=dataset,
+                   scenes=scenes, pictures=0, progress=False, seed=3, actuation="locobot",
+                   random_seeds=2)  # fmt: skip
+    runs = tmp_path / "demo" / "runs"
+    assert sorted(p.name for p in runs.iterdir()) == [
+        "classical", "random-switch-s3", "random-switch-s4"]
+    for name, seed in (("random-switch-s3", 3), ("random-switch-s4", 4), ("classical", 3)):
+        conf = json.loads((runs / name / "config.json").read_text())
+        assert conf["seed"] == seed
+        assert conf["env_config"]["actuation_noise"] == "locobot"
+    rows = {r["agent"]: r for r in res["report"]["table2"]}
+    assert set(rows) == {"classical", "random-switch (2 seeds)"}
+    shares = [read_records(runs / n / "episodes.jsonl") for n in ("random-switch-s3",
+                                                                   "random-switch-s4")]
+    assert [r["decisions"] for r in shares[0]] != [r["decisions"] for r in shares[1]]
+    assert "±" in rows["random-switch (2 seeds)"]["Success"]
+
+
 def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path):
     from hybridnav.eval.demo import DEMO_AGENTS, run_demo
     from hybridnav.rl.config import load_train_config

@@ -173,7 +173,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                        camera=_default_camera(args.camera, args.weights),
                        workers=args.workers,
                        neural_weights=args.weights,
-                       switch_weights=args.switch_weights, seed=args.seed)  # fmt: skip
+                       switch_weights=args.switch_weights, seed=args.seed,
+                       actuation=args.actuation, random_seeds=args.random_seeds)  # fmt: skip
         table = res["report"]["table2"]
         cols = ["agent", "Success", "SPL", "SPL^succ", "π^n share"]
         print("\n" + " | ".join(cols))
@@ -263,6 +264,19 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
               f"episode {m['switches'].mean:.1f}")  # fmt: skip
     print(f"n = {res['n']}; per-episode records in {res['records']}, summary in {res['summary']}")
     return 0
+
+
+def _episodes_or_all(text: str) -> int | None:
+    """argparse type of `demo --episodes`: a positive count, or 'all' (None)."""
+    if text.strip().lower() == "all":
+        return None
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a positive number of episodes or 'all'")
+    return n
 
 
 def _default_camera(camera: str | None, weights: str | None) -> str | CameraSpec:
@@ -805,9 +819,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="the main job: agents on val with Redwood+, table, report")
     d.add_argument("--out", default="out/demo")
-    d.add_argument("--episodes", type=int, default=20,
-                   help="val episodes per agent, evenly spaced over the 14 scenes")
+    d.add_argument("--episodes", type=_episodes_or_all, default=20,
+                   help="val episodes per agent, evenly spaced over the 14 scenes; 'all': "
+                        "the 994 of val (Table II; hours on 2 cores)")  # fmt: skip
     d.add_argument("--noise", default="redwood+", help="depth noise: none, redwood, redwood+")
+    d.add_argument("--actuation", default="none",
+                   help="actuation noise: none, locobot (Table II's second setting)")
+    d.add_argument("--random-seeds", type=int, default=1,
+                   help="seeds of the random switch (the paper's Table II: 5, mean ± std)")
     d.add_argument("--workers", type=int, default=2, help="worker processes")
     d.add_argument("--weights", default="weights/neural_cpu.pt", help="π^n weights")
     d.add_argument("--switch-weights", default="weights/hybrid_cpu.pt", help="π^h weights")

@@ -107,7 +107,7 @@ def trajectories_picture(
 
 def run_demo(
     out: str | Path,
-    episodes: int = 20,
+    episodes: int | None = 20,
     noise: str = "redwood+",
     camera: str = "locobot",
     workers: int = 2,
@@ -121,27 +121,39 @@ def run_demo(
     progress: bool = True,
     seed: int = 0,
     failures: int = 3,
+    actuation: str = "none",
+    random_seeds: int = 1,
 ) -> dict[str, Any]:
-    """Evaluate `agents`, write the report and pictures in `out` (`pictures` trajectory
-    pictures; for the hybrid a rollout figure and its first `failures` failures); returns
-    the report."""
+    """Evaluate `agents` (`episodes` None: all of them), write the report and pictures in
+    `out` (`pictures` trajectory pictures; for the hybrid a rollout figure and its first
+    `failures` failures); returns the report. The random switch runs with `random_seeds`
+    seeds from `seed` on (the paper reports it as mean ± std over 5), so that with
+    ``episodes=None, random_seeds=5`` this is the whole of Table II in one setting."""
+    if random_seeds < 1:
+        raise ValueError(f"random_seeds must be at least 1, got {random_seeds}")
     out = Path(out)
-    config = EnvConfig(camera=camera, depth_noise=noise)
-    run_dirs: dict[str, Path] = {}
+    config = EnvConfig(camera=camera, depth_noise=noise, actuation_noise=actuation)
+    jobs: list[tuple[str, str, int]] = []  # (agent, run folder name, seed)
     for agent in agents:
+        if agent == "random-switch" and random_seeds > 1:
+            jobs += [(agent, f"{agent}-s{s}", s) for s in range(seed, seed + random_seeds)]
+        else:
+            jobs.append((agent, agent, seed))
+    run_dirs: dict[str, Path] = {}
+    for agent, name, agent_seed in jobs:
         options: dict[str, Any] = {}
         if agent != "classical":
-            options = {"weights": neural_weights, "seed": seed}
+            options = {"weights": neural_weights, "seed": agent_seed}
         if agent == "hybrid":
             options["switch_weights"] = switch_weights
-        d = out / "runs" / agent
+        d = out / "runs" / name
         res = evaluate(agent, config, split=None if dataset else split, dataset=dataset,
-                       scenes=scenes, out_dir=d, episodes=episodes, spread=True, seed=seed,
-                       workers=workers, progress=progress, agent_options=options,
-                       restart_on_mismatch=True)  # fmt: skip
+                       scenes=scenes, out_dir=d, episodes=episodes, spread=episodes is not None,
+                       seed=agent_seed, workers=workers, progress=progress,
+                       agent_options=options, restart_on_mismatch=True)  # fmt: skip
         if progress:
-            print(f"\n{agent}:\n" + format_table(res["metrics"], ["success", "spl", "spl_succ"]))
-        run_dirs[agent] = d
+            print(f"\n{name}:\n" + format_table(res["metrics"], ["success", "spl", "spl_succ"]))
+        run_dirs[name] = d
     runs = load_runs(list(run_dirs.values()))
     paths = write_report(runs, out)
     md, pics = report_pictures(run_dirs, out, pictures=pictures, failures=failures)
