@@ -161,9 +161,9 @@ def test_demo_runs_table2_in_a_setting_with_the_random_switch_over_seeds(trained
         assert conf["env_config"]["actuation_noise"] == "locobot"
     rows = {r["agent"]: r for r in res["report"]["table2"]}
     assert set(rows) == {"classical", "random-switch (2 seeds)"}
-    shares = [read_records(runs / n / "episodes.jsonl") for n in ("random-switch-s3",
-                                                                   "random-switch-s4")]
-    assert [r["decisions"] for r in shares[0]] != [r["decisions"] for r in shares[1]]
+    s3, s4 = (read_records(runs / n / "episodes.jsonl") for n in ("random-switch-s3",
+                                                                    "random-switch-s4"))
+    assert [r["decisions"] for r in s3] != [r["decisions"] for r in s4]  # the seeds differ
     assert "±" in rows["random-switch (2 seeds)"]["Success"]
 
 
