@@ -93,36 +93,39 @@ def test_readme_table2_is_what_the_committed_runs_say(folder: str):
     heading, depth_noise, actuation = TABLES[folder]
     rows = _table2_rows(heading)
     checked = 0
+
+    def quotes_single_run(cells: list[str], m: dict, share_too: bool, agent: str) -> None:
+        _, succ, spl, spl_succ, share = cells
+        assert succ == _interval(m["success"], True), agent
+        assert spl == _interval(m["spl"], False), agent
+        assert spl_succ == f"{m['spl_succ']['mean']:.3f}", agent
+        if share_too:
+            assert share == _interval(m["neural_share"], True), agent
+
+    for agent in ("classical", "neural", "hybrid", "oracle-switch", "random-switch"):
+        for s in _runs_of(folder, agent):
+            assert s["n"] == 994
+            assert s["env_config"]["depth_noise"] == depth_noise
+            assert s["env_config"]["actuation_noise"] == actuation
     for agent in ("classical", "neural", "hybrid", "oracle-switch"):
         runs = _runs_of(folder, agent)
         if not runs:
             continue
         (s,) = runs
-        assert s["n"] == 994
-        assert s["env_config"]["depth_noise"] == depth_noise
-        assert s["env_config"]["actuation_noise"] == actuation
-        m = s["metrics"]
         assert agent in rows, f"{folder}/{agent} is committed but its README row is missing"
-        _, succ, spl, spl_succ, share = rows[agent]
-        assert succ == _interval(m["success"], True), agent
-        assert spl == _interval(m["spl"], False), agent
-        assert spl_succ == f"{m['spl_succ']['mean']:.3f}", agent
-        if agent in ("hybrid", "oracle-switch"):
-            assert share == _interval(m["neural_share"], True), agent
+        quotes_single_run(rows[agent], s["metrics"], agent in ("hybrid", "oracle-switch"), agent)
         checked += 1
     seeds = _runs_of(folder, "random-switch")
-    if seeds:
+    if len(seeds) == 1:  # one seed so far: quoted as a single run, value and interval
+        label = rows["random-switch"][0]
+        assert re.search(r"\(1 seed\b", label), f"{label!r}: 1 seed committed"
+        quotes_single_run(rows["random-switch"], seeds[0]["metrics"], True, "random-switch")
+        checked += 1
+    elif seeds:
         label, succ, spl, spl_succ, share = rows["random-switch"]
-        n = re.search(r"\((\d) seeds?\b", label)
+        n = re.search(r"\((\d) seeds\b", label)
         assert n and int(n.group(1)) == len(seeds), f"{label!r}: {len(seeds)} seeds committed"
         assert len({s["seed"] for s in seeds}) == len(seeds)
-        if len(seeds) == 1:  # one seed so far: quoted as a single run, value and interval
-            m = seeds[0]["metrics"]
-            assert succ == _interval(m["success"], True)
-            assert spl == _interval(m["spl"], False)
-            assert spl_succ == f"{m['spl_succ']['mean']:.3f}"
-            assert share == _interval(m["neural_share"], True)
-            return
 
         def mean_std(name: str, scale: float, fmt: str) -> str:
             vals = [scale * s["metrics"][name]["mean"] for s in seeds]
