@@ -93,6 +93,47 @@ def test_spread_takes_n_evenly_spaced_episodes_and_keeps_their_dataset_index(tin
     assert json.loads((tmp_path / "spread" / "summary.json").read_text())["episodes_spread"]
 
 
+def test_episode_ids_rerun_just_those_episodes_with_their_full_run_noise(tiny, tmp_path, capsys):
+    """--episode-ids: a chosen subset (say, another run's failures) in dataset order, each
+    episode walking the path it walks in a run over all of them (actuation noise on, so a
+    reseeded episode would walk another), and an id the dataset lacks is an error."""
+    eps = read_dataset(tiny[0])
+    full = {r["episode_id"]: r for r in (run(tiny, tmp_path / "all", config=NOISY) and
+                                         read_records(tmp_path / "all" / "episodes.jsonl"))}
+    pick = [eps[7].episode_id, eps[2].episode_id, eps[7].episode_id]  # unordered, repeated
+    res = run(tiny, tmp_path / "some", config=NOISY, episode_ids=pick)
+    recs = read_records(tmp_path / "some" / "episodes.jsonl")
+    assert res["n"] == 2 and [r["index"] for r in recs] == [2, 7]
+    for r in recs:
+        f = full[r["episode_id"]]
+        assert (r["path_length"], r["steps"], r["seed"]) == (f["path_length"], f["steps"],
+                                                              f["seed"])  # fmt: skip
+    summary = json.loads((tmp_path / "some" / "summary.json").read_text())
+    assert summary["episode_ids"] == [eps[2].episode_id, eps[7].episode_id]
+    with pytest.raises(ValueError, match=r"no episode with id 'nosuch'"):
+        run(tiny, tmp_path / "bad", episode_ids=[eps[0].episode_id, "nosuch"])
+    with pytest.raises(ValueError, match="not both"):
+        run(tiny, tmp_path / "bad", episode_ids=[eps[0].episode_id], episodes=3)
+    with pytest.raises(ValueError, match="empty"):
+        run(tiny, tmp_path / "bad", episode_ids=[])
+    # The CLI: ids from a file (one a line, comments skipped), as a jq one-liner writes them.
+    ids = tmp_path / "ids.txt"
+    ids.write_text(f"# the ones to rerun\n{eps[4].episode_id}\n\n{eps[1].episode_id}\n")
+    dataset, scenes = tiny
+    base = ["evaluate", "--agent", "oracle", "--dataset", str(dataset), "--scenes", str(scenes),
+            "--quiet"]  # fmt: skip
+    assert main([*base, "--out", str(tmp_path / "cli"), "--episode-ids", f"@{ids}"]) == 0
+    assert "2 episodes" in capsys.readouterr().out
+    got = [r["index"] for r in read_records(tmp_path / "cli" / "episodes.jsonl")]
+    assert got == [1, 4]
+    assert main([*base, "--out", str(tmp_path / "cli2"), "--episode-ids",
+                 f"@{tmp_path / 'missing.txt'}"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "missing.txt" in err and "one episode id per line" in err and "Traceback" not in err
+    assert main([*base, "--out", str(tmp_path / "cli3"), "--episode-ids", " , "]) == 2
+    assert "names no episode id" in capsys.readouterr().err
+
+
 def test_killed_evaluation_resumes_to_the_same_numbers(tiny, tmp_path):
     full = run(tiny, tmp_path / "full", config=NOISY)
     out = tmp_path / "killed"

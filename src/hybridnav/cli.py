@@ -242,6 +242,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         out_dir=args.out,
         episodes=args.episodes,
         spread=args.spread,
+        episode_ids=_episode_ids(args.episode_ids),
         seed=args.seed,
         workers=args.workers,
         data_dir=args.data_dir,
@@ -264,6 +265,27 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
               f"episode {m['switches'].mean:.1f}")  # fmt: skip
     print(f"n = {res['n']}; per-episode records in {res['records']}, summary in {res['summary']}")
     return 0
+
+
+def _episode_ids(value: str | None) -> list[str] | None:
+    """`evaluate --episode-ids`: "a,b,c" or "@FILE" (one id per line, blank lines and
+    #-comments skipped) as a list of ids; None when not given."""
+    if value is None:
+        return None
+    if value.startswith("@"):
+        path = Path(value[1:]).expanduser()
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as e:
+            raise ValueError(f"--episode-ids {value}: cannot read {path} ({e.strerror}); give "
+                             "a file with one episode id per line") from None
+        ids = [ln.split("#", 1)[0].strip() for ln in text.splitlines()]
+    else:
+        ids = [i.strip() for i in value.split(",")]
+    ids = [i for i in ids if i]
+    if not ids:
+        raise ValueError(f"--episode-ids {value!r} names no episode id")
+    return ids
 
 
 def _episodes_or_all(text: str) -> int | None:
@@ -674,6 +696,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--spread", action="store_true",
                    help="with --episodes N: N episodes evenly spaced over the dataset (all its "
                         "scenes) instead of the first N")  # fmt: skip
+    v.add_argument("--episode-ids", default=None, metavar="IDS",
+                   help="only these episodes: ids separated by commas, or @FILE with one id "
+                        "per line (e.g. the failures of another run on the same dataset); "
+                        "each has the noise it has in a full run")  # fmt: skip
     v.add_argument("--noise", default="none", help="depth noise: none, redwood or redwood+")
     v.add_argument("--actuation", default="none", help="actuation noise: none or locobot")
     v.add_argument("--actuation-multiplier", type=float, default=1.0, metavar="X",

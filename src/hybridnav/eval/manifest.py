@@ -49,6 +49,8 @@ def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
         cmd += f" --episodes {s['episodes_requested']}"
         if s.get("episodes_spread"):
             cmd += " --spread"
+    if s.get("episode_ids"):
+        cmd += " --episode-ids " + ",".join(s["episode_ids"])
     return {"agent": s["agent"], "split": split, "camera": env.get("camera"),
             "depth_noise": env.get("depth_noise"), "actuation_noise": env.get("actuation_noise"),
             "actuation_noise_multiplier": env.get("actuation_noise_multiplier", 1.0),

@@ -64,6 +64,7 @@ __all__ = [
     "episode_seed",
     "evaluate",
     "read_records",
+    "select_episode_ids",
     "select_episodes",
     "summarise_records",
 ]
@@ -130,6 +131,26 @@ def select_episodes(total: int, n: int | None, spread: bool = False) -> list[int
         return list(range(n))
     step = (total - 1) / (n - 1)  # >= 1, so the rounded indices are distinct
     return [round(k * step) for k in range(n)]
+
+
+def select_episode_ids(episodes: Sequence[Episode], ids: Sequence[str], source: str) -> list[int]:
+    """Dataset indices of the episodes with these ids, in dataset order; an id the dataset
+    lacks is an error naming it (a list from another dataset, or a typo)."""
+    if isinstance(ids, str) or not all(isinstance(i, str) for i in ids):
+        raise ValueError(f"episode_ids must be a list of episode id strings, got {ids!r:.80}")
+    wanted = set(ids)
+    if not wanted:
+        raise ValueError("episode_ids is empty: give at least one episode id")
+    positions = [i for i, ep in enumerate(episodes) if ep.episode_id in wanted]
+    missing = wanted - {episodes[i].episode_id for i in positions}
+    if missing:
+        shown = ", ".join(repr(m) for m in sorted(missing)[:5])
+        more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
+        raise ValueError(
+            f"{source}: no episode with id {shown}{more}; episode ids are the `episode_id` of "
+            "the dataset's episodes (as in a run's episodes.jsonl on the same dataset)"
+        )
+    return positions
 
 
 def episode_seed(seed: int, episode_id: str) -> int:
@@ -479,6 +500,7 @@ def evaluate(
     progress: bool = True,
     agent_options: dict[str, Any] | None = None,
     restart_on_mismatch: bool = False,
+    episode_ids: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Evaluate `agent` on a split (`split`, built and cached under `data_dir` on first use)
     or on a Habitat PointNav `dataset` with its `scenes` root; returns the summary.
@@ -486,7 +508,9 @@ def evaluate(
     `env_config` is the task and its noise (default ``EnvConfig()``; the sensors are the
     agent's). `episodes` takes the first N episodes of the dataset (all if None), or with
     `spread` N evenly spaced over it (the split's episodes come scene by scene, so the first
-    N may all be in one scene); records keep each episode's index in the dataset. `seed`
+    N may all be in one scene); `episode_ids` takes just those episodes (dataset order),
+    e.g. the ones another run failed, each with the same noise as in a full run (an
+    episode's seed depends on its id only); records keep each episode's index. `seed`
     seeds every episode's env (noise) through `episode_seed`. `workers` > 1 spreads the
     episodes over that many spawned processes. With `resume`, episodes already recorded in
     ``out_dir/episodes.jsonl`` by the same evaluation are not rerun; without, the run starts
@@ -518,7 +542,12 @@ def evaluate(
             f"{source}: episode id {dup!r} appears more than once; results are keyed by "
             "episode id, so ids must be unique"
         )
-    positions = select_episodes(len(all_eps), episodes, spread)
+    if episode_ids is None:
+        positions = select_episodes(len(all_eps), episodes, spread)
+    else:
+        if episodes is not None:
+            raise ValueError("give either episodes (a count) or episode_ids, not both")
+        positions = select_episode_ids(all_eps, episode_ids, str(source))
     selected = [all_eps[i] for i in positions]
     config = env_config
     if entry.sensors is not None:
@@ -624,6 +653,7 @@ def evaluate(
         "seed": seed,
         "episodes_requested": episodes,
         "episodes_spread": bool(spread and episodes is not None),
+        **({"episode_ids": [ep.episode_id for ep in selected]} if episode_ids is not None else {}),
         "n": len(records),
         "n_boot": n_boot,
         "metrics": {k: m.to_dict() for k, m in metrics.items()},
