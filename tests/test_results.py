@@ -79,10 +79,17 @@ def _interval(m: dict, percent: bool) -> str:
     return f"{f(m['mean'])}{' %' if percent else ''} [{f(m['lo'])}, {f(m['hi'])}]"
 
 
+def _switch_input(summary: dict) -> str:
+    return str(summary.get("agent_options", {}).get("switch_input", ""))
+
+
 def _runs_of(folder: str, agent: str) -> list[dict]:
+    """The folder's runs of `agent`; for the hybrid, Table II's (a switch reading RGB-D,
+    not one of Table III's Egomap* variants)."""
     runs = [json.loads((r / "summary.json").read_text()) for r in RUNS
             if r.parent.name == folder]  # fmt: skip
-    return [s for s in runs if s["agent"] == agent]
+    return [s for s in runs if s["agent"] == agent
+            and not (agent == "hybrid" and "egomap" in _switch_input(s))]  # fmt: skip
 
 
 @pytest.mark.parametrize("folder", FOLDERS)
@@ -152,3 +159,43 @@ def test_the_val_split_is_still_the_one_the_results_ran_on(tmp_path):
     episodes = load_split_episodes("val", data_dir=tmp_path)
     assert len(episodes) == 994
     assert _episodes_digest(episodes) == digests.pop()
+
+
+TABLE3 = "### Table III: what the switch reads"
+# Table III's row labels (up to " (" or the end) and the switch input their runs record
+TABLE3_INPUTS = {"RGB-D + proposals": "rgb-d+proposals",
+                 "RGB-D + Egomap* + proposals": "rgb-d+egomap*+proposals",
+                 "Egomap* + proposals": "egomap*+proposals"}  # fmt: skip
+
+
+@pytest.mark.parametrize("folder", FOLDERS)
+def test_readme_table3_is_what_the_committed_runs_say(folder: str):
+    """Where a folder holds the Egomap* variants of the switch, README's Table III has a
+    row per committed variant (and the RGB-D switch's) quoting its summary."""
+    hybrids = [json.loads((r / "summary.json").read_text()) for r in RUNS
+               if r.parent.name == folder]  # fmt: skip
+    hybrids = [s for s in hybrids if s["agent"] == "hybrid"]
+    if not any("egomap" in _switch_input(s) for s in hybrids):
+        pytest.skip(f"{folder}/ holds no Egomap* variant of the switch")
+    text = (ROOT / "README.md").read_text().split(TABLE3, 1)[1].split("\n### ", 1)[0]
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("| the switch reads |"))
+    rows = {}
+    for line in lines[start + 2 :]:
+        if not line.startswith("|"):
+            break
+        label, *cells = [c.strip().replace("**", "") for c in line.strip("|").split("|")]
+        rows[TABLE3_INPUTS[label.split(" (")[0]]] = cells
+    by_input = {}
+    for s in hybrids:
+        assert _switch_input(s) not in by_input, f"two hybrid runs read {_switch_input(s)}"
+        by_input[_switch_input(s)] = s
+    assert set(rows) == set(by_input), "Table III's rows are not the committed variants"
+    for switch_input, s in by_input.items():
+        m = s["metrics"]
+        succ, spl, spl_succ, share = rows[switch_input]
+        assert s["n"] == 994 and s["env_config"]["depth_noise"] == TABLES[folder][1]
+        assert succ == _interval(m["success"], True), switch_input
+        assert spl == _interval(m["spl"], False), switch_input
+        assert spl_succ == f"{m['spl_succ']['mean']:.3f}", switch_input
+        assert share == _interval(m["neural_share"], True), switch_input
