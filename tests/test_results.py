@@ -171,7 +171,8 @@ TABLE3_INPUTS = {"RGB-D + proposals": "rgb-d+proposals",
 @pytest.mark.parametrize("folder", FOLDERS)
 def test_readme_table3_is_what_the_committed_runs_say(folder: str):
     """Where a folder holds the Egomap* variants of the switch, README's Table III has a
-    row per committed variant (and the RGB-D switch's) quoting its summary."""
+    row per committed variant (and the RGB-D switch's) quoting its summary, and no row
+    quotes numbers for a variant whose run is not committed."""
     hybrids = [json.loads((r / "summary.json").read_text()) for r in RUNS
                if r.parent.name == folder]  # fmt: skip
     hybrids = [s for s in hybrids if s["agent"] == "hybrid"]
@@ -185,7 +186,8 @@ def test_readme_table3_is_what_the_committed_runs_say(folder: str):
         if not line.startswith("|"):
             break
         label, *cells = [c.strip().replace("**", "") for c in line.strip("|").split("|")]
-        rows[TABLE3_INPUTS[label.split(" (")[0]]] = cells
+        if cells[0] != "being measured":  # a variant whose run is not committed yet
+            rows[TABLE3_INPUTS[label.split(" (")[0]]] = cells
     by_input = {}
     for s in hybrids:
         assert _switch_input(s) not in by_input, f"two hybrid runs read {_switch_input(s)}"
