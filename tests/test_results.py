@@ -58,17 +58,25 @@ def test_summary_is_what_its_records_give(run: Path):
         assert m.to_dict() == pytest.approx(summary["metrics"][name], rel=1e-9), name
 
 
-def _table2_rows(heading: str) -> dict[str, list[str]]:
-    """A Table II of the README: {agent: its cells (Success, SPL, SPL^succ, π^n's share)}."""
+def _readme_table(heading: str, first_column: str) -> list[list[str]]:
+    """The rows (label, cells…; bold marks dropped) of the first README table under
+    `heading` whose header starts with `first_column`."""
     text = (ROOT / "README.md").read_text()
     assert heading in text
     lines = text.split(heading, 1)[1].splitlines()
-    start = next(i for i, line in enumerate(lines) if line.startswith("| agent |"))
-    rows = {}
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first_column} |"))
+    rows = []
     for line in lines[start + 2 :]:
         if not line.startswith("|"):
             break
-        label, *cells = [c.strip().replace("**", "") for c in line.strip("|").split("|")]
+        rows.append([c.strip().replace("**", "") for c in line.strip("|").split("|")])
+    return rows
+
+
+def _table2_rows(heading: str) -> dict[str, list[str]]:
+    """A Table II of the README: {agent: its cells (Success, SPL, SPL^succ, π^n's share)}."""
+    rows = {}
+    for label, *cells in _readme_table(heading, "agent"):
         agent = next(a for k, a in ROW_AGENTS.items() if label.startswith(k))
         rows[agent] = [label, *cells]
     return rows
@@ -178,16 +186,9 @@ def test_readme_table3_is_what_the_committed_runs_say(folder: str):
     hybrids = [s for s in hybrids if s["agent"] == "hybrid"]
     if not any("egomap" in _switch_input(s) for s in hybrids):
         pytest.skip(f"{folder}/ holds no Egomap* variant of the switch")
-    text = (ROOT / "README.md").read_text().split(TABLE3, 1)[1].split("\n### ", 1)[0]
-    lines = text.splitlines()
-    start = next(i for i, line in enumerate(lines) if line.startswith("| the switch reads |"))
-    rows = {}
-    for line in lines[start + 2 :]:
-        if not line.startswith("|"):
-            break
-        label, *cells = [c.strip().replace("**", "") for c in line.strip("|").split("|")]
-        if cells[0] != "being measured":  # a variant whose run is not committed yet
-            rows[TABLE3_INPUTS[label.split(" (")[0]]] = cells
+    rows = {TABLE3_INPUTS[label.split(" (")[0]]: cells
+            for label, *cells in _readme_table(TABLE3, "the switch reads")
+            if cells[0] != "being measured"}  # being measured: its run is not committed yet
     by_input = {}
     for s in hybrids:
         assert _switch_input(s) not in by_input, f"two hybrid runs read {_switch_input(s)}"
