@@ -91,12 +91,24 @@ def _switch_input(summary: dict) -> str:
     return str(summary.get("agent_options", {}).get("switch_input", ""))
 
 
+def quotes_single_run(cells: list[str], m: dict, share_too: bool, what: str) -> None:
+    """A table row's cells (Success, SPL, SPL^succ, π^n's share) quote one run's metrics."""
+    succ, spl, spl_succ, share = cells
+    assert succ == _interval(m["success"], True), what
+    assert spl == _interval(m["spl"], False), what
+    assert spl_succ == f"{m['spl_succ']['mean']:.3f}", what
+    if share_too:
+        assert share == _interval(m["neural_share"], True), what
+
+
+def _summaries(folder: str) -> list[dict]:
+    return [json.loads((r / "summary.json").read_text()) for r in RUNS if r.parent.name == folder]
+
+
 def _runs_of(folder: str, agent: str) -> list[dict]:
     """The folder's runs of `agent`; for the hybrid, Table II's (a switch reading RGB-D,
     not one of Table III's Egomap* variants)."""
-    runs = [json.loads((r / "summary.json").read_text()) for r in RUNS
-            if r.parent.name == folder]  # fmt: skip
-    return [s for s in runs if s["agent"] == agent
+    return [s for s in _summaries(folder) if s["agent"] == agent
             and not (agent == "hybrid" and "egomap" in _switch_input(s))]  # fmt: skip
 
 
@@ -109,14 +121,6 @@ def test_readme_table2_is_what_the_committed_runs_say(folder: str):
     rows = _table2_rows(heading)
     checked = 0
 
-    def quotes_single_run(cells: list[str], m: dict, share_too: bool, agent: str) -> None:
-        _, succ, spl, spl_succ, share = cells
-        assert succ == _interval(m["success"], True), agent
-        assert spl == _interval(m["spl"], False), agent
-        assert spl_succ == f"{m['spl_succ']['mean']:.3f}", agent
-        if share_too:
-            assert share == _interval(m["neural_share"], True), agent
-
     for agent in ("classical", "neural", "hybrid", "oracle-switch", "random-switch"):
         for s in _runs_of(folder, agent):
             assert s["n"] == 994
@@ -128,13 +132,14 @@ def test_readme_table2_is_what_the_committed_runs_say(folder: str):
             continue
         (s,) = runs
         assert agent in rows, f"{folder}/{agent} is committed but its README row is missing"
-        quotes_single_run(rows[agent], s["metrics"], agent in ("hybrid", "oracle-switch"), agent)
+        quotes_single_run(rows[agent][1:], s["metrics"], agent in ("hybrid", "oracle-switch"),
+                          agent)  # fmt: skip
         checked += 1
     seeds = _runs_of(folder, "random-switch")
     if len(seeds) == 1:  # one seed so far: quoted as a single run, value and interval
         label = rows["random-switch"][0]
         assert re.search(r"\(1 seed\b", label), f"{label!r}: 1 seed committed"
-        quotes_single_run(rows["random-switch"], seeds[0]["metrics"], True, "random-switch")
+        quotes_single_run(rows["random-switch"][1:], seeds[0]["metrics"], True, "random-switch")
         checked += 1
     elif seeds:
         label, succ, spl, spl_succ, share = rows["random-switch"]
@@ -181,9 +186,7 @@ def test_readme_table3_is_what_the_committed_runs_say(folder: str):
     """Where a folder holds the Egomap* variants of the switch, README's Table III has a
     row per committed variant (and the RGB-D switch's) quoting its summary, and no row
     quotes numbers for a variant whose run is not committed."""
-    hybrids = [json.loads((r / "summary.json").read_text()) for r in RUNS
-               if r.parent.name == folder]  # fmt: skip
-    hybrids = [s for s in hybrids if s["agent"] == "hybrid"]
+    hybrids = [s for s in _summaries(folder) if s["agent"] == "hybrid"]
     if not any("egomap" in _switch_input(s) for s in hybrids):
         pytest.skip(f"{folder}/ holds no Egomap* variant of the switch")
     rows = {TABLE3_INPUTS[label.split(" (")[0]]: cells
@@ -195,10 +198,5 @@ def test_readme_table3_is_what_the_committed_runs_say(folder: str):
         by_input[_switch_input(s)] = s
     assert set(rows) == set(by_input), "Table III's rows are not the committed variants"
     for switch_input, s in by_input.items():
-        m = s["metrics"]
-        succ, spl, spl_succ, share = rows[switch_input]
         assert s["n"] == 994 and s["env_config"]["depth_noise"] == TABLES[folder][1]
-        assert succ == _interval(m["success"], True), switch_input
-        assert spl == _interval(m["spl"], False), switch_input
-        assert spl_succ == f"{m['spl_succ']['mean']:.3f}", switch_input
-        assert share == _interval(m["neural_share"], True), switch_input
+        quotes_single_run(rows[switch_input], s["metrics"], True, switch_input)
