@@ -1,8 +1,8 @@
-"""The committed evaluation records (results/) and the README's Table II that quotes them.
+"""The committed evaluation records (results/) and the README's Tables I–III that quote them.
 
 A table in the README is a claim; the records are the evidence. These tests fail if a
-summary was edited or is stale against its records, if a run was cut short, or if README's
-Table II says something its runs do not."""
+summary was edited or is stale against its records, if a run was cut short, or if a README
+table says something its runs do not."""
 
 from __future__ import annotations
 
@@ -18,7 +18,8 @@ from hybridnav.eval.runner import read_records, summarise_records
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
 RUNS = sorted(p.parent for p in RESULTS.glob("*/*/summary.json"))
-# each folder of results/: the README table that quotes it and the noise its runs ran under
+# each folder of results/ with a Table II: the README table that quotes it and the noise its
+# runs ran under
 TABLES = {
     "val_redwood+": ("### Table II: the switch and its baselines, Redwood+ depth noise",
                      "redwood+", "none"),
@@ -29,11 +30,16 @@ ROW_AGENTS = {"classical planner": "classical", "neural planner": "neural",
               "random switch": "random-switch", "hybrid": "hybrid",
               "oracle switch": "oracle-switch"}  # fmt: skip
 FOLDERS = sorted({p.parent.name for p in RUNS})
+TABLE2_FOLDERS = [f for f in FOLDERS if f in TABLES]
+TABLE1 = "### Table I: the low-level planners across noise settings"
+# Table I's columns with committed runs: the folder and the depth noise its runs ran under
+TABLE1_COLUMNS = {"Redwood": ("val_redwood", "redwood"), "Redwood+": ("val_redwood+", "redwood+")}
 
 
 def test_results_hold_runs():
     assert RUNS, "results/ holds no finished run"
-    assert set(FOLDERS) <= set(TABLES), "a folder results/README and TABLES omit"
+    folders = set(TABLES) | {folder for folder, _ in TABLE1_COLUMNS.values()}
+    assert set(FOLDERS) <= folders, "a folder that no README table check reads"
     readme = (RESULTS / "README.md").read_text()
     for folder in FOLDERS:
         assert f"`{folder}/`" in readme, f"results/README.md does not describe {folder}/"
@@ -112,7 +118,7 @@ def _runs_of(folder: str, agent: str) -> list[dict]:
             and not (agent == "hybrid" and "egomap" in _switch_input(s))]  # fmt: skip
 
 
-@pytest.mark.parametrize("folder", FOLDERS)
+@pytest.mark.parametrize("folder", TABLE2_FOLDERS)
 def test_readme_table2_is_what_the_committed_runs_say(folder: str):
     """Every row of the folder's Table II in the README whose runs are committed quotes
     their summaries: the single runs by value and interval, the random switch as mean ± std
@@ -166,8 +172,7 @@ def test_the_val_split_is_still_the_one_the_results_ran_on(tmp_path):
     from hybridnav.eval.runner import _episodes_digest
     from hybridnav.sim.episodes import load_split_episodes
 
-    digests = {json.loads((r / "config.json").read_text())["episodes_digest"] for r in RUNS
-               if r.parent.name in ("val_redwood+", "val_redwood+_locobot")}  # fmt: skip
+    digests = {json.loads((r / "config.json").read_text())["episodes_digest"] for r in RUNS}
     assert len(digests) == 1
     episodes = load_split_episodes("val", data_dir=tmp_path)
     assert len(episodes) == 994
@@ -181,7 +186,7 @@ TABLE3_INPUTS = {"RGB-D + proposals": "rgb-d+proposals",
                  "Egomap* + proposals": "egomap*+proposals"}  # fmt: skip
 
 
-@pytest.mark.parametrize("folder", FOLDERS)
+@pytest.mark.parametrize("folder", TABLE2_FOLDERS)
 def test_readme_table3_is_what_the_committed_runs_say(folder: str):
     """Where a folder holds the Egomap* variants of the switch, README's Table III has a
     row per committed variant (and the RGB-D switch's) quoting its summary, and no row
@@ -200,3 +205,27 @@ def test_readme_table3_is_what_the_committed_runs_say(folder: str):
     for switch_input, s in by_input.items():
         assert s["n"] == 994 and s["env_config"]["depth_noise"] == TABLES[folder][1]
         quotes_single_run(rows[switch_input], s["metrics"], True, switch_input)
+
+
+def test_readme_table1_is_what_the_committed_runs_say():
+    """Table I's cells whose runs are committed (the low-level planners with Redwood and
+    Redwood+ depth noise, no actuation noise) quote their summaries: "Success [CI] / SPL"."""
+    rows = {}
+    for label, *cells in _readme_table(TABLE1, "agent"):
+        agent = next((a for k, a in ROW_AGENTS.items() if label.startswith(k)), label)
+        rows[agent] = dict(zip(["no noise", "Redwood", "Redwood+"], cells, strict=True))
+    checked = 0
+    for column, (folder, depth_noise) in TABLE1_COLUMNS.items():
+        for agent in ("classical", "neural"):
+            runs = [s for s in _summaries(folder) if s["agent"] == agent]
+            if not runs:
+                continue
+            (s,) = runs
+            assert s["n"] == 994, f"{folder}/{agent}"
+            assert s["env_config"]["depth_noise"] == depth_noise, f"{folder}/{agent}"
+            assert s["env_config"]["actuation_noise"] == "none", f"{folder}/{agent}"
+            m = s["metrics"]
+            want = f"{_interval(m['success'], True)} / {m['spl']['mean']:.3f}"
+            assert rows[agent][column] == want, f"Table I, {agent}, {column}"
+            checked += 1
+    assert checked >= 3, "Table I's committed cells: π^n's Redwood and both Redwood+ cells"
