@@ -232,6 +232,17 @@ def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path
     for agent, value in (("hybrid", "3"), ("fallback-switch", "-1")):
         assert main([*base, "--agent", agent, "--fallback-after", value,
                      "--out", str(tmp_path / "x")]) == 2  # fmt: skip
+    # beyond a distance: after the 3 steps π^n only while the goal is farther than D
+    out = tmp_path / "fallback-beyond"
+    assert main([*base, "--agent", "fallback-switch", "--fallback-after", "0",
+                 "--fallback-beyond", "1e6", "--out", str(out)]) == 0  # fmt: skip
+    assert json.loads((out / "config.json").read_text())["agent_options"]["beyond"] == 1e6
+    assert set(json.loads((out / "episodes.jsonl").read_text().splitlines()[0])["decisions"]) \
+        == {"0"}  # fmt: skip
+    for agent, value in (("classical", "2"), ("fallback-switch", "-1"),
+                         ("fallback-switch", "nan")):
+        assert main([*base, "--agent", agent, "--fallback-beyond", value,
+                     "--out", str(tmp_path / "x")]) == 2  # fmt: skip
     from hybridnav.sim.episodes import read_dataset
 
     env = PointNavEnv(EnvConfig(sensors=("depth", "pointgoal_with_gps_compass", "depth_metres",

@@ -381,6 +381,13 @@ def _agent_options(args: argparse.Namespace) -> dict:
                              f"{args.agent}")  # fmt: skip
         if after < 0:
             raise ValueError(f"--fallback-after must be a step count >= 0, got {after}")
+    beyond = getattr(args, "fallback_beyond", None)
+    if beyond is not None:
+        if args.agent != "fallback-switch":
+            raise ValueError(f"--fallback-beyond is for the fallback-switch agent, not "
+                             f"{args.agent}")  # fmt: skip
+        if not (math.isfinite(beyond) and beyond >= 0):
+            raise ValueError(f"--fallback-beyond must be a distance >= 0 (metres), got {beyond}")
     temperature = getattr(args, "temperature", None)
     if temperature is not None:
         if args.agent != "neural":
@@ -413,6 +420,8 @@ def _agent_options(args: argparse.Namespace) -> dict:
         options["margin"] = margin
     if after is not None:
         options["after"] = after
+    if beyond:  # 0 is the plain rule, unlabelled
+        options["beyond"] = beyond
     if getattr(args, "oracle_sticky", False):
         options["sticky"] = True
     return options
@@ -739,6 +748,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--fallback-after", type=int, default=None, metavar="K",
                    help="fallback-switch agent: the classical planner for the first K steps, "
                         "π^n after them (default 250, half the step limit)")  # fmt: skip
+    v.add_argument("--fallback-beyond", type=float, default=None, metavar="D",
+                   help="fallback-switch agent: after the K steps, π^n only while the goal is "
+                        "farther than D metres (the goal sensor's distance; default 0: always)")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_cmd_evaluate)
 

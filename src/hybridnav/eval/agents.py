@@ -93,9 +93,11 @@ def make_oracle_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
 
 
 def make_fallback_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
-                         seed: int = 0, after: int = 250) -> Planner:  # fmt: skip
+                         seed: int = 0, after: int = 250,
+                         beyond: float = 0.0) -> Planner:  # fmt: skip
     torch_threads()
-    return load_hybrid(env, weights, "fallback", seed=seed, fallback_after=after)
+    return load_hybrid(env, weights, "fallback", seed=seed, fallback_after=after,
+                       fallback_beyond=beyond)  # fmt: skip
 
 
 def switch_input(policy: dict[str, Any]) -> str:

@@ -42,6 +42,7 @@ if TYPE_CHECKING:
 __all__ = [
     "CLASSICAL",
     "NEURAL",
+    "GOAL_KEY",
     "FallbackSwitch",
     "HybridAgent",
     "LearnedSwitch",
@@ -91,24 +92,43 @@ class RandomSwitch:
         pass
 
 
+GOAL_KEY = "pointgoal_with_gps_compass"  # (distance m, angle): what a robot's localisation gives
+
+
 class FallbackSwitch:
     """The classical planner for the first `after_steps` steps of an episode, π^n for the
     rest: a watchdog that hands over when the classical planner has taken too long. It
-    needs no training and sees nothing but the step count (a robot's clock)."""
+    needs no training and sees nothing but the step count (a robot's clock) and, with
+    `beyond` > 0, the goal sensor's distance: after the clock, π^n only while the goal is
+    farther than `beyond` metres. A late episode that has come near the goal is more often
+    one the classical planner still finishes (its map then holds the way); the failures it
+    times out on are mostly far from the goal at the hand-over."""
 
-    def __init__(self, after_steps: int = 250) -> None:
+    def __init__(self, after_steps: int = 250, beyond: float = 0.0) -> None:
         if isinstance(after_steps, bool) or not isinstance(after_steps, int | np.integer) \
                 or after_steps < 0:  # fmt: skip
             raise ValueError(f"FallbackSwitch after_steps is a step count >= 0, got "
                              f"{after_steps!r}")  # fmt: skip
-        self.after_steps = int(after_steps)
+        if isinstance(beyond, bool) or not isinstance(beyond, int | float | np.floating) \
+                or not 0 <= beyond < math.inf:  # fmt: skip
+            raise ValueError(f"FallbackSwitch beyond is a distance >= 0 (metres), got "
+                             f"{beyond!r}")  # fmt: skip
+        self.after_steps, self.beyond = int(after_steps), float(beyond)
         self.reset()
 
     def reset(self, episode: Episode | None = None) -> None:
         self._steps = 0
 
     def decide(self, obs: Observation, classical_action: int, neural_action: int) -> int:
-        return NEURAL if self._steps >= self.after_steps else CLASSICAL
+        if self._steps < self.after_steps:
+            return CLASSICAL
+        if self.beyond > 0:
+            if GOAL_KEY not in obs:
+                raise ValueError(f"FallbackSwitch(beyond={self.beyond}) reads the goal sensor: "
+                                 f"add {GOAL_KEY} to the env's sensors")  # fmt: skip
+            if not float(np.asarray(obs[GOAL_KEY]).reshape(-1)[0]) > self.beyond:
+                return CLASSICAL
+        return NEURAL
 
     def observe(self, decision: int) -> None:
         self._steps += 1
@@ -350,12 +370,13 @@ def load_hybrid(
     deterministic_switch: bool = False,
     oracle_sticky: bool = False,
     fallback_after: int = 250,
+    fallback_beyond: float = 0.0,
 ) -> HybridAgent:
     """The HybridAgent for `env` with the classical planner, π^n from `neural_weights` and a
     switch: "learned" (π^h from `switch_weights`; `deterministic_switch` takes its most
     likely decision instead of sampling one), "random", "oracle" (`OracleSwitch` with
     `oracle_margin` and `oracle_sticky`) or "fallback" (`FallbackSwitch` after
-    `fallback_after` steps)."""
+    `fallback_after` steps, beyond `fallback_beyond` metres from the goal)."""
     from hybridnav.planners.classical import ClassicalPlanner
     from hybridnav.planners.neural.weights import load_weights
 
@@ -366,7 +387,7 @@ def load_hybrid(
     elif switch == "oracle":
         sw = OracleSwitch(env, margin=oracle_margin, sticky=oracle_sticky)
     elif switch == "fallback":
-        sw = FallbackSwitch(fallback_after)
+        sw = FallbackSwitch(fallback_after, fallback_beyond)
     elif switch == "learned":
         if switch_weights is None:
             raise ValueError("the learned switch needs switch weights (weights/hybrid_cpu.pt)")
