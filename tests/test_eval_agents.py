@@ -372,3 +372,10 @@ def test_manifest_discloses_the_options_that_are_not_the_papers(tmp_path):
     assert sorted(m["not_in_paper"]) == ["imitation.clock_start_max=400",
                                          "imitation.fallback_after=250", "imitation.steps=512",
                                          "policy.proposals=true"]  # fmt: skip
+    imitation = {**imitation, "fallback_beyond": 5.0}  # and beyond a distance: listed
+    w = save_weights(ActorCritic(sw, (120, 160), num_actions=2), tmp_path / "g.pt",
+                     camera={"width": 160, "height": 120, "hfov_deg": 56.0},
+                     env={"max_depth": 10.0},
+                     meta={"imitation_steps": 512, "imitation": imitation})  # fmt: skip
+    m = json.loads(export_weights(w, tmp_path / "ship" / "g.pt").read_text())
+    assert "imitation.fallback_beyond=5.0" in m["not_in_paper"]

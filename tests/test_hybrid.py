@@ -509,6 +509,21 @@ def test_a_switch_with_a_clock_learns_the_fallback_rule(trivial, neural_weights,
     assert trainer._clock.tolist() == [4, 2]
     assert trainer._labels(torch.tensor([-1, -1]), {}, [{}, {}], torch.Generator()).tolist() == [
         NEURAL, CLASSICAL]  # fmt: skip
+    # beyond a distance: late but near the goal is the classical planner's step
+    plain = trainer.config
+    trainer.config = dataclasses.replace(plain, imitation=dataclasses.replace(
+        plain.imitation, fallback_beyond=2.0))
+    goal = {"pointgoal_with_gps_compass": np.array([[1.5, 0.0], [3.0, 0.0]], np.float32)}
+    assert trainer._labels(torch.tensor([-1, -1]), goal, [{}, {}], torch.Generator()).tolist() \
+        == [CLASSICAL, CLASSICAL]  # fmt: skip
+    goal["pointgoal_with_gps_compass"][0, 0] = 2.5
+    assert trainer._labels(torch.tensor([-1, -1]), goal, [{}, {}], torch.Generator()).tolist() \
+        == [NEURAL, CLASSICAL]  # fmt: skip
+    trainer.config = plain
+    for bad in ("-1", ".inf", "true"):
+        with pytest.raises(ValueError, match="fallback_beyond"):
+            load_train_config(None, [f"imitation.fallback_beyond={bad}"], split=None,
+                              dataset=str(dataset), scenes=str(scenes))  # fmt: skip
     clock = trainer._policy_obs({"x": 1}, [{}, {}], torch.Generator())["clock"]
     assert clock.flatten().tolist() == [0.5, 0.25]
     trainer._start_episodes(4)

@@ -115,6 +115,12 @@ def not_in_paper(
                 "the switch's labels: the classical planner for this many steps of an "
                 "episode, π^n after them (FallbackSwitch's rule)"
             )
+            d = (imitation or {}).get("fallback_beyond")
+            if d:
+                out[f"imitation.fallback_beyond={d}"] = (
+                    "after those steps π^n only while the goal sensor reads the goal farther "
+                    "than this (metres): FallbackSwitch(beyond=...)"
+                )
     return out
 
 

@@ -62,7 +62,9 @@ class ImitationConfig:
     is the other planner only where it is better by more than the margin, else the previous
     decision, at every step. teacher "fallback" (the switch's warm start only): the
     `FallbackSwitch` rule — the classical planner for the first `fallback_after` steps of an
-    episode, π^n after them — as the label at every step; a switch that reads the clock
+    episode, π^n after them (with fallback_beyond D > 0: only while the goal sensor's
+    distance is above D metres, `FallbackSwitch(beyond=D)`) — as the label at every step;
+    a switch that reads the clock
     (`policy.clock`) can learn it exactly, and PPO then starts from a switch that already
     beats both planners. clock_start_max (steps, needs `policy.clock`): while imitating,
     each episode's clock starts at a uniform random step in [0, clock_start_max] instead of
@@ -83,12 +85,17 @@ class ImitationConfig:
     switch_margin: float = 0.0
     switch_sticky: bool = False
     fallback_after: int = 250
+    fallback_beyond: float = 0.0
     clock_start_max: int = 0
 
     def __post_init__(self) -> None:
         k = self.fallback_after
         if isinstance(k, bool) or not isinstance(k, int) or k < 0:
             raise ValueError(f"imitation.fallback_after must be a step count >= 0, got {k!r}")
+        b = self.fallback_beyond
+        if isinstance(b, bool) or not isinstance(b, int | float) or not 0 <= b < float("inf"):
+            raise ValueError(f"imitation.fallback_beyond must be a distance >= 0 (metres), "
+                             f"got {b!r}")  # fmt: skip
         k = self.clock_start_max
         if isinstance(k, bool) or not isinstance(k, int) or k < 0:
             raise ValueError(f"imitation.clock_start_max must be a step count >= 0, got {k!r}")

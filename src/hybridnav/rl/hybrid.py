@@ -7,7 +7,8 @@ each env (`ClassicalProposals`) and a^n_t from the frozen π^n, batched here, wh
 state is fed the executed a_t. Train it on the **custom** split: π^n never saw it.
 
 Optional warm start (`imitation.steps > 0`): teacher "fallback", the `FallbackSwitch` rule
-(classical planner, then π^n from step `imitation.fallback_after`; with `policy.clock` the
+(classical planner, then π^n from step `imitation.fallback_after` — beyond
+`imitation.fallback_beyond` metres from the goal where that is set; with `policy.clock` the
 switch can learn it), or teacher "oracle": DAgger from the oracle switch
 (`hybridnav.planners.hybrid.OracleSwitch`). Where the two proposals differ and the true
 geodesic field prefers one (`proposal_scores`, computed in the envs), that planner is the
@@ -23,7 +24,7 @@ import numpy as np
 import torch
 
 from hybridnav.planners.classical import CLASSICAL_SENSORS
-from hybridnav.planners.hybrid import CLASSICAL, NEURAL, switch_model_from
+from hybridnav.planners.hybrid import CLASSICAL, GOAL_KEY, NEURAL, switch_model_from
 from hybridnav.planners.neural.policy import PROPOSALS_KEY, START_TOKEN, ActorCritic
 from hybridnav.planners.neural.weights import file_sha256, load_weights
 from hybridnav.rl.trainer import NeuralTrainer, policy_images_for
@@ -148,7 +149,10 @@ class HybridTrainer(NeuralTrainer):
         the previous decision unless the other planner is better by more than m)."""
         im = self.config.imitation
         if im.teacher == "fallback":  # FallbackSwitch's rule, at every step
-            return torch.where(self._clock >= im.fallback_after, NEURAL, CLASSICAL)
+            late = self._clock >= im.fallback_after
+            if im.fallback_beyond > 0:  # and far from the goal (what the switch sees too)
+                late &= torch.as_tensor(obs[GOAL_KEY][:, 0]) > im.fallback_beyond
+            return torch.where(late, NEURAL, CLASSICAL)
         a_c, a_n = self._proposals(obs, infos, gen)
         scores = torch.as_tensor(np.stack([i["action_scores"] for i in infos]))
         return switch_labels(a_c, a_n, scores, im.switch_margin,

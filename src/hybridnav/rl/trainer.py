@@ -58,7 +58,7 @@ _WINDOW = 10  # updates in the running means that are logged
 # The warm start's options that change what is learned: the weights' meta keeps them, so that
 # a manifest can say which ones a shipped file was trained with.
 _IMITATION_META = ("teacher", "hide_prev_action", "switch_margin", "switch_sticky",
-                   "fallback_after", "clock_start_max")  # fmt: skip
+                   "fallback_after", "fallback_beyond", "clock_start_max")  # fmt: skip
 
 
 def policy_images_for(policies: list[Any], enabled: bool = True) -> dict[str, Any] | None:
