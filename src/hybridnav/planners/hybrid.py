@@ -101,8 +101,9 @@ class FallbackSwitch:
     needs no training and sees nothing but the step count (a robot's clock) and, with
     `beyond` > 0, the goal sensor's distance: after the clock, π^n only while the goal is
     farther than `beyond` metres. A late episode that has come near the goal is more often
-    one the classical planner still finishes (its map then holds the way); the failures it
-    times out on are mostly far from the goal at the hand-over."""
+    one the classical planner still finishes; its failures are mostly far from the goal at
+    the hand-over. (Measured under actuation noise, D = 5 m did worse than the classical
+    planner: near D the two planners take turns; docs/experiments.md.)"""
 
     def __init__(self, after_steps: int = 250, beyond: float = 0.0) -> None:
         if isinstance(after_steps, bool) or not isinstance(after_steps, int | np.integer) \
