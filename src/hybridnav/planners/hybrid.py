@@ -14,9 +14,10 @@ Switches (the `Switch` protocol: reset, decide(obs, a_c, a_n) -> d, observe(d)):
   a greedy, one-step look at the headroom of switching. It is not an upper bound: a step
   that is locally better can cost later (a turn that breaks the classical planner's plan),
   and in the demo it scored below the classical planner alone on SPL;
-* `FallbackSwitch` (not in the paper): the classical planner until step K, π^n after it —
-  the plainest rule a learned switch has to beat (the classical planner's failures are
-  mostly episodes it wanders through until the step limit).
+* `FallbackSwitch` (not in the paper): the classical planner until step K, π^n after it
+  (optionally only while the goal is farther than D metres) — the plainest rule a learned
+  switch has to beat (the classical planner's failures are mostly episodes it wanders
+  through until the step limit).
 """
 
 from __future__ import annotations
