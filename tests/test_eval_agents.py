@@ -232,7 +232,7 @@ def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path
     for agent, value in (("hybrid", "3"), ("fallback-switch", "-1")):
         assert main([*base, "--agent", agent, "--fallback-after", value,
                      "--out", str(tmp_path / "x")]) == 2  # fmt: skip
-    # beyond a distance: after the 3 steps π^n only while the goal is farther than D
+    # beyond a distance: π^n only while the goal is farther than D (here: never)
     out = tmp_path / "fallback-beyond"
     assert main([*base, "--agent", "fallback-switch", "--fallback-after", "0",
                  "--fallback-beyond", "1e6", "--out", str(out)]) == 0  # fmt: skip
