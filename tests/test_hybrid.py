@@ -15,7 +15,6 @@ from hybridnav.planners.base import run_episode
 from hybridnav.planners.classical import ClassicalPlanner
 from hybridnav.planners.hybrid import (
     CLASSICAL,
-    GOAL_KEY,
     NEURAL,
     FallbackSwitch,
     HybridAgent,
@@ -24,7 +23,7 @@ from hybridnav.planners.hybrid import (
     preferred_planner,
 )
 from hybridnav.planners.neural import ActorCritic, NeuralPlanner, save_weights
-from hybridnav.planners.neural.policy import PolicyConfig
+from hybridnav.planners.neural.policy import GOAL_KEY, PolicyConfig
 from hybridnav.rl.config import load_train_config
 from hybridnav.rl.hybrid import HybridTrainer
 from hybridnav.sim.agent import Action

@@ -32,7 +32,7 @@ import numpy as np
 
 from hybridnav.planners.base import Observation, Planner
 from hybridnav.planners.neural.planner import NeuralPlanner
-from hybridnav.planners.neural.policy import PROPOSALS_KEY, ActorCritic
+from hybridnav.planners.neural.policy import GOAL_KEY, PROPOSALS_KEY, ActorCritic
 from hybridnav.planners.oracle import OracleController
 from hybridnav.sim.agent import Action
 from hybridnav.sim.episodes import Episode
@@ -43,7 +43,6 @@ if TYPE_CHECKING:
 __all__ = [
     "CLASSICAL",
     "NEURAL",
-    "GOAL_KEY",
     "FallbackSwitch",
     "HybridAgent",
     "LearnedSwitch",
@@ -91,9 +90,6 @@ class RandomSwitch:
 
     def observe(self, decision: int) -> None:
         pass
-
-
-GOAL_KEY = "pointgoal_with_gps_compass"  # (distance m, angle): what a robot's localisation gives
 
 
 class FallbackSwitch:

@@ -24,8 +24,8 @@ import numpy as np
 import torch
 
 from hybridnav.planners.classical import CLASSICAL_SENSORS
-from hybridnav.planners.hybrid import CLASSICAL, GOAL_KEY, NEURAL, switch_model_from
-from hybridnav.planners.neural.policy import PROPOSALS_KEY, START_TOKEN, ActorCritic
+from hybridnav.planners.hybrid import CLASSICAL, NEURAL, switch_model_from
+from hybridnav.planners.neural.policy import GOAL_KEY, PROPOSALS_KEY, START_TOKEN, ActorCritic
 from hybridnav.planners.neural.weights import file_sha256, load_weights
 from hybridnav.rl.trainer import NeuralTrainer, policy_images_for
 
