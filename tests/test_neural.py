@@ -18,7 +18,7 @@ from hybridnav.planners.neural import (
     prepare_observations,
     save_weights,
 )
-from hybridnav.planners.neural.encoders import ResNetEncoder
+from hybridnav.planners.neural.encoders import ResNetEncoder, StemMaxPool
 from hybridnav.planners.neural.policy import START_TOKEN, count_parameters
 from hybridnav.rl.config import load_train_config
 from hybridnav.rl.ppo import _labelled
@@ -32,6 +32,42 @@ def test_resnet18_trunk_has_torchvisions_parameter_count():
     # GroupNorm has BatchNorm's two per channel.
     enc = ResNetEncoder((3, 224, 224), base_width=64)
     assert count_parameters(enc.trunk) == 11_689_512 - 513_000
+
+
+@pytest.mark.parametrize("shape", [(8, 8, 32, 32), (1, 3, 31, 40), (2, 4, 7, 5), (1, 2, 1, 3)])
+def test_stem_pool_is_max_pool2d_bit_for_bit_with_and_without_gradients(shape):
+    g = torch.Generator().manual_seed(0)
+    x = torch.relu(torch.randn(shape, generator=g))  # zeros: ties in most windows
+    x.view(-1)[:: 7] = 2.5  # ties of equal maxima
+    x.view(-1)[3] = float("nan")
+    x.view(-1)[5] = float("-inf")
+    ref = torch.nn.functional.max_pool2d(x, 3, 2, 1)
+    with torch.no_grad():
+        out = StemMaxPool()(x)  # the strided-views path
+    assert out.shape == ref.shape
+    assert torch.equal(out.isnan(), ref.isnan())
+    assert torch.equal(out.nan_to_num(), ref.nan_to_num())
+    xg = x.clone().requires_grad_(True)
+    out_g = StemMaxPool()(xg)  # the max_pool2d path, for its backward
+    out_g.square().nan_to_num().sum().backward()
+    xr = x.clone().requires_grad_(True)
+    torch.nn.functional.max_pool2d(xr, 3, 2, 1).square().nan_to_num().sum().backward()
+    assert torch.equal(out_g.detach().nan_to_num(), ref.nan_to_num())
+    assert torch.equal(xg.grad.nan_to_num(), xr.grad.nan_to_num())
+
+
+def test_an_encoder_gives_the_same_features_with_its_stem_pool_or_max_pool2d():
+    torch.manual_seed(0)
+    enc = ResNetEncoder((4, 60, 80), base_width=8, compressed_size=768, output_size=256)
+    for m in enc.modules():  # non-trivial norms, so every layer shapes the output
+        if isinstance(m, torch.nn.GroupNorm):
+            torch.nn.init.normal_(m.weight)
+    x = torch.rand(8, 4, 60, 80)
+    with torch.inference_mode():
+        fast = enc(x)
+        assert isinstance(enc.trunk[3], StemMaxPool)
+        enc.trunk[3] = torch.nn.MaxPool2d(3, 2, 1)
+        assert torch.equal(fast, enc(x))
 
 
 def test_paper_preset_shapes_and_sizes():
