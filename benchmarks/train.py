@@ -42,11 +42,13 @@ WARMUP = 5  # updates while every env loads its share of the 72 train scenes
 
 def cpu_preset(updates: int, overrides: tuple[str, ...] = ()) -> dict:
     out = tempfile.mkdtemp(prefix="hybridnav-bench-train-")
-    rates, collect, update, lengths = [], [], [], []
+    rates, collect, update, lengths, policy, envs = [], [], [], [], [], []
 
     def note(rec: dict) -> None:
         rates.append(rec["steps_per_s"])
         collect.append(rec["collect_s"])
+        policy.append(rec["collect_policy_s"])
+        envs.append(rec["collect_envs_s"])
         update.append(rec["update_s"])
         lengths.append(rec["episode_length"])  # None: no episode ended in the window
 
@@ -75,6 +77,9 @@ def cpu_preset(updates: int, overrides: tuple[str, ...] = ()) -> dict:
         "steps_per_s_median": round(statistics.median(rates[steady]), 1),
         "steps_per_s_all": [round(r, 1) for r in rates],
         "collect_s_median": round(statistics.median(collect[steady]), 3),
+        # of which: the policy's forward passes in the trainer, and waiting for the envs
+        "collect_policy_s_median": round(statistics.median(policy[steady]), 3),
+        "collect_envs_s_median": round(statistics.median(envs[steady]), 3),
         "update_s_median": round(statistics.median(update[steady]), 3),
         # an untrained policy STOPs a quarter of the time, so its episodes are a few steps
         # long and env resets (a new goal's geodesic field, a scene upload) dominate the

@@ -94,6 +94,9 @@ def test_tiny_ppo_run_learns_the_trivial_task(trivial, tmp_path):
     metrics = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").open()]
     assert len(metrics) == 20 and metrics[-1]["env_steps"] == 2560
     assert metrics[-1]["entropy"] < metrics[0]["entropy"] - 0.3
+    for m in metrics:  # the collection's split: the policy's passes and the envs' steps
+        assert 0 < m["collect_policy_s"] and 0 < m["collect_envs_s"]
+        assert m["collect_policy_s"] + m["collect_envs_s"] <= m["collect_s"]
     torch.manual_seed(0)
     untrained = NeuralTrainer(_config(trivial, tmp_path / "u", 128), progress=False)
     from hybridnav.planners.neural.weights import save_weights

@@ -540,19 +540,24 @@ class NeuralTrainer:
                 storage.hidden0.copy_(hidden)
                 stats = np.zeros(5)  # episodes, successes, spl, return, length
                 self.model.eval()
+                t_policy = t_envs = 0.0  # where the collection's time goes
                 for _ in range(c.ppo.rollout_steps):
+                    t1 = time.perf_counter()
                     image, goal = self.model.prepare(self._policy_obs(obs, infos, gen))
                     d_tokens, d_masks = tokens.to(self.device), masks.to(self.device)
                     actions, logp, values, hidden = self.model.act(
                         image, goal, d_tokens, d_masks, hidden, generator=None
                         if self.device.type != "cpu" else gen)  # fmt: skip
                     actions = actions.cpu()
+                    t_policy += time.perf_counter() - t1
                     if imitating:
                         teacher = self._labels(teacher, obs, infos, gen)
                         mix = (torch.rand(n, generator=gen) < beta) & (teacher >= 0)
                         actions = torch.where(mix, teacher, actions)
                     env_actions = self._env_actions(actions, obs, infos, gen)
+                    t1 = time.perf_counter()
                     obs, rewards, term, trunc, infos = envs.step(env_actions.numpy())
+                    t_envs += time.perf_counter() - t1
                     done = torch.as_tensor(term | trunc)
                     self._after_step(env_actions, done)
                     storage.insert(image, goal, d_tokens, d_masks, actions.to(self.device),
@@ -617,6 +622,8 @@ class NeuralTrainer:
                     "episode_length": float(w[4] / w[0]) if w[0] else None,
                     "steps_per_s": self.steps_per_update / dt,
                     "collect_s": t_collect,
+                    "collect_policy_s": t_policy,  # prepare + act of the rollout's steps
+                    "collect_envs_s": t_envs,  # waiting for the envs to step
                     "update_s": dt - t_collect,
                     "wall_s": self.wall_s,
                     **losses,
