@@ -449,3 +449,32 @@ def test_policy_images_are_the_networks_own_average_of_a_real_frame(tmp_path):
         PolicyImages(env, (16, 16))
     with pytest.raises(ValueError, match="size"):
         PolicyImages(env, (0, 16), parts=("depth",))
+
+
+def test_compiled_area_mean_has_the_bits_of_the_policys_pool():
+    """The compiled average behind `PolicyImages` (`hybridnav.sim.kernels.area_mean_*`)
+    against `image_part`'s torch path: the same bits on random frames, for square and
+    oblong windows, both cameras' sizes, depth with NaN, 0 and values past 1; sizes that
+    do not divide the frame and other dtypes go to the torch path (None)."""
+    from hybridnav.planners.neural.images import _area_mean
+    from hybridnav.planners.neural.policy import image_part
+
+    rng = np.random.default_rng(5)
+    cases = [((120, 160), (30, 40)), ((120, 160), (60, 80)), ((256, 256), (64, 64)),
+             ((120, 160), (40, 40)), ((120, 160), (120, 160))]  # fmt: skip
+    for (h, w), size in cases:
+        rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        depth = (rng.random((h, w, 1), dtype=np.float32) * 1.3).astype(np.float32)
+        depth[rng.random((h, w, 1)) < 0.05] = 0.0
+        depth[0, :3, 0] = np.nan
+        for part, frame in (("rgb", rgb), ("depth", depth), ("depth", depth[..., 0])):
+            got = _area_mean(frame, part, size)
+            assert got is not None, (part, size)
+            want = image_part({part: frame[None]}, part, size)[0].numpy()
+            assert got.shape == want.shape and got.dtype == np.float32
+            np.testing.assert_array_equal(got, want)  # NaN where torch has NaN, bit for bit
+            assert got.tobytes() == want.tobytes()
+    frame = rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)
+    assert _area_mean(frame, "rgb", (16, 16)) is None  # 120 / 16: area interpolation
+    assert _area_mean(frame.astype(np.float32), "rgb", (30, 40)) is None
+    assert _area_mean(rng.random((120, 160)), "depth", (30, 40)) is None  # float64
