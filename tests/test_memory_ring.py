@@ -119,3 +119,31 @@ def test_ring_errors_name_what_is_missing(room) -> None:
         MemoryRingSensor(plain)
     env.close()
     plain.close()
+
+
+def test_the_compiled_reading_has_the_bits_of_the_numpy_one() -> None:
+    """`MemoryRing.read` (the compiled loop) against `read_numpy` on random maps, random
+    poses (inside, near the edge and off the map) and grown origins: the same float32 bits;
+    and on a map with an obstacle straight ahead, sector 0 reads its distance."""
+    from hybridnav.sim.agent import Pose2D
+    from hybridnav.sim.render import CameraSpec
+
+    rng = np.random.default_rng(11)
+    ring = MemoryRing(CameraSpec(), sectors=16, radius=1.5)
+    em = ring.map
+    for trial in range(200):
+        n_r, n_c = rng.integers(20, 160, 2)
+        em.obstacles = rng.random((n_r, n_c)) < rng.choice([0.0, 0.01, 0.05, 0.3])
+        em.origin = rng.uniform(-5, 1, 2)
+        span = np.array([n_c, n_r]) * em.cell
+        xz = em.origin + rng.uniform(-0.3, 1.3, 2) * span
+        em.pose = Pose2D((float(xz[0]), 0.0, float(xz[1])), float(rng.uniform(-np.pi, np.pi)))
+        got, want = ring.read(), ring.read_numpy()
+        assert got.dtype == np.float32 and got.tobytes() == want.tobytes(), trial
+    em.obstacles = np.zeros((100, 100), bool)
+    em.origin = np.array([-2.5, -2.5])
+    em.pose = Pose2D((0.0, 0.0, 0.0), 0.0)  # facing -z
+    row, col = em.world_to_cell(np.array([0.0, -0.8]))
+    em.obstacles[row, col] = True
+    reading = ring.read()
+    assert abs(reading[0] * 1.5 - 0.8) <= em.cell and np.all(reading[1:-1] == 1.0)

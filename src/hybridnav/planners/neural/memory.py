@@ -34,6 +34,19 @@ from hybridnav.sim.render import CameraSpec
 __all__ = ["MEMORY_KEY", "MemoryRing", "MemoryRingSensor"]
 
 _RAYS_PER_SECTOR = 4
+_KERNEL: object = None  # ring_kernel.ring_reading once imported; False without numba
+
+
+def _kernel():
+    """The compiled reading, imported on first use (numba costs ~0.3 s to import)."""
+    global _KERNEL
+    if _KERNEL is None:
+        try:
+            from hybridnav.planners.neural.ring_kernel import ring_reading
+        except Exception:  # pragma: no cover - numba is a dependency
+            ring_reading = False
+        _KERNEL = ring_reading
+    return _KERNEL or None
 
 
 class MemoryRing:
@@ -110,7 +123,19 @@ class MemoryRing:
         return self.last
 
     def read(self) -> np.ndarray:
-        """(sectors,) float32: the nearest mapped obstacle per sector / radius, 1 if none."""
+        """(sectors,) float32: the nearest mapped obstacle per sector / radius, 1 if none
+        (the compiled loop of `ring_kernel` where numba is there: the same bits)."""
+        kernel = _kernel()
+        if kernel is not None:
+            em, pose = self.map, self.map.pose
+            return kernel(em.obstacles, float(em.origin[0]), float(em.origin[1]), em.cell,
+                          float(pose.position[0]), float(pose.position[2]),
+                          math.cos(pose.yaw), math.sin(pose.yaw), self._lx, self._lz,
+                          self._radii, self.radius, self.sectors)  # fmt: skip
+        return self.read_numpy()
+
+    def read_numpy(self) -> np.ndarray:
+        """`read` in NumPy: the reference the compiled loop is tested against."""
         em = self.map
         wx, wz = em.agent_to_map(self._lx, self._lz)
         rc = em.world_to_cell(np.stack([wx, wz], axis=-1))
