@@ -527,3 +527,56 @@ def test_grids_padded_on_growth_equal_dilations_from_scratch(val_scene_episodes)
         ref = ndimage.binary_dilation(em.obstacles, structure=_disc_structure(radius / em.cell))
         assert grid.shape == em.shape and np.array_equal(grid, ref)
     env.close()
+
+
+def test_compiled_splat_builds_the_numpy_maps(val_scene_episodes):
+    """`Egomap.integrate` (the compiled loops) against its NumPy reference: the same
+    obstacle and explored maps, origins and new-obstacle cells, step after step of a real
+    episode (stride 1 and 2, with growth) and on random depth with NaN, 0, far values and
+    poses given as NumPy floats (those take the NumPy path, whose sums are float64)."""
+    from hybridnav.planners.classical import egomap_kernel as kernel
+
+    scene, episodes = val_scene_episodes
+    env = _env(scene, episodes[:1])
+    rng = np.random.default_rng(4)
+    for stride in (1, 2):
+        cfg = EgomapConfig(pixel_stride=stride, initial_size=2.0)  # grows as it goes
+        a, b = Egomap(env.camera, cfg), Egomap(env.camera, cfg)
+        obs, _ = env.reset(seed=stride)
+        frames = [obs["depth_metres"]]
+        for t in range(60):
+            obs, _, term, trunc, _ = env.step(int(rng.choice([F, F, L, R])))
+            frames.append(obs["depth_metres"])
+            for em in (a, b):
+                em.move(obs["odometry"])
+            if t % 7 == 0:
+                noise = rng.random(frames[-1].shape, dtype=np.float32) * np.float32(8.0)
+                noise[rng.random(noise.shape) < 0.1] = np.nan
+                noise[rng.random(noise.shape) < 0.1] = 0.0
+                frames[-1] = noise
+            d = frames[-1][..., 0][::stride, ::stride]
+            want = b._project_numpy(d)  # the points themselves, bit for bit
+            n = kernel.project_points(
+                d, a._rx, a._ry, np.float32(min(cfg.max_depth, cfg.max_range)),
+                np.float32(env.camera.sensor_height), np.float32(a.pose.position[0]),
+                np.float32(a.pose.position[2]), np.float32(math.cos(a.pose.yaw)),
+                np.float32(math.sin(a.pose.yaw)), *a._buffers(d.size))  # fmt: skip
+            for got, ref in zip(a._buffers(d.size)[:, :n], want, strict=True):
+                assert got.dtype == ref.dtype and got.tobytes() == ref.tobytes()
+            new_a = a.integrate(frames[-1])
+            new_b = b._integrate_numpy(d)
+            np.testing.assert_array_equal(new_a, new_b)
+            assert np.array_equal(a.obstacles, b.obstacles)
+            assert np.array_equal(a.explored, b.explored)
+            assert np.array_equal(a.origin, b.origin) and a.version == b.version
+            if term or trunc:
+                break
+        assert a.version > 0 and a.obstacles.sum() > 50
+    # a pose of NumPy floats (strong float64) keeps the NumPy path's float64 sums
+    em = Egomap(env.camera)
+    em.pose = Pose2D((np.float64(0.1234567), 0.0, np.float64(-0.31)), 0.2)
+    ref = Egomap(env.camera)
+    ref.pose = em.pose
+    np.testing.assert_array_equal(em.integrate(frames[0]),
+                                  ref._integrate_numpy(frames[0][..., 0]))  # fmt: skip
+    env.close()

@@ -22,6 +22,7 @@ just in front of the agent.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,23 @@ from hybridnav.geometry import Pose2D, wrap_angle
 from hybridnav.sim.render import CameraSpec
 
 __all__ = ["Egomap", "EgomapConfig", "backproject_depth", "obstacle_band"]
+
+_KERNEL: object = None  # the egomap_kernel module once imported; False without numba
+
+
+def _kernel():
+    """The compiled splat (`egomap_kernel`), imported on first use (numba costs ~0.3 s);
+    None without numba or with ``HYBRIDNAV_NUMPY_EGOMAP=1`` (the NumPy reference)."""
+    global _KERNEL
+    if _KERNEL is None:
+        _KERNEL = False
+        if os.environ.get("HYBRIDNAV_NUMPY_EGOMAP", "") in ("", "0"):
+            try:
+                from hybridnav.planners.classical import egomap_kernel
+            except Exception:  # pragma: no cover - numba is a dependency
+                egomap_kernel = False
+            _KERNEL = egomap_kernel
+    return _KERNEL or None
 
 
 @dataclass(frozen=True)
@@ -221,19 +239,72 @@ class Egomap:
 
     def integrate(self, depth: np.ndarray) -> np.ndarray:
         """Splat one depth image at the current pose (max pooling). Returns the flat
-        indices (into the map as it is now) of cells that became obstacles."""
+        indices (into the map as it is now) of cells that became obstacles. Float32 depth
+        goes through the compiled loops of `egomap_kernel` (the same maps and cells)."""
         cfg = self.config
         d = _depth2d(depth, self.camera)
         s = cfg.pixel_stride
         if s > 1:
             d = d[::s, ::s]
+        px, pz = self.pose.position[0], self.pose.position[2]
+        # NumPy rounds a Python float to float32 against a float32 array, but not a NumPy
+        # float64 (which makes the sums float64): the loops do the former only
+        weak = type(px) is float and type(pz) is float
+        kernel = _kernel() if d.dtype == np.float32 and weak else None
+        if kernel is None:
+            return self._integrate_numpy(d)
+        buf = self._buffers(d.size)
+        wx, wz, hh = buf[0], buf[1], buf[2]
+        c, sn = math.cos(self.pose.yaw), math.sin(self.pose.yaw)
+        f32 = np.float32
+        n = kernel.project_points(
+            d, self._rx, self._ry, f32(min(cfg.max_depth, cfg.max_range)),
+            f32(self.camera.sensor_height), f32(px), f32(pz), f32(c), f32(sn), wx, wz, hh,
+        )  # fmt: skip
+        if n == 0:
+            return np.zeros(0, np.int64)
+        wx, wz, hh = wx[:n], wz[:n], hh[:n]
+        self.ensure_contains(
+            np.array([[wx.min(), wz.min()], [wx.max(), wz.max()], self.pose.xyz[[0, 2]]])
+        )
+        new = self._new_cells(n)
+        lo, hi = self.band
+        m = kernel.splat_points(
+            wx, wz, hh, n, float(self.origin[0]), float(self.origin[1]), 1.0 / cfg.cell,
+            self.shape[1], f32(lo), f32(hi), self.explored.ravel(), self.obstacles.ravel(),
+            new,
+        )  # fmt: skip
+        return np.unique(new[:m])
+
+    def _buffers(self, n: int) -> np.ndarray:
+        """(3, >= n) float32 scratch for the projected points (kept between frames)."""
+        buf = getattr(self, "_points", None)
+        if buf is None or buf.shape[1] < n:
+            buf = self._points = np.empty((3, n), np.float32)
+        return buf
+
+    def _new_cells(self, n: int) -> np.ndarray:
+        buf = getattr(self, "_cells", None)
+        if buf is None or buf.size < n:
+            buf = self._cells = np.empty(n, np.int64)
+        return buf
+
+    def _project_numpy(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The valid pixels of the strided depth `d` as map-frame (x, z) and heights."""
+        cfg = self.config
         valid = (d > 0) & (d < min(cfg.max_depth, cfg.max_range))
         dv = d[valid]
-        if dv.size == 0:
-            return np.zeros(0, np.int64)
         lx = dv * self._rx[valid]
         h = dv * self._ry[valid] + np.float32(self.camera.sensor_height)
         wx, wz = self.agent_to_map(lx, -dv)
+        return wx, wz, h
+
+    def _integrate_numpy(self, d: np.ndarray) -> np.ndarray:
+        """`integrate` in NumPy, on the strided depth: the reference of the kernels."""
+        cfg = self.config
+        wx, wz, h = self._project_numpy(d)
+        if wx.size == 0:
+            return np.zeros(0, np.int64)
         # Grow first so that nothing seen falls off the map (bounded by max_range).
         self.ensure_contains(
             np.array([[wx.min(), wz.min()], [wx.max(), wz.max()], self.pose.xyz[[0, 2]]])
