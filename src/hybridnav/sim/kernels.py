@@ -15,8 +15,8 @@
 * RGBA -> contiguous RGB for the renderer's colour readback: NumPy copies the strided
   ``rgba[..., :3]`` view ~40x slower (365 vs 9 us at 160x120), and every consumer of an
   observation (a worker's shared-memory row, the policy's tensor) would pay that copy.
-* The area average of an RGB or depth frame to a network's input size (`area_mean`, for
-  `hybridnav.planners.neural.images.PolicyImages`): the bits of
+* The area average of an RGB or depth frame to a network's input size (`area_mean_rgb`,
+  `area_mean_depth`, for `hybridnav.planners.neural.images.PolicyImages`): the bits of
   ``F.avg_pool2d`` on the frame as the policy prepares it (rgb / 255 in float32, each
   window summed row by row, then divided), without its layout copies and tensor wrapping.
 
@@ -32,7 +32,8 @@ from numba import njit
 
 __all__ = [
     "RGB_SCALE",
-    "area_mean",
+    "area_mean_depth",
+    "area_mean_rgb",
     "cull_chunks",
     "drop_out",
     "jitter_offsets",
@@ -275,12 +276,11 @@ RGB_SCALE = (np.arange(256, dtype=np.float32) / np.float32(255.0)).astype(np.flo
 
 
 @njit(**_OPTS)
-def area_mean(frame: np.ndarray, kh: int, kw: int, scale, out: np.ndarray) -> None:
-    """(H, W, C) frame -> out (C, H // kh, W // kw) float32: the mean of each kh x kw window,
-    of ``scale[frame]`` (uint8 rgb; `RGB_SCALE`) or, with `scale` None, of the float32
-    frame itself (depth). Each window's sum runs over its rows, then its columns, in order,
-    as PyTorch's CPU average pool adds them (the tests compare the bits)."""
-    h, w, c_n = out.shape[1], out.shape[2], frame.shape[2]
+def area_mean_rgb(rgb: np.ndarray, kh: int, kw: int, scale: np.ndarray, out: np.ndarray) -> None:
+    """(H, W, C) uint8 -> out (C, H // kh, W // kw) float32: the mean of each kh x kw window
+    of ``scale[rgb]``. Each window's sum runs over its rows, then its columns, in order, as
+    PyTorch's CPU average pool adds them (the tests compare the bits)."""
+    h, w, c_n = out.shape[1], out.shape[2], rgb.shape[2]
     div = np.float32(kh * kw)
     acc = np.empty((w, c_n), np.float32)
     for i in range(h):
@@ -291,10 +291,25 @@ def area_mean(frame: np.ndarray, kh: int, kw: int, scale, out: np.ndarray) -> No
                 for b in range(kw):
                     x = j * kw + b
                     for c in range(c_n):
-                        if scale is None:
-                            acc[j, c] += frame[r, x, c]
-                        else:
-                            acc[j, c] += scale[frame[r, x, c]]
+                        acc[j, c] += scale[rgb[r, x, c]]
         for c in range(c_n):
             for j in range(w):
                 out[c, i, j] = acc[j, c] / div
+
+
+@njit(**_OPTS)
+def area_mean_depth(depth: np.ndarray, kh: int, kw: int, out: np.ndarray) -> None:
+    """(H, W) float32 -> out (1, H // kh, W // kw): the mean of each kh x kw window, summed
+    in `area_mean_rgb`'s order."""
+    h, w = out.shape[1], out.shape[2]
+    div = np.float32(kh * kw)
+    acc = np.empty(w, np.float32)
+    for i in range(h):
+        acc[:] = 0
+        for a in range(kh):
+            r = i * kh + a
+            for j in range(w):
+                for b in range(kw):
+                    acc[j] += depth[r, j * kw + b]
+        for j in range(w):
+            out[0, i, j] = acc[j] / div

@@ -46,18 +46,18 @@ def _area_mean(frame: np.ndarray, part: str, size: tuple[int, int]) -> np.ndarra
         return None
     k = _KERNELS
     if part == "rgb" and frame.ndim == 3 and frame.dtype == np.uint8:
-        scale = k.RGB_SCALE
-    elif part == "depth" and frame.dtype == np.float32 and frame.ndim in (2, 3):
-        scale = None
-        if frame.ndim == 2:
-            frame = frame[..., None]
-    else:
-        return None
-    if frame.shape[2] != (3 if part == "rgb" else 1):
-        return None
-    out = np.empty((frame.shape[2], th, tw), np.float32)
-    k.area_mean(frame, h // th, w // tw, scale, out)
-    return out
+        out = np.empty((frame.shape[2], th, tw), np.float32)
+        k.area_mean_rgb(frame, h // th, w // tw, k.RGB_SCALE, out)
+        return out
+    if part == "depth" and frame.dtype == np.float32 and frame.ndim in (2, 3):
+        if frame.ndim == 3:
+            if frame.shape[2] != 1:
+                return None
+            frame = frame[..., 0]
+        out = np.empty((1, th, tw), np.float32)
+        k.area_mean_depth(frame, h // th, w // tw, out)
+        return out
+    return None
 
 
 class PolicyImages(gym.Wrapper):
