@@ -8,8 +8,8 @@ worker averages its own frames (the same torch operation on a batch of one: the 
 image, so the bits are those of the trainer's batched pool) and sends 16× fewer values.
 `prepare_observations` reads ``rgb_small`` / ``depth_small`` where they are present.
 Where the input size divides the frame's (an average pool) the compiled loops of
-`hybridnav.sim.kernels` do it with the same bits, ~4x faster than the torch path with its
-layout copies (0.3 ms a step at 160x120 of a worker's ~2 ms).
+`hybridnav.sim.kernels` do it with the same bits and without the torch path's layout copies
+(at 160x120 ~0.1 ms a step against ~0.3 ms in a training env's profile).
 """
 
 from __future__ import annotations

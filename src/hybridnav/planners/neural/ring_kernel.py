@@ -4,7 +4,7 @@ Why: the NumPy reading transforms all 64 rays x 60 sample points to map cells, l
 one of them up and reduces, ~15 array calls for 16 numbers; it was ~0.25 ms of a training
 env step of ~2 ms. The loop walks each ray out from the body and stops at its first
 obstacle. The float64 arithmetic is NumPy's, term by term and in the same order, so the
-readings are the same bits (tests/test_neural.py compares them on random maps and poses).
+readings are the same bits (tests/test_memory_ring.py compares them on random maps and poses).
 """
 
 from __future__ import annotations
