@@ -25,6 +25,10 @@ ratio the median of the per-round ratios:
   colour's alpha, when the scene has such surfaces: the material effects apply in every
   noise setting);
 * ``vector_in_process``: the same through ``VectorEnv(in_process=True)``;
+* ``cull_back_faces``: a second env child (and its bare renderer) with
+  ``EnvConfig(cull_back_faces=True)``, the renderer skipping the opaque faces turned away
+  from the camera (~1 pixel in 40,000 differs, so it is not the default), and its speed-ups
+  over the default, round by round;
 * ``workers``: VectorEnv with 2 workers x 1 env, 2 x 2 and 2 x 4 (a trainer's 8 envs on two
   cores: the per-step messaging is shared by more env steps), shared memory or pickled, and
   ``_parent``: 2 blocks of 1 or 4 envs of which the parent steps one (`parent_steps=True`),
@@ -77,8 +81,9 @@ def _env_outputs(scene) -> tuple[str, ...]:
     return ("rgb", "depth")
 
 
-def _config(preset: str, threads: int | None) -> EnvConfig:
-    return EnvConfig(camera=preset, depth_noise=NOISE, render_threads=threads)
+def _config(preset: str, threads: int | None, cull: bool = False) -> EnvConfig:
+    return EnvConfig(camera=preset, depth_noise=NOISE, render_threads=threads,
+                     cull_back_faces=cull)  # fmt: skip
 
 
 def _timed(step, seconds: float, every: int = 25) -> tuple[int, float]:
@@ -90,12 +95,14 @@ def _timed(step, seconds: float, every: int = 25) -> tuple[int, float]:
 
 
 # -- set-ups living in child processes ----------------------------------------------------
-def _serve(conn, kind: str, preset: str, threads: int | None, seed: int, barrier) -> None:
+def _serve(
+    conn, kind: str, preset: str, threads: int | None, seed: int, barrier, cull: bool = False
+) -> None:
     """A child process that times chunks on request: ("chunk", seconds) -> rates dict."""
     from hybridnav.sim.render import Renderer
 
     scene = _scene()
-    cfg = _config(preset, threads)
+    cfg = _config(preset, threads, cull)
     rng = np.random.default_rng(seed)
     env = PointNavEnv(cfg, scenes=[scene])
     env.reset(seed=seed)
@@ -104,7 +111,7 @@ def _serve(conn, kind: str, preset: str, threads: int | None, seed: int, barrier
     renderer = vec = None
     env_outputs = _env_outputs(scene)
     if kind == "env":
-        renderer = Renderer(cam, threads=threads)
+        renderer = Renderer(cam, threads=threads, cull_back_faces=cull)
         renderer.set_scene(scene)
         vec = VectorEnv([functools.partial(PointNavEnv, cfg, scenes=[scene])], in_process=True)
         vec.reset(seed=seed)
@@ -165,10 +172,12 @@ def _serve(conn, kind: str, preset: str, threads: int | None, seed: int, barrier
 
 
 class _Child:
-    def __init__(self, ctx, kind: str, preset: str, threads, seed: int, barrier=None) -> None:
+    def __init__(
+        self, ctx, kind: str, preset: str, threads, seed: int, barrier=None, cull: bool = False
+    ) -> None:
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(
-            target=_serve, args=(child, kind, preset, threads, seed, barrier), daemon=True
+            target=_serve, args=(child, kind, preset, threads, seed, barrier, cull), daemon=True
         )
         self.proc.start()
         self.outputs = self.conn.recv()
@@ -208,6 +217,8 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
     fn = functools.partial(PointNavEnv, _config(preset, 0), scenes=[scene])
     rng = np.random.default_rng(seed)
     env_child = _Child(ctx, "env", preset, 0, seed)
+    # the same with the renderer skipping back faces (`EnvConfig.cull_back_faces`)
+    cull_child = _Child(ctx, "env", preset, 0, seed, cull=True)
     barrier = ctx.Barrier(2)
     solos = [_Child(ctx, "solo", preset, 0, seed + 1 + i, barrier) for i in range(2)]
     vecs = {
@@ -250,6 +261,9 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
             env_child.conn.send(secs)
             for k, v in env_child.conn.recv().items():
                 add(k, v)
+            cull_child.conn.send(secs)
+            for k, v in cull_child.conn.recv().items():
+                add("cull_" + k, v)
             for key in vecs:
                 add("workers_" + key, chunk(key, secs))
             for s in solos:
@@ -258,7 +272,7 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
     finally:
         for v in vecs.values():
             v.close()
-        for c in (env_child, *solos):
+        for c in (env_child, cull_child, *solos):
             c.close()
     med = {k: statistics.median(v) for k, v in samples.items()}
 
@@ -291,6 +305,15 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
             "renderer_rgbd": round(max(samples["rgbd"]), 1),
             "workers_" + best: round(max(samples["workers_" + best]), 1),
             "independent": round(max(samples["independent"]), 1),
+        },
+        # `EnvConfig(cull_back_faces=True)`: the env and the renderer without back faces
+        # (~1 pixel in 40,000 differs), and their ratios to the default's, round by round
+        "cull_back_faces": {
+            "env_steps_per_s_in_process": round(med["cull_env"], 1),
+            "renderer_fps_env_outputs": round(med["cull_env_outputs"], 1),
+            "env_vs_renderer_env_outputs": ratio("cull_env", "cull_env_outputs"),
+            "env_speedup": ratio("cull_env", "env"),
+            "renderer_speedup": ratio("cull_env_outputs", "env_outputs"),
         },
         "env_samples": [round(x, 1) for x in samples["env"]],
         "workers_best_samples": [round(x, 1) for x in samples["workers_" + best]],
@@ -381,6 +404,9 @@ def main() -> None:
     loco = out["presets"]["locobot"]
     out["targets"] = {
         "locobot_in_process_ge_800": loco["env_steps_per_s_in_process"] >= 800,
+        "locobot_in_process_ge_800_culling_back_faces": (
+            loco["cull_back_faces"]["env_steps_per_s_in_process"] >= 800
+        ),
         "locobot_env_ge_70pct_of_renderer_rgbd": loco["env_vs_renderer_rgbd"] >= 0.7,
         "speedup_2_workers_ge_1.7": {
             p: out["presets"][p]["speedup_2_workers"] >= 1.7 for p in PRESETS

@@ -75,6 +75,10 @@ def test_evaluate_actuation_multiplier_reaches_the_run(tmp_path, capsys):
     assert "actuation locobot ·" in capsys.readouterr().out  # the default, 1, is not shown
     env = json.loads((tmp_path / "x1" / "config.json").read_text())["env_config"]
     assert env["actuation_noise_multiplier"] == 1.0
+    assert env["cull_back_faces"] is False  # the renderer's default
+    assert main([*base, "--cull-back-faces", "--out", str(tmp_path / "cull")]) == 0
+    env = json.loads((tmp_path / "cull" / "config.json").read_text())["env_config"]
+    assert env["cull_back_faces"] is True
 
     for bad in ("-0.5", "nan", "inf"):
         assert main([*base, "--actuation", "locobot", "--actuation-multiplier", bad,

@@ -319,6 +319,22 @@ def test_same_seed_same_observations_other_seed_other_noise(apartment):
     assert any(not np.array_equal(oa["depth"], oc["depth"]) for oa, oc in zip(a, c, strict=True))
 
 
+def test_cull_back_faces_reaches_the_renderer_and_keeps_the_episode(apartment):
+    scene, _, eps = apartment
+    runs = {}
+    for cull in (False, True):
+        env = PointNavEnv(EnvConfig(cull_back_faces=cull), episodes=eps, scenes=[scene])
+        out = [env.reset(seed=1)[0]]
+        out += [env.step(a)[0] for a in (FWD, LEFT, FWD, FWD)]
+        assert env._renderer.culls_back_faces is cull
+        runs[cull] = out
+        env.close()
+    for a, b in zip(runs[False], runs[True], strict=True):
+        goal = "pointgoal_with_gps_compass"
+        np.testing.assert_array_equal(a[goal], b[goal])
+        assert np.mean(a["depth"] == b["depth"]) > 0.999
+
+
 def test_sensors_do_not_change_the_dynamics(apartment):
     """Sensor noise and actuation noise draw from separate streams: same seed, same path."""
     scene, _, eps = apartment
@@ -486,6 +502,7 @@ def test_unknown_scene_id_fails_at_construction(room):
         ({"odometry": "gps"}, "odometry"),
         ({"turn_angle": 0}, "turn_angle"),
         ({"success_radius": -1.0}, "success_radius"),
+        ({"cull_back_faces": "yes"}, "cull_back_faces must be true or false"),
     ],
 )
 def test_bad_config_is_a_clear_error(kwargs, match):

@@ -668,3 +668,69 @@ def test_compiled_culling_draws_what_the_numpy_culling_draws(monkeypatch) -> Non
                 got.append(r.render(eye, yaw, pitch, outputs=outputs).rgb.tobytes())
             frames[compiled] = got
     assert frames[True] == frames[False]
+
+
+# -- back-face culling ------------------------------------------------------------------------
+def _facing_away_quad(generated: bool) -> Scene:
+    """box_room (walls facing in) and an opaque quad at z = 2 wound to face -z, i.e. away
+    from an eye at z = 3 looking along -z; `generated`: marked as our generator's scene."""
+    b = box_room(size=(4.0, 4.0), height=2.5)
+    q = np.array([[0.5, 0.1, 2.0], [3.5, 0.1, 2.0], [3.5, 2.4, 2.0], [0.5, 2.4, 2.0]])
+    b.add_quad(q[::-1], SemanticClass.WINDOW, Material.MATTE, color=(60, 200, 240))
+    extra = {"generator": "hybridnav.procedural/1"} if generated else {}
+    return b.build(SceneMeta("away", extra=extra))
+
+
+@pytest.mark.parametrize("cull", [False, True])
+@pytest.mark.parametrize("generated", [False, True])
+def test_back_faces_are_culled_only_when_asked_and_only_in_generated_scenes(
+    cull: bool, generated: bool
+) -> None:
+    cam = CameraSpec.preset("locobot")
+    r = Renderer(cam, cull_back_faces=cull)
+    r.set_scene(_facing_away_quad(generated))
+    try:
+        f = r.render(np.array([2.0, 1.2, 3.0]), 0.0, outputs=("depth",))
+    except RendererUnavailable as e:  # pragma: no cover - depends on the machine
+        pytest.skip(f"no EGL context here: {e}")
+    culled = cull and generated  # a hand-made mesh's winding is not known: drawn both sides
+    assert r.culls_back_faces is culled
+    # culled: the wall 3 m away shows where the quad 1 m away would be
+    np.testing.assert_allclose(f.depth, 3.0 if culled else 1.0, atol=0.01)
+    r.close()
+
+
+def test_culling_a_generated_scene_changes_almost_no_pixel_and_no_glass(tmp_path) -> None:
+    from hybridnav.scenes.loaders import load_scene, save_scene
+    from hybridnav.scenes.navmesh import build_navgrid
+    from hybridnav.scenes.procedural import generate_scene
+
+    scene = generate_scene("val", 1)  # has glass: windows and a partition
+    save_scene(scene, tmp_path / "s.glb")
+    loaded = load_scene(tmp_path / "s.glb")  # as the splits' cached scenes are read
+    grid = build_navgrid(scene)
+    rng = np.random.default_rng(0)
+    cells = np.argwhere(grid.navigable)[rng.integers(0, int(grid.navigable.sum()), 60)]
+    eyes = grid.cell_to_world(cells[:, 0], cells[:, 1]) + np.array([0.0, 0.88, 0.0])
+    yaws = rng.uniform(0.0, 2.0 * math.pi, len(eyes))
+    cam = CameraSpec.preset("locobot")
+    outputs = ("rgb", "sensor")
+    frames = {}
+    for cull in (False, True):
+        with _make(cam, loaded) as r:
+            r.cull_back_faces = cull
+            r.set_scene(loaded)
+            got = [r.render(e, y, outputs=outputs) for e, y in zip(eyes, yaws, strict=True)]
+            assert r.culls_back_faces is cull
+            frames[cull] = got
+    n = 0
+    rgb_diff = depth_diff = 0
+    for a, b in zip(frames[False], frames[True], strict=True):
+        n += a.sensor.size
+        rgb_diff += int((a.rgb != b.rgb).any(axis=-1).sum())
+        depth_diff += int((a.sensor != b.sensor).sum())
+        # glass is drawn from both sides either way: its blend (the alpha) is the same
+        np.testing.assert_array_equal(a.sensor_alpha, b.sensor_alpha)
+    assert any(((0 < f.sensor_alpha) & (f.sensor_alpha < 255)).any() for f in frames[True])
+    # measured ~1 in 40,000 on 1,800 views of 12 scenes; a wrong winding differs everywhere
+    assert rgb_diff <= 2e-4 * n and depth_diff <= 2e-4 * n

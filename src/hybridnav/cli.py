@@ -351,7 +351,8 @@ def _env_config(args: argparse.Namespace) -> EnvConfig:
         raise ValueError(f"--actuation-multiplier {mult:g} scales the actuation noise, so it "
                          "needs --actuation locobot (or another noise model), not none")
     return EnvConfig(camera=args.camera, depth_noise=args.noise, actuation_noise=args.actuation,
-                     actuation_noise_multiplier=mult)  # fmt: skip
+                     actuation_noise_multiplier=mult,
+                     cull_back_faces=bool(getattr(args, "cull_back_faces", False)))  # fmt: skip
 
 
 def _actuation_label(actuation: str, multiplier: float) -> str:
@@ -718,6 +719,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="camera preset (locobot, sim-eval) or WxH@HFOV, e.g. 160x120@69 "
                         "(default: the one the weights were trained with; locobot for agents "
                         "without weights)")  # fmt: skip
+    v.add_argument("--cull-back-faces", action="store_true",
+                   help="render generated scenes without their opaque back faces (~1/3 off a "
+                        "frame; ~1 pixel in 40,000 differs, so results differ from runs "
+                        "without it; as `env.cull_back_faces` in training)")  # fmt: skip
     v.add_argument("--out", default="runs/eval", help="run folder (episodes.jsonl, summary.json)")
     v.add_argument("--seed", type=int, default=0, help="seeds every episode's noise")
     v.add_argument("--workers", type=int, default=1, help="worker processes")

@@ -98,7 +98,10 @@ class EnvConfig:
     success_radius: Habitat's task success distance, used for every episode (an episode's
     own ``goals[0].radius`` is kept in the dataset but, as in Habitat, not used for success).
     render_threads: llvmpipe rasteriser threads (None: Mesa's default; 0 with one env
-    per core). scene_cache: loaded scenes (+ grids) kept per env. episodes_per_goal: for
+    per core). cull_back_faces: the renderer skips opaque faces turned away from the camera
+    in generated scenes (`Renderer(cull_back_faces=True)`: ~1/3 off a frame; ~1 pixel in
+    40,000 differs, so off by default, and results replay exactly only with the setting
+    they were made with). scene_cache: loaded scenes (+ grids) kept per env. episodes_per_goal: for
     episodes sampled on the fly (training), how many share one goal and so one geodesic
     field (1: Habitat's sampling; 8 makes a reset several times cheaper).
     """
@@ -123,6 +126,7 @@ class EnvConfig:
     turn_angle: float = 10.0
     odometry: str = "true"
     render_threads: int | None = None
+    cull_back_faces: bool = False
     scene_cache: int = 4
     episodes_per_goal: int = 1
 
@@ -181,6 +185,8 @@ class EnvConfig:
         t = self.render_threads
         if t is not None and (isinstance(t, bool) or not isinstance(t, int) or t < 0):
             raise bad("render_threads", "must be None or an integer >= 0")
+        if not isinstance(self.cull_back_faces, bool):
+            raise bad("cull_back_faces", "must be true or false")
         self.agent_config  # noqa: B018 - AgentConfig validates the action amounts
 
     @property
@@ -626,7 +632,8 @@ class PointNavEnv(gym.Env):
 
     def _render(self, outputs: frozenset[str]) -> Frame:
         if self._renderer is None:
-            self._renderer = Renderer(self.camera, threads=self.config.render_threads)
+            self._renderer = Renderer(self.camera, threads=self.config.render_threads,
+                                      cull_back_faces=self.config.cull_back_faces)  # fmt: skip
         scene = self._loaded.scene
         if self._renderer.scene is not scene:
             self._renderer.set_scene(scene)

@@ -72,6 +72,7 @@ __all__ = [
     "Frame",
     "Renderer",
     "RendererUnavailable",
+    "outward_wound",
     "projection_matrix",
 ]
 
@@ -474,6 +475,16 @@ def _view_proj(
     ]  # fmt: skip
 
 
+def outward_wound(scene: Scene) -> bool:
+    """Whether every face of `scene` is wound counter-clockwise seen from outside, so that
+    back faces can be culled: true of our generator's scenes (boxes and slabs built by
+    `hybridnav.scenes.primitives`), not known of a scan or a hand-made mesh."""
+    extra = scene.meta.extra if isinstance(scene.meta.extra, dict) else {}
+    return scene.meta.source == "procedural" and str(extra.get("generator", "")).startswith(
+        "hybridnav.procedural/"
+    )
+
+
 @dataclass
 class _Group:
     """Faces drawn with one program/texture state: a run of chunks in the index buffer."""
@@ -497,18 +508,32 @@ class Renderer:
     and, on textured faces, one texel lookup.
     """
 
-    def __init__(self, camera: CameraSpec, threads: int | None = None) -> None:
+    def __init__(
+        self, camera: CameraSpec, threads: int | None = None, cull_back_faces: bool = False
+    ) -> None:
         """`threads`: llvmpipe rasteriser threads (sets LP_NUM_THREADS before this process's
         first GL context; 0 rasterises in the calling thread, the fastest with one renderer
-        per core); None keeps the environment's setting (Mesa's default: one per core)."""
+        per core); None keeps the environment's setting (Mesa's default: one per core).
+
+        `cull_back_faces`: skip the opaque faces that face away from the camera in scenes
+        of our generator, whose faces all face outwards (`culls_back_faces`); ~1/3 off an
+        llvmpipe frame. Off by default because the images are not bit for bit the same:
+        ~1 pixel in 40,000 differs, at edges where a back face filled a crack
+        (tests/test_render.py measures it), and committed results replay exactly only
+        without it. Glass is always drawn from both sides: a pane is seen through both of
+        its faces. Scans (mixed winding) are never culled."""
         if not isinstance(camera, CameraSpec):
             raise ValueError(f"Renderer needs a CameraSpec, got {type(camera).__name__}")
         if threads is not None and (
             isinstance(threads, bool) or not isinstance(threads, int) or threads < 0
         ):
             raise ValueError(f"threads must be a non-negative integer or None, got {threads!r}")
+        if not isinstance(cull_back_faces, bool):
+            raise ValueError(f"cull_back_faces must be True or False, got {cull_back_faces!r}")
         self.camera = camera
         self.threads = threads
+        self.cull_back_faces = cull_back_faces
+        self._cull_back = False  # whether the current scene's opaque pass culls back faces
         self._scene: Scene | None = None
         self._scene_dirty = False
         self._ctx = None
@@ -531,6 +556,12 @@ class Renderer:
     @property
     def scene(self) -> Scene | None:
         return self._scene
+
+    @property
+    def culls_back_faces(self) -> bool:
+        """Whether the current scene's opaque faces are culled when they face away: with
+        `cull_back_faces`, in scenes of our generator only (`outward_wound`)."""
+        return self.cull_back_faces and self._scene is not None and outward_wound(self._scene)
 
     @property
     def gl_renderer(self) -> str:
@@ -657,7 +688,12 @@ class Renderer:
         self._gl_buffers: list = []
         self._gl_textures: list = []
         ctx.enable(moderngl.DEPTH_TEST)
-        ctx.disable(moderngl.CULL_FACE)  # scans have mixed winding
+        ctx.disable(moderngl.CULL_FACE)  # scans have mixed winding; see cull_back_faces
+        # The projection flips y (rows come out top-down), which turns the outward faces'
+        # counter-clockwise winding clockwise on screen.
+        ctx.front_face = "cw"
+        ctx.cull_face = "back"
+        self._cull_flag = moderngl.CULL_FACE
         ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
         ctx.provoking_vertex = moderngl.LAST_VERTEX_CONVENTION
         self._blend_flag = moderngl.BLEND
@@ -872,6 +908,7 @@ class Renderer:
             t.filter = (self._gl_nearest_mip, self._gl_nearest)
             self._gl_textures.append(t)
         self._scene_dirty = False
+        self._cull_back = self.culls_back_faces
         self._last_pose = self._drawn = None
 
     # -- per frame -----------------------------------------------------------------------
@@ -885,6 +922,8 @@ class Renderer:
         fbo, fbo_glass, sensor = fbos
         fbo.use()
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        if self._cull_back:
+            ctx.enable(self._cull_flag)
         glass_started = False
         for g, first, count in self._draw_list:
             if g.glass and not glass_started:
@@ -892,6 +931,8 @@ class Renderer:
                 if fbo_glass is not fbo:
                     fbo_glass.use()
                 ctx.enable(self._blend_flag)
+                if self._cull_back:  # both faces of a pane blend, as without culling
+                    ctx.disable(self._cull_flag)
             textured = g.texture >= 0
             alpha = GLASS_OPACITY if g.glass else 1.0
             if self._alpha[textured] != alpha:  # uniforms are only sent when they change
@@ -905,6 +946,8 @@ class Renderer:
             self._gl_vaos[textured].render_indirect(self._gl_indirect, count=count, first=first)
         if glass_started:
             ctx.disable(self._blend_flag)
+        elif self._cull_back:
+            ctx.disable(self._cull_flag)
 
     def _cull(self, vp: list[float], eye: tuple[float, float, float]) -> None:
         """Chunks whose boxes meet the frustum, per group nearest first (glass: farthest
