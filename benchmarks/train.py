@@ -2,18 +2,23 @@
 
     python benchmarks/train.py              # 5 + 6 updates of configs/neural_cpu.yaml (~1 min)
     python benchmarks/train.py --updates 3  # quicker
+    python benchmarks/train.py --init none  # from an untrained policy (500-step episodes)
     python benchmarks/train.py --resize-ab --set env.camera=sim-eval ...  # both image paths
 
 Prints ONE JSON object:
 * "cpu_preset": env steps per second of `NeuralTrainer` with configs/neural_cpu.yaml on the
-  train split (8 envs in 2 worker processes, PPO phase, no imitation labels), the median
+  train split (16 envs in 2 worker processes, PPO phase, no imitation labels), the median
   over updates after the first five (which load scenes), and the split of an update's time
-  between collecting the rollout and the PPO update. Target (issue 5): >= 500 on 2 cores.
-  Its episode length too: from a random init the policy STOPs every few steps, so resets
-  weigh far more than in a real run (`--set policy.stop_within=0.2` masks early STOPs).
+  between collecting the rollout (the policy's forward passes, the wait for the envs) and
+  the PPO update. Target (issue 5): >= 500 on 2 cores. The policy starts from the preset's
+  trained weights (`--init`, default weights/candidates/neural_cpu_fast.pt), so that its
+  episodes are as long as in a run: an untrained policy never STOPs where STOP is masked
+  (500-step episodes, few resets) and STOPs every few steps where it is not (resets, a new
+  goal's geodesic field or a scene upload, then take most of the time).
   `--set KEY=VALUE` changes the preset (e.g. the shipped π^n's recipe: its manifest's
-  policy and camera keys); `--resize-ab` runs it twice, with the images averaged by the
-  trainer (`resize_in_envs=false`) and by the env workers (the default), one after the other.
+  policy and camera keys on configs/neural_cpu_v1.yaml, with `--init none` or its weights);
+  `--resize-ab` runs it twice, with the images averaged by the trainer
+  (`resize_in_envs=false`) and by the env workers (the default), one after the other.
 * "paper_preset": milliseconds of one ActorCritic step (batch 1: prepare 256x256 RGB-D,
   ResNet18 width 32, 2-layer GRU-512, heads) on the CPU, median of 50, with 1 and with all
   threads, and its parameter count.
@@ -40,7 +45,11 @@ from hybridnav.rl.trainer import NeuralTrainer
 WARMUP = 5  # updates while every env loads its share of the 72 train scenes
 
 
-def cpu_preset(updates: int, overrides: tuple[str, ...] = ()) -> dict:
+PRESET = "configs/neural_cpu.yaml"
+TRAINED = "weights/candidates/neural_cpu_fast.pt"  # the preset's recipe, trained
+
+
+def cpu_preset(updates: int, overrides: tuple[str, ...] = (), config: str = PRESET) -> dict:
     out = tempfile.mkdtemp(prefix="hybridnav-bench-train-")
     rates, collect, update, lengths, policy, envs = [], [], [], [], [], []
 
@@ -52,15 +61,11 @@ def cpu_preset(updates: int, overrides: tuple[str, ...] = ()) -> dict:
         update.append(rec["update_s"])
         lengths.append(rec["episode_length"])  # None: no episode ended in the window
 
-    cfg = load_train_config(
-        "configs/neural_cpu.yaml", ["imitation.steps=0", "checkpoint_every=1000", *overrides],
-        out_dir=out,
-    )  # fmt: skip
+    fixed = ["imitation.steps=0", "checkpoint_every=1000", "snapshot_every=null"]
+    cfg = load_train_config(config, [*fixed, *overrides], out_dir=out)
     steps = cfg.ppo.rollout_steps * cfg.num_envs
-    cfg = load_train_config(
-        "configs/neural_cpu.yaml", ["imitation.steps=0", "checkpoint_every=1000", *overrides],
-        out_dir=out, total_steps=steps * (updates + WARMUP),
-    )  # fmt: skip
+    cfg = load_train_config(config, [*fixed, *overrides], out_dir=out,
+                            total_steps=steps * (updates + WARMUP))  # fmt: skip
     try:
         NeuralTrainer(cfg, progress=False, on_update=note).train()
     finally:
@@ -68,7 +73,7 @@ def cpu_preset(updates: int, overrides: tuple[str, ...] = ()) -> dict:
     steady = slice(WARMUP, None)
     ended = [x for x in lengths[steady] if x is not None]
     return {
-        "config": "configs/neural_cpu.yaml",
+        "config": config,
         "overrides": list(overrides),
         "resize_in_envs": cfg.resize_in_envs,
         "num_envs": cfg.num_envs,
@@ -119,19 +124,23 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--updates", type=int, default=6, help="measured updates (after 5 warm-up)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a key of configs/neural_cpu.yaml (repeatable)")
+                    help="override a key of the config (repeatable)")
+    ap.add_argument("--config", default=PRESET, help=f"the training config (default {PRESET})")
+    ap.add_argument("--init", default=TRAINED,
+                    help=f"weights the policy starts from (default {TRAINED}); none: untrained")
     ap.add_argument("--resize-ab", action="store_true",
                     help="measure with resize_in_envs false, then true")
     args = ap.parse_args()
-    sets = tuple(args.set)
+    init = () if args.init.lower() == "none" else (f"init_weights={args.init}",)
+    sets = (*init, *args.set)
     if args.resize_ab:
-        off = cpu_preset(args.updates, (*sets, "resize_in_envs=false"))
-        on = cpu_preset(args.updates, (*sets, "resize_in_envs=true"))
+        off = cpu_preset(args.updates, (*sets, "resize_in_envs=false"), args.config)
+        on = cpu_preset(args.updates, (*sets, "resize_in_envs=true"), args.config)
         res = {"cpu_preset_resize_in_trainer": off, "cpu_preset": on,
                "resize_in_envs_speedup": round(on["steps_per_s_median"]
                                                / off["steps_per_s_median"], 3)}  # fmt: skip
     else:
-        res = {"cpu_preset": cpu_preset(args.updates, sets)}
+        res = {"cpu_preset": cpu_preset(args.updates, sets, args.config)}
     res.update({"paper_preset": paper_preset(), "cpus": os.cpu_count(),
                 "load_average_1min": round(os.getloadavg()[0], 2)})  # fmt: skip
     print(json.dumps(res, indent=2))

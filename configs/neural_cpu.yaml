@@ -1,44 +1,51 @@
-# The neural planner sized to learn on 2 CPU cores in a few hours: the same ResNet18 + GRU
-# code, base width 8, images area-averaged from the 160x120 LoCoBot camera to 80x60, a GRU
-# of 256, and a DAgger warm start before PPO (the shipped checkpoint is trained with PPO
-# after it). The teacher is the classical planner, which sees what the learner sees: a run
-# imitating the privileged oracle learned to ignore the goal and dither (see issue 5).
-# This file as it is (640k steps: 600k DAgger + 40k PPO, ~70 min) is the recipe of the
-# first shipped planner, a copycat that repeats its last action (0-5 % alone), and what
-# `python benchmarks/train.py` times. The shipped weights/neural_cpu.pt is this file with
-# the overrides in weights/neural_cpu.json ("trained_by"): the sim-eval camera at 64x64,
-# hidden a_{t-1} while imitating, DAgger replay, depth scan, odometry, memory ring and the
-# STOP mask: 240k DAgger and 1.66M PPO steps over eight command lines, 321 min (89.2 % /
-# SPL 0.702 on val; README "Shipped weights", docs/reproduce.md).
+# The neural planner sized to train fast on 2 CPU cores: the same ResNet18 + GRU code, base
+# width 4 on the 160x120 LoCoBot camera's images area-averaged to 40x30, a GRU of 256, 16 envs
+# in 2 worker processes, one PPO epoch per update, and a 240k-step DAgger warm start from the
+# classical planner before PPO. Beside the paper's inputs π^n reads, as the shipped π^n does,
+# the nearest depth of 16 image strips, its last measured motion, and a ring of the nearest
+# obstacles of its own depth-and-odometry map (docs/neural_planner.md); STOP is masked until
+# the goal sensor reads it within the success radius; the renderer skips back faces.
+# `python benchmarks/train.py` times this file (issue 5: >= 500 env steps/s on 2 cores).
+# What it reached (weights/candidates/neural_cpu_fast.json has the exact commands, which ran
+# with configs/neural_cpu_v1.yaml and these values as --set overrides, without culling):
+# 86.2 % / SPL 0.619 on all of val without noise after these 2.0M steps, 88.7 % / SPL 0.667
+# after a 300k-step fine-tune from its weights (2.6 h in all, beside other jobs):
+#   hybridnav train neural --config configs/neural_cpu.yaml --out runs/neural_cpu_ft \
+#     --set init_weights=runs/neural_cpu/weights.pt --set total_steps=300000 \
+#     --set imitation.steps=0 --set ppo.lr=1.0e-4 --set ppo.linear_lr_decay=true
+# The shipped weights/neural_cpu.pt (89.2 % / SPL 0.702) is configs/neural_cpu_v1.yaml with
+# the overrides in its manifest (sim-eval camera at 64x64, base width 8, 5.4 h).
 # `hybridnav train neural --config configs/neural_cpu.yaml`
 seed: 0
-total_steps: 640000
-num_envs: 8
+total_steps: 2000000
+num_envs: 16
 workers: 2
 split: train
 out_dir: runs/neural_cpu
-checkpoint_every: 10
+checkpoint_every: 20
+snapshot_every: 100
 device: cpu
 torch_threads: 1          # while env workers step: 2 threads fight them for the cores (8x slower measured)
 # While PPO updates the env workers are idle, so 2 threads there halve the update on an
-# idle 2-core machine (1.53 against 2.97 s per 512 steps, 2026-12-20); where other jobs share
-# the cores set 1 (`--set update_threads=1`): OpenMP's spinning threads then made the
-# update 10x slower (23.6 against 2.3 s). The thread count changes the float sums, so it is
-# fixed for a run: a run and its resumes must use one value to end with the same weights.
+# idle 2-core machine; where other jobs share the cores set 1 (`--set update_threads=1`):
+# OpenMP's spinning threads then made the update 10x slower. The thread count changes the
+# float sums, so a run and its resumes must use one value to end with the same weights.
 update_threads: 2
 env:
   camera: locobot
-  # depth_metres and odometry feed the classical teacher (the policy reads rgb and depth)
+  # depth_metres and odometry feed the classical teacher and the memory ring
   sensors: [rgb, depth, pointgoal_with_gps_compass, depth_metres, odometry]
   max_depth: 10.0
   depth_noise: none
   render_threads: 0
   episodes_per_goal: 4
+  # ~1/3 off a frame; ~1 pixel in 40,000 differs from the default renderer's (docs)
+  cull_back_faces: true
 policy:
   rgb: true
   depth: true
-  input_size: [60, 80]
-  base_width: 8
+  input_size: [30, 40]
+  base_width: 4
   blocks: [2, 2, 2, 2]
   compressed_size: 768
   visual_size: 256
@@ -46,9 +53,13 @@ policy:
   num_layers: 2
   embed_size: 32
   head_hidden: 128
+  depth_scan: 16
+  odometry: true
+  memory_ring: 16
+  stop_within: 0.2
 ppo:
   rollout_steps: 64
-  epochs: 2
+  epochs: 1
   num_minibatches: 2
   lr: 2.5e-4
   gamma: 0.99
@@ -58,8 +69,11 @@ ppo:
   entropy_coef: 0.01
   max_grad_norm: 0.5
 imitation:
-  steps: 600000
+  steps: 240000
   teacher: classical
+  hide_prev_action: true
+  replay_steps: 65536
+  replay_batches: 8
   beta_start: 1.0
   beta_end: 0.0
   lr: 1.0e-3

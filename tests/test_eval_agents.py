@@ -32,6 +32,10 @@ def trained(tmp_path_factory):
             "--set", "split=null", "--set", f"dataset={dataset}", "--set", f"scenes={scenes}",
             "--set", "num_envs=2", "--set", "ppo.rollout_steps=32", "--set", "imitation.steps=0",
             "--set", "torch_threads=1", "--set", "update_threads=1",
+            # the paper's inputs only (the preset adds a depth scan, odometry, a memory ring
+            # and the STOP mask)
+            "--set", "policy.depth_scan=0", "--set", "policy.odometry=false",
+            "--set", "policy.memory_ring=0", "--set", "policy.stop_within=0",
             *[x for kv in TINY_POLICY for x in ("--set", kv)]]  # fmt: skip
     assert main(args) == 0
     return root, dataset, scenes, root / "run" / "weights.pt", args

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -273,7 +274,21 @@ def test_config_errors_name_the_key(tmp_path):
     with pytest.raises(ConfigError, match="parent_steps must be true or false"):
         load_train_config(None, ["parent_steps=yes please"])
     cfg = load_train_config("configs/neural_cpu.yaml", ["ppo.lr=1e-4"], seed=7)
-    assert cfg.ppo.lr == 1e-4 and cfg.seed == 7 and cfg.policy.base_width == 8
+    assert cfg.ppo.lr == 1e-4 and cfg.seed == 7 and cfg.policy.base_width == 4
+    assert cfg.env.cull_back_faces and cfg.policy.memory_ring == 16
+
+
+def test_the_speed_preset_is_the_first_recipe_with_its_overrides():
+    """configs/neural_cpu.yaml is configs/neural_cpu_v1.yaml (the file the shipped π^n's and
+    the candidates' commands ran with) plus the speed-sized candidate's --set overrides and
+    back-face culling: the preset's header quotes that candidate's results."""
+    m = json.loads(Path("weights/candidates/neural_cpu_fast.json").read_text())
+    first = shlex.split(m["trained_by"][-2])  # the run the fine-tune started from
+    sets = [first[i + 1] for i, a in enumerate(first) if a == "--set"]
+    sets = [s for s in sets if not s.startswith("total_steps=")] + ["total_steps=2000000"]
+    v1 = load_train_config("configs/neural_cpu_v1.yaml", [*sets, "env.cull_back_faces=true"])
+    now = load_train_config("configs/neural_cpu.yaml")
+    assert v1.to_dict() == now.to_dict()
 
 
 def test_the_classical_planner_can_be_the_imitation_teacher(trivial, tmp_path):
