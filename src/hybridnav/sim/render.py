@@ -505,7 +505,10 @@ class Renderer:
     bounding boxes meet the view frustum, nearest first (so the depth test rejects hidden
     fragments before shading), with one multi-draw per (opaque/glass, texture array)
     group, usually three in all. Light is baked per face, so a fragment costs a multiply
-    and, on textured faces, one texel lookup.
+    and, on textured faces, one texel lookup. With `cull_back_faces` (opt-in) the opaque
+    faces turned away from the camera are dropped before they are binned: in our scenes
+    about half of a frame's triangles, and transforming and binning them, not shading
+    pixels, is most of a small frame's time (a 40x30 frame costs over half a 160x120 one).
     """
 
     def __init__(
