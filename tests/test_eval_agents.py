@@ -90,8 +90,9 @@ def test_export_writes_a_manifest_from_the_weights_metadata(trained, tmp_path, c
 
 
 def test_manifest_command_reproduces_a_scaled_actuation_noise(tmp_path):
-    """A run under Habitat Challenge 2020's ×0.5 LoCoBot noise: the manifest's command carries
-    --actuation-multiplier 0.5, and running it gives the same env config and episodes."""
+    """A run under Habitat Challenge 2020's ×0.5 LoCoBot noise, rendered with back faces
+    culled: the manifest's command carries --actuation-multiplier 0.5 and --cull-back-faces,
+    and running it gives the same env config and episodes."""
     import shlex
 
     from hybridnav.eval.manifest import export_weights
@@ -101,13 +102,15 @@ def test_manifest_command_reproduces_a_scaled_actuation_noise(tmp_path):
     ev = tmp_path / "ev"
     assert main(["evaluate", "--agent", "neural", "--dataset", str(dataset), "--scenes",
                  str(scenes), "--weights", str(weights), "--actuation", "locobot",
-                 "--actuation-multiplier", "0.5", "--out", str(ev), "--quiet"]) == 0  # fmt: skip
+                 "--actuation-multiplier", "0.5", "--cull-back-faces", "--out", str(ev),
+                 "--quiet"]) == 0  # fmt: skip
     ship = tmp_path / "ship" / "neural_tiny.pt"
     m = json.loads(export_weights(weights, ship, [ev]).read_text())["evaluations"][0]
-    assert m["actuation_noise_multiplier"] == 0.5
+    assert m["actuation_noise_multiplier"] == 0.5 and m["cull_back_faces"] is True
     argv = shlex.split(m["command"])
     assert argv[:2] == ["hybridnav", "evaluate"]
     assert argv[argv.index("--actuation-multiplier") + 1] == "0.5"
+    assert "--cull-back-faces" in argv
     argv = argv[1:]
     argv[argv.index("...")] = f"{dataset}"  # the manifest does not know the dataset's path
     argv[argv.index("weights/neural_tiny.pt")] = str(ship)
@@ -115,6 +118,7 @@ def test_manifest_command_reproduces_a_scaled_actuation_noise(tmp_path):
     assert main([*argv, "--scenes", str(scenes), "--out", str(again), "--quiet"]) == 0
     env = [json.loads((d / "config.json").read_text())["env_config"] for d in (ev, again)]
     assert env[0] == env[1] and env[1]["actuation_noise_multiplier"] == 0.5
+    assert env[1]["cull_back_faces"] is True
     walked = [[{k: v for k, v in r.items() if k != "time_s"}  # all but the wall time
                for r in read_records(d / "episodes.jsonl")] for d in (ev, again)]  # fmt: skip
     assert walked[0] == walked[1]

@@ -40,6 +40,8 @@ def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
         mult = float(env.get("actuation_noise_multiplier", 1.0))
         if mult != 1.0:  # e.g. Habitat Challenge 2020's 0.5; written exactly, so it reproduces
             cmd += f" --actuation-multiplier {format_multiplier(mult)}"
+    if env.get("cull_back_faces"):  # the renderer's opt-in: ~1 pixel in 40,000 differs
+        cmd += " --cull-back-faces"
     opts = s.get("agent_options", {})
     if "switch_weights" in opts:  # a hybrid: these weights are its switch
         cmd += f" --weights {opts.get('weights')} --switch-weights weights/{weights_name}"
@@ -54,6 +56,7 @@ def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
     return {"agent": s["agent"], "split": split, "camera": env.get("camera"),
             "depth_noise": env.get("depth_noise"), "actuation_noise": env.get("actuation_noise"),
             "actuation_noise_multiplier": env.get("actuation_noise_multiplier", 1.0),
+            **({"cull_back_faces": True} if env.get("cull_back_faces") else {}),
             "seed": s.get("seed"), "n": s.get("n"), "metrics": metrics, "command": cmd,
             "run": str(run)}  # fmt: skip
 
