@@ -9,7 +9,8 @@
 # What it reached (weights/candidates/neural_cpu_fast.json has the exact commands, which ran
 # with configs/neural_cpu_v1.yaml and these values as --set overrides, without culling):
 # 86.2 % / SPL 0.619 on all of val without noise after these 2.0M steps, 88.7 % / SPL 0.667
-# after a 300k-step fine-tune from its weights (2.6 h in all, beside other jobs):
+# after a 300k-step fine-tune from its weights (2.6 h in all, beside other jobs), and 91.9 % /
+# SPL 0.685 after a second one with this file as it is (12 min, PPO at 413 steps/s):
 #   hybridnav train neural --config configs/neural_cpu.yaml --out runs/neural_cpu_ft \
 #     --set init_weights=runs/neural_cpu/weights.pt --set total_steps=300000 \
 #     --set imitation.steps=0 --set ppo.lr=1.0e-4 --set ppo.linear_lr_decay=true

@@ -282,8 +282,10 @@ def test_the_speed_preset_is_the_first_recipe_with_its_overrides():
     """configs/neural_cpu.yaml is configs/neural_cpu_v1.yaml (the file the shipped π^n's and
     the candidates' commands ran with) plus the speed-sized candidate's --set overrides and
     back-face culling: the preset's header quotes that candidate's results."""
+    assert "configs/neural_cpu_v1.yaml" in json.loads(
+        Path("weights/candidates/neural_cpu_fast.json").read_text())["trained_by"][2]
     m = json.loads(Path("weights/candidates/neural_cpu_fast.json").read_text())
-    first = shlex.split(m["trained_by"][-2])  # the run the fine-tune started from
+    first = shlex.split(m["trained_by"][2])  # the run the fine-tunes started from
     sets = [first[i + 1] for i, a in enumerate(first) if a == "--set"]
     sets = [s for s in sets if not s.startswith("total_steps=")] + ["total_steps=2000000"]
     v1 = load_train_config("configs/neural_cpu_v1.yaml", [*sets, "env.cull_back_faces=true"])
