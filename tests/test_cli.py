@@ -230,6 +230,7 @@ def test_weights_show_says_what_a_file_needs(tmp_path, capsys):
     assert "camera: 48x36, HFOV 69°, VFOV 54.54°, mounted 0.6 m up (a camera of its own)" in out
     assert "depth ?–6.0 m" in out and "4,096 env steps" in out and "seed 3" in out
     assert "not in the paper: policy.stop_within=0.2" in out
+    assert "back faces" not in out  # rendered as the default renderer does
     assert f"manifest {manifest}:" in out
     assert main(["weights", "show", str(tmp_path / "w.pt"), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
@@ -243,6 +244,10 @@ def test_weights_show_says_what_a_file_needs(tmp_path, capsys):
     assert "not found" in capsys.readouterr().err
     # the shipped switch names the shipped π^n it was trained beside
     repo = Path(__file__).resolve().parents[1]
+    # a π^n trained with env.cull_back_faces says how to evaluate it
+    assert main(["weights", "show", str(repo / "weights/candidates/neural_cpu_fast.pt")]) == 0
+    assert "rendered without back faces (evaluate it with --cull-back-faces)" in (
+        capsys.readouterr().out)
     assert main(["weights", "show", str(repo / "weights/hybrid_cpu.pt")]) == 0
     out = capsys.readouterr().out
     assert "the switch π^h" in out and "(preset sim-eval)" in out

@@ -196,7 +196,7 @@ def describe_weights(path: str | Path) -> dict[str, Any]:
                    "preset": env.get("camera") if isinstance(env.get("camera"), str) else None},
         "task": {k: env[k] for k in ("forward_step", "turn_angle", "min_depth", "max_depth",
                                      "success_radius", "max_steps", "depth_noise",
-                                     "actuation_noise") if k in env},
+                                     "actuation_noise", "cull_back_faces") if k in env},
         "policy": info.get("policy"),
         "not_in_paper": not_in_paper(info.get("policy") or {}, meta.get("imitation_steps"),
                                      meta.get("imitation")),
@@ -238,7 +238,9 @@ def format_weights(d: dict[str, Any]) -> str:
             f"{t.get('success_radius', '?')} m, {t.get('max_steps', '?')} steps; trained with "
             f"depth noise {t.get('depth_noise', '?')}, actuation noise "
             f"{t.get('actuation_noise', '?')}"
-        )
+            + ("; rendered without back faces (evaluate it with --cull-back-faces)"
+               if t.get("cull_back_faces") else "")
+        )  # fmt: skip
     if tr.get("env_steps") is not None:
         wall = tr.get("wall_s")
         lines.append(f"training: {tr['env_steps']:,} env steps ({tr.get('imitation_steps') or 0:,}"
