@@ -39,6 +39,12 @@ ratio the median of the per-round ratios:
   ``_pinned``: the same with each worker process pinned to a core of its own
   (`pin_workers=True`; with the parent stepping, the first core is left to it), so that a
   worker that sleeps while the parent works wakes on the core whose caches hold its envs;
+* ``_any``: barrier-free, 2 workers x 4 or 8 envs, each worker's block in two groups and
+  every group sent again as soon as `VectorEnv.step_wait_any` gives it back, whichever
+  worker finished it, so no worker waits for the other; ``2x4_parent_any``: the parent
+  steps its block, in groups of one env, whenever the worker has no reply ready (two
+  processes on two cores). For callers that act on each group as it comes (a policy that
+  needs all envs at once gains nothing over ``_groups``);
 * ``independent``: two processes each stepping its own env with nothing between them,
   the ceiling for two workers on this machine at that moment.
 """
@@ -211,6 +217,34 @@ def _grouped_chunk(vec: VectorEnv, rng: np.random.Generator, secs: float) -> flo
     return n * vec.num_envs / 2 / dt
 
 
+def _any_chunk(vec: VectorEnv, rng: np.random.Generator, secs: float, per_block: int = 2) -> float:
+    """Barrier-free: each worker's block in two groups, every group sent again as soon as
+    `step_wait_any` gives it back, whichever worker (or the parent's block) finished it."""
+    groups = [
+        [int(i) for i in part]
+        for b in vec.worker_envs
+        for part in np.array_split(np.arange(b.start, b.stop), per_block)
+    ]
+    acts = rng.choice(MOVES, size=(1_000_000, vec.num_envs))
+    sent = 0
+    for g in groups:
+        vec.step_async(acts[sent, g], envs=g)
+        sent += 1
+    done = [0]
+
+    def one(_: int) -> None:
+        envs = list(vec.step_wait_any()[0])
+        done[0] += len(envs)
+        nonlocal sent
+        vec.step_async(acts[sent, envs], envs=envs)
+        sent += 1
+
+    _, dt = _timed(one, secs, every=10)
+    for _ in groups:  # the steps still in flight are not counted
+        vec.step_wait()
+    return done[0] / dt
+
+
 def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
     ctx = mp.get_context("spawn")
     scene = _scene()
@@ -242,9 +276,16 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
         "2x4_parent_groups_pinned": VectorEnv(
             [fn] * 8, num_workers=2, parent_steps=True, pin_workers=True
         ),
+        # barrier-free (`step_wait_any`): each group inside one block, no worker waits
+        "2x4_any": VectorEnv([fn] * 8, num_workers=2),
+        "2x8_any": VectorEnv([fn] * 16, num_workers=2),
+        "2x4_parent_any": VectorEnv([fn] * 8, num_workers=2, parent_steps=True),
     }
 
     def chunk(key: str, secs: float) -> float:
+        if "any" in key:  # the parent's block in groups of one env: it looks at the worker's
+            # replies after each env it steps, so the worker's queue never runs dry
+            return _any_chunk(vecs[key], rng, secs, 4 if "parent" in key else 2)
         fn = _grouped_chunk if "groups" in key else _vector_chunk
         return fn(vecs[key], rng, secs)
 

@@ -516,3 +516,104 @@ def test_double_buffered_groups_give_each_env_its_own_stream(parent_steps):
         with pytest.raises(ValueError, match="ascending order"):  # actions follow envs' order
             vec.step_async([FWD, LEFT], envs=[2, 0])
     assert_all_gone(pids)
+
+
+def _worker_groups(vec: VectorEnv) -> list[list[int]]:
+    """Halves of every worker's block, each group inside one worker (for `step_wait_any`)."""
+    return [
+        [int(i) for i in part]
+        for b in vec.worker_envs
+        for part in np.array_split(np.arange(b.start, b.stop), 2)
+    ]
+
+
+@pytest.mark.parametrize("parent_steps", [False, True])
+def test_step_wait_any_gives_each_env_its_own_stream(parent_steps):
+    """Barrier-free stepping: each group (half of one worker's block) is sent again as soon
+    as it comes back from `step_wait_any`, in whatever order the workers finish; every env
+    still sees the observations, rewards and auto-resets of a plain lock-step run."""
+    fns = env_fns() * 2  # envs 0, 2 in room_a; 1, 3 in room_b; blocks [0, 1] and [2, 3]
+    n_steps = MAX_STEPS + 3
+    acts = np.random.default_rng(5).integers(FWD, RIGHT + 1, size=(n_steps, 4))
+    acts[2, 3] = STOP
+    with VectorEnv(fns, in_process=True) as ref:
+        want = rollout(ref, 11, acts)
+    with deadline(60), VectorEnv(fns, num_workers=2, parent_steps=parent_steps) as vec:
+        groups = _worker_groups(vec)
+        assert groups == [[0], [1], [2], [3]]
+        obs, _ = vec.reset(seed=11)
+        with pytest.raises(RuntimeError, match="without a pending"):
+            vec.step_wait_any()
+        rows: dict[int, list] = {i: [] for i in range(4)}
+        for g in groups:
+            vec.step_async(acts[0, g], envs=g)
+        while vec._pending:
+            envs, o, rew, term, trunc, infos = vec.step_wait_any()
+            assert len(infos) == len(envs) == len(rew)
+            for k, i in enumerate(envs):
+                rows[i].append(({key: o[key][k] for key in o}, rew[k], term[k] | trunc[k]))
+                if len(rows[i]) < n_steps:
+                    vec.step_async(acts[len(rows[i]), [i]], envs=[i])
+        got = [obs] + [
+            {
+                **{key: np.stack([rows[i][t][0][key] for i in range(4)]) for key in obs},
+                "reward": np.array([rows[i][t][1] for i in range(4)]),
+                "done": np.array([rows[i][t][2] for i in range(4)]),
+            }
+            for t in range(n_steps)
+        ]
+        assert want[3]["done"][3]  # the stream goes through an auto-reset
+        assert_same_stream(want, got)
+        # a mix: step_wait after step_wait_any has taken some replies off the pipes
+        vec.step_async(acts[0, [0, 2]], envs=[0, 2])  # spans both blocks
+        vec.step_async(acts[1, [1, 3]], envs=[1, 3])
+        envs, *_ = vec.step_wait_any()
+        assert envs in ((0, 2), (1, 3))
+        _, rew, *_ = vec.step_wait()
+        assert rew.shape == (2,)
+        assert not vec._pending
+
+
+def test_step_wait_any_does_not_wait_for_a_slow_worker():
+    """One worker's step takes 0.4 s, the other's none: the fast worker's groups come back
+    many times before the slow one's first (lock-step would pair them one to one)."""
+    fns = (Sleepy, [{"delay": 0.4}, {"delay": 0.4}, {"delay": 0.0}, {"delay": 0.0}])
+    with deadline(60), VectorEnv(fns, num_workers=2) as vec:
+        vec.reset(seed=0)
+        for g in _worker_groups(vec):
+            vec.step_async([1] * len(g), envs=g)
+        order = []
+        while not order or order[-1][0] != 0:
+            envs, obs, *_ = vec.step_wait_any()
+            assert obs.shape == (len(envs), 3)
+            order.append(envs)
+            if envs[0] != 0:
+                vec.step_async([1], envs=list(envs))
+        assert order.count((2,)) + order.count((3,)) >= 10, order
+        while vec._pending:
+            vec.step_wait()
+
+
+def test_step_wait_any_sees_a_killed_worker_and_an_env_error():
+    vec = VectorEnv(env_fns(), num_workers=2)
+    pids = vec.worker_pids
+    try:
+        vec.reset(seed=0)
+        os.kill(pids[1], signal.SIGKILL)
+        with deadline(30), pytest.raises(WorkerError) as err:
+            vec.step_async([FWD], envs=[0])
+            vec.step_async([FWD], envs=[1])  # (may already see the broken pipe)
+            for _ in range(3):  # worker 0's reply may come first; then the dead one
+                vec.step_wait_any()
+        assert err.value.worker == 1 and err.value.exitcode == -signal.SIGKILL
+        with pytest.raises(RuntimeError, match="unusable"):
+            vec.step_wait_any()
+    finally:
+        with deadline(30):
+            vec.close()
+    assert_all_gone(pids)
+    with VectorEnv(env_fns(), num_workers=2) as vec, deadline(30):
+        vec.reset(seed=0)
+        vec.step_async([9], envs=[1])  # not an action: env 1 raises in its worker
+        with pytest.raises(WorkerError, match="worker 1.*env 1.*room_b.glb"):
+            vec.step_wait_any()

@@ -346,6 +346,20 @@ def _serve(runner: _Runner, bufs: Mapping[Any, np.ndarray], first: int, cmd: str
     raise RuntimeError(f"unknown worker command {cmd!r}")  # pragma: no cover - a VectorEnv bug
 
 
+class _Pending:
+    """One `step_async` in flight: its envs (None: all), actions, the workers it went to, and
+    the replies already taken off their pipes (by `step_wait_any`, in any order)."""
+
+    __slots__ = ("idx", "acts", "workers", "replies")
+
+    def __init__(self, idx: tuple[int, ...] | None, acts: np.ndarray, workers: list[int]) -> None:
+        self.idx, self.acts, self.workers = idx, acts, workers
+        self.replies: dict[int, Any] = {}
+
+    def done(self) -> bool:
+        return len(self.replies) == len(self.workers)
+
+
 class _ParentBlock:
     """Block 0 of the envs, stepped by the parent itself (``VectorEnv(parent_steps=True)``).
 
@@ -568,13 +582,15 @@ class VectorEnv:
         self.timeout = timeout
         self.closed = False
         self._broken: str | None = None
-        self._pending: deque[tuple] = deque()  # (envs or None, actions, workers sent)
+        self._pending: deque[_Pending] = deque()  # steps sent, oldest first
         self._has_reset = False
         self._scenes: list[str | None] = [None] * n
         self.env_seeds: list[int | None] = [None] * n
         self._procs: list[mp.process.BaseProcess | None] = []  # None: block 0 in the parent
         self._conns: list[Connection | _ParentBlock] = []
         self._pollers: list[Any] = []  # select.poll per worker, where the OS has poll
+        self._poll_all: Any = None  # one select.poll over every worker
+        self._fd_worker: dict[int, int] = {}
         self._shms: list[shm_module.SharedMemory] = []
         self._bufs: dict[Any, np.ndarray] = {}
         self._runner: _Runner | None = None
@@ -643,6 +659,13 @@ class VectorEnv:
                 poller.register(conn.fileno(), select.POLLIN)
                 poller.register(proc.sentinel, select.POLLIN)
                 self._pollers.append(poller)
+            # and one over all workers, for `step_wait_any`: file descriptor -> worker
+            self._poll_all = select.poll()
+            for w, (conn, proc) in enumerate(zip(self._conns, self._procs, strict=True)):
+                if proc is not None:
+                    for fd in (conn.fileno(), proc.sentinel):
+                        self._poll_all.register(fd, select.POLLIN)
+                        self._fd_worker[fd] = w
         startup = None if self.timeout is None else max(self.timeout, _STARTUP_S)
         got = [self._recv(w, "building its envs", startup) for w in range(self.num_workers)]
         obs_space, act_space = got[0]
@@ -721,15 +744,51 @@ class VectorEnv:
             if ready:  # only the sentinel: the process has ended
                 raise self._dead_error(w, doing)
             if deadline is not None and time.monotonic() >= deadline:
-                self._broken = f"worker {w} did not answer within {timeout} s"
-                raise WorkerError(
-                    f"worker {w} (pid {proc.pid}, envs {list(self.worker_envs[w])}, last scene "
-                    f"{self._worker_scene(w)}) did not answer within {timeout} s while "
-                    f"{doing}; raise VectorEnv(timeout=...) if its envs are just slow",
-                    worker=w,
-                    env_index=self._sole_env(w),
-                    scene=self._worker_scene_id(w),
-                )
+                raise self._timeout_error(w, doing, timeout)
+
+    def _timeout_error(self, w: int, doing: str, timeout: float) -> WorkerError:
+        self._broken = f"worker {w} did not answer within {timeout} s"
+        return WorkerError(
+            f"worker {w} (pid {self._procs[w].pid}, envs {list(self.worker_envs[w])}, last "
+            f"scene {self._worker_scene(w)}) did not answer within {timeout} s while "
+            f"{doing}; raise VectorEnv(timeout=...) if its envs are just slow",
+            worker=w,
+            env_index=self._sole_env(w),
+            scene=self._worker_scene_id(w),
+        )
+
+    def _ready_workers(self, ws: Sequence[int], block: bool) -> list[int]:
+        """Those of the spawned workers `ws` with a reply (or an end) to read: at once, or
+        (`block`) waiting for the first, with `_wait_reply`'s timeout and stall rules."""
+        objs: dict[Any, int] = {}
+        if self._poll_all is None:
+            for w in ws:
+                objs[self._conns[w]] = w
+                objs[self._procs[w].sentinel] = w
+
+        def poll(secs: float) -> list[int]:
+            if self._poll_all is None:
+                return sorted({objs[o] for o in wait(list(objs), secs)})
+            got = {self._fd_worker[fd] for fd, _ in self._poll_all.poll(math.ceil(secs * 1e3))}
+            for w in got.difference(ws):  # nothing asked of it: only its end can wake us
+                raise self._dead_error(w, "stepping")
+            return sorted(got)
+
+        if not block:
+            return poll(0.0)
+        deadline = None if self.timeout is None else time.monotonic() + self.timeout
+        while True:
+            left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+            ask = _SLICE_S if left is None else min(left, _SLICE_S)
+            t0 = time.monotonic()
+            ready = poll(ask)
+            took = time.monotonic() - t0
+            if ready:
+                return ready
+            if deadline is not None and took > ask + _STALL_S:
+                deadline += took
+            if deadline is not None and time.monotonic() >= deadline:
+                raise self._timeout_error(min(ws), "stepping", self.timeout)
 
     def _sole_env(self, w: int) -> int | None:
         block = self.worker_envs[w]
@@ -917,7 +976,8 @@ class VectorEnv:
             raise RuntimeError("call reset() before step()")
         idx = None if envs is None else self._subset(envs)
         # lock-step (nothing pending) skips the overlap check: it is every training step
-        busy = {i for p in self._pending for i in (range(self.num_envs) if p[0] is None else p[0])}
+        every = range(self.num_envs)
+        busy = {i for p in self._pending for i in (every if p.idx is None else p.idx)}
         if busy and busy & set(range(self.num_envs) if idx is None else idx):
             raise RuntimeError(
                 "step_async() for envs whose previous step is still pending; call step_wait() "
@@ -943,7 +1003,7 @@ class VectorEnv:
                     msg = ("step_some", ([idx[k] - b.start for k in mine], part))
                 self._send(w, msg, "stepping")
                 workers.append(w)
-        self._pending.append((idx, acts, workers))
+        self._pending.append(_Pending(idx, acts, workers))
 
     def step_wait(
         self, envs: Sequence[int] | None = None
@@ -954,7 +1014,8 @@ class VectorEnv:
         self._check_usable()
         if not self._pending:
             raise RuntimeError("step_wait() without a pending step_async()")
-        idx, acts, workers = self._pending[0]
+        entry = self._pending[0]
+        idx, acts, workers = entry.idx, entry.acts, entry.workers
         if envs is not None and self._subset(envs) != (
             tuple(range(self.num_envs)) if idx is None else idx
         ):
@@ -969,9 +1030,63 @@ class VectorEnv:
             self._note_scenes()
             batch = self._stack(obs)
         else:
-            replies = [self._recv(w, "stepping") for w in workers]
+            # the oldest step is each of its workers' oldest: a reply not taken yet by
+            # `step_wait_any` is the next one on that worker's pipe
+            replies = [
+                entry.replies.pop(w) if w in entry.replies else self._recv(w, "stepping")
+                for w in workers
+            ]
             batch, (rewards, terms, truncs, infos) = self._gather(replies, 4, workers, idx)
         return (
+            batch,
+            np.asarray(rewards, np.float64),
+            np.asarray(terms, bool),
+            np.asarray(truncs, bool),
+            infos,
+        )
+
+    def step_wait_any(
+        self,
+    ) -> tuple[tuple[int, ...], Any, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        """(envs, observations, rewards, terminated, truncated, infos) of whichever pending
+        `step_async` is complete first (the oldest of those), its rows in `envs`' order.
+
+        Barrier-free stepping: with groups that each lie in one worker's block (e.g. halves
+        of every block) and every group sent again as soon as it is back, no worker waits
+        for another, however uneven their steps (a reset's goal field, a frame with more to
+        draw): each has its next group queued while the caller works. With
+        `parent_steps=True` the parent steps its own block's groups whenever no worker has
+        a reply ready, so both cores of a 2-core machine stay busy. It suits callers that
+        act on each group as it comes (random or per-env agents, asynchronous samplers);
+        a policy that needs every env's observation at once gains nothing over
+        double-buffered `step_wait`. Each env's stream is the same as in lock-step."""
+        self._check_usable()
+        if not self._pending:
+            raise RuntimeError("step_wait_any() without a pending step_async()")
+        if self.in_process:
+            first = self._pending[0].idx
+            return (tuple(range(self.num_envs)) if first is None else first, *self.step_wait())
+        while not any(p.done() for p in self._pending):
+            owed: dict[int, _Pending] = {}  # worker -> its oldest step still without its reply
+            for p in self._pending:
+                for w in p.workers:
+                    if w not in p.replies:
+                        owed.setdefault(w, p)
+            spawned = [w for w in owed if self._procs[w] is not None]
+            ready = self._ready_workers(spawned, block=False) if spawned else []
+            if not ready:  # the parent's own block works while the workers do
+                ready = [0] if 0 in owed and self._procs[0] is None else []
+            if not ready:
+                ready = self._ready_workers(spawned, block=True)
+            for w in ready:
+                owed[w].replies[w] = self._recv(w, "stepping")
+        entry = next(p for p in self._pending if p.done())
+        self._pending.remove(entry)
+        idx, workers = entry.idx, entry.workers
+        replies = [entry.replies[w] for w in workers]
+        batch, (rewards, terms, truncs, infos) = self._gather(replies, 4, workers, idx)
+        return (
+            tuple(range(self.num_envs)) if idx is None else idx,
             batch,
             np.asarray(rewards, np.float64),
             np.asarray(terms, bool),
@@ -1037,7 +1152,8 @@ class VectorEnv:
             # back in its loop); one with replies in flight is drained first so that it is
             # not left blocked on a full pipe. Whatever does not exit in time is terminated.
             try:
-                for _ in range(sum(w in p[2] for p in pending) if self._broken is None else 0):
+                in_flight = sum(w in p.workers and w not in p.replies for p in pending)
+                for _ in range(in_flight if self._broken is None else 0):
                     if not wait([conn, proc.sentinel], max(deadline - time.monotonic(), 0.0)):
                         break
                     if not conn.poll(0):
