@@ -156,6 +156,9 @@ def _serve(
         cmd = conn.recv()
         if cmd is None:
             break
+        if isinstance(cmd, tuple):  # ("env", seconds): the env's rate alone
+            conn.send(env_chunk(cmd[1])[0])
+            continue
         secs = cmd
         if kind == "solo":
             barrier.wait()
@@ -245,7 +248,7 @@ def _any_chunk(vec: VectorEnv, rng: np.random.Generator, secs: float, per_block:
     return done[0] / dt
 
 
-def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
+def _measure_preset(preset: str, secs: float, rounds: int, seed: int, pairs: int) -> dict:
     ctx = mp.get_context("spawn")
     scene = _scene()
     fn = functools.partial(PointNavEnv, _config(preset, 0), scenes=[scene])
@@ -310,20 +313,35 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
             for s in solos:
                 s.conn.send(secs)
             add("independent", sum(s.conn.recv()["env"] for s in solos))
+        med = {k: statistics.median(v) for k, v in samples.items()}
+        # The speed-up of the fastest set-up, measured again: its chunks alternate with the
+        # env's, back to back (order swapped every pair), so that each ratio compares rates a
+        # second apart; the rounds above pair each set-up with an env chunk up to ~20 s
+        # away, and picking the best of many set-ups by those same rounds would flatter it.
+        workers = {k[8:]: v for k, v in med.items() if k.startswith("workers_")}
+        best = max(workers, key=workers.get)
+        paired: list[float] = []
+        for i in range(pairs):
+            rates = {}
+            for what in ("env", "workers") if i % 2 == 0 else ("workers", "env"):
+                if what == "env":
+                    env_child.conn.send(("env", secs))
+                    rates[what] = env_child.conn.recv()
+                else:
+                    rates[what] = chunk(best, secs)
+            paired.append(rates["workers"] / rates["env"])
     finally:
         for v in vecs.values():
             v.close()
         for c in (env_child, cull_child, *solos):
             c.close()
-    med = {k: statistics.median(v) for k, v in samples.items()}
 
     def ratio(a: str, b: str) -> float:
         """Median over the rounds of a / b, each round's pair timed back to back."""
-        pairs = zip(samples[a], samples[b], strict=True)
-        return round(statistics.median(x / y for x, y in pairs), 3)
+        both = zip(samples[a], samples[b], strict=True)
+        return round(statistics.median(x / y for x, y in both), 3)
 
-    workers = {k[8:]: round(v, 1) for k, v in med.items() if k.startswith("workers_")}
-    best = max(workers, key=workers.get)
+    workers = {k: round(v, 1) for k, v in workers.items()}
     return {
         "env_steps_per_s_in_process": round(med["env"], 1),
         "env_steps_per_s_in_process_without_resets": round(med["env_without_resets"], 1),
@@ -335,7 +353,10 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int) -> dict:
         "env_vs_renderer_env_outputs": ratio("env", "env_outputs"),
         "workers_steps_per_s": workers,
         "best_workers": best,
-        "speedup_2_workers": ratio("workers_" + best, "env"),
+        # the best set-up against one env in chunks back to back (median of `pairs` ratios)
+        "speedup_2_workers": round(statistics.median(paired), 3),
+        "speedup_2_workers_pairs": [round(x, 3) for x in paired],
+        "speedup_2_workers_in_rounds": ratio("workers_" + best, "env"),
         "two_independent_processes_steps_per_s": round(med["independent"], 1),
         "speedup_2_independent_processes": ratio("independent", "env"),
         "workers_vs_independent": ratio("workers_" + best, "independent"),
@@ -419,11 +440,18 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="short run (about a minute)")
     ap.add_argument("--seconds", type=float, default=None, help="seconds per timed chunk")
     ap.add_argument("--rounds", type=int, default=None, help="timed rounds per preset")
+    ap.add_argument(
+        "--pairs",
+        type=int,
+        default=None,
+        help="back-to-back env / best 2-worker chunk pairs for the speed-up",
+    )
     ap.add_argument("--profile", action="store_true", help="add a cProfile of in-process steps")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     secs = args.seconds if args.seconds is not None else (0.5 if args.quick else 1.5)
     rounds = args.rounds if args.rounds is not None else (3 if args.quick else 5)
+    pairs = args.pairs if args.pairs is not None else (4 if args.quick else 10)
     scene = _scene()
     out: dict = {
         "scene": scene.meta.name,
@@ -434,10 +462,11 @@ def main() -> None:
         "load_average_at_start": [round(x, 2) for x in os.getloadavg()],
         "seconds_per_chunk": secs,
         "rounds": rounds,
+        "pairs": pairs,
         "presets": {},
     }
     for preset in PRESETS:
-        r = _measure_preset(preset, secs, rounds, args.seed)
+        r = _measure_preset(preset, secs, rounds, args.seed, pairs)
         r["env_steps_per_s_in_process_threads_default"] = round(
             _in_child(_threads_default_rate, preset, secs, args.seed), 1
         )

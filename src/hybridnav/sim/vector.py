@@ -583,6 +583,8 @@ class VectorEnv:
         self.closed = False
         self._broken: str | None = None
         self._pending: deque[_Pending] = deque()  # steps sent, oldest first
+        self._busy: set[int] = set()  # their envs
+        self._complete: deque[_Pending] = deque()  # those with every reply taken
         self._has_reset = False
         self._scenes: list[str | None] = [None] * n
         self.env_seeds: list[int | None] = [None] * n
@@ -595,6 +597,8 @@ class VectorEnv:
         self._bufs: dict[Any, np.ndarray] = {}
         self._runner: _Runner | None = None
         blocks = np.array_split(np.arange(n), max(num_workers, 1))
+        # per worker, the steps sent to it whose reply is still on its pipe, oldest first
+        self._owed: list[deque[_Pending]] = [deque() for _ in blocks]
         self.worker_envs: list[range] = [range(int(b[0]), int(b[-1]) + 1) for b in blocks]
         try:
             if self.in_process:
@@ -868,8 +872,14 @@ class VectorEnv:
     def _batch(self, pipe_obs: list, idx: tuple[int, ...] | None = None) -> Any:
         out = {}
         for key in self._keys:
-            if key in self._bufs:  # a fancy index copies too
-                out[key] = self._bufs[key].copy() if idx is None else self._bufs[key][list(idx)]
+            if key in self._bufs:  # a fancy index copies too; a slice's copy is quicker
+                buf = self._bufs[key]
+                if idx is None:
+                    out[key] = buf.copy()
+                elif idx[-1] - idx[0] + 1 == len(idx):  # ascending and distinct: contiguous
+                    out[key] = buf[idx[0] : idx[-1] + 1].copy()
+                else:
+                    out[key] = buf[list(idx)]
             else:
                 out[key] = np.stack([np.asarray(_get(o, key)) for o in pipe_obs])
         return out[None] if self._keys == [None] else out
@@ -975,10 +985,8 @@ class VectorEnv:
         if not self._has_reset:
             raise RuntimeError("call reset() before step()")
         idx = None if envs is None else self._subset(envs)
-        # lock-step (nothing pending) skips the overlap check: it is every training step
-        every = range(self.num_envs)
-        busy = {i for p in self._pending for i in (every if p.idx is None else p.idx)}
-        if busy and busy & set(range(self.num_envs) if idx is None else idx):
+        new = range(self.num_envs) if idx is None else idx
+        if self._busy and not self._busy.isdisjoint(new):
             raise RuntimeError(
                 "step_async() for envs whose previous step is still pending; call step_wait() "
                 "first" + ("" if envs is not None else " (or step disjoint groups with envs=)")
@@ -987,7 +995,7 @@ class VectorEnv:
         acts = np.asarray(actions)
         if acts.ndim == 0 or len(acts) != n:
             raise ValueError(f"step needs one action per env ({n}), got shape {acts.shape}")
-        workers: list[int] = []
+        entry = _Pending(idx, acts, [])
         if not self.in_process:
             # Integer actions (Discrete) travel as Python ints: pickling a numpy slice costs
             # ~20 us per worker and step, a list of ints ~1 us. Other actions go as arrays.
@@ -1002,8 +1010,10 @@ class VectorEnv:
                     part = [send[k] for k in mine] if isinstance(send, list) else send[mine]
                     msg = ("step_some", ([idx[k] - b.start for k in mine], part))
                 self._send(w, msg, "stepping")
-                workers.append(w)
-        self._pending.append(_Pending(idx, acts, workers))
+                entry.workers.append(w)
+                self._owed[w].append(entry)
+        self._pending.append(entry)
+        self._busy.update(new)
 
     def step_wait(
         self, envs: Sequence[int] | None = None
@@ -1024,6 +1034,7 @@ class VectorEnv:
                 f"{'all' if idx is None else list(idx)}: steps are collected in the order sent"
             )
         self._pending.popleft()
+        self._busy.difference_update(range(self.num_envs) if idx is None else idx)
         if self.in_process:
             which = None if idx is None else list(idx)
             obs, rewards, terms, truncs, infos = self._local(lambda: self._runner.step(acts, which))
@@ -1032,10 +1043,14 @@ class VectorEnv:
         else:
             # the oldest step is each of its workers' oldest: a reply not taken yet by
             # `step_wait_any` is the next one on that worker's pipe
-            replies = [
-                entry.replies.pop(w) if w in entry.replies else self._recv(w, "stepping")
-                for w in workers
-            ]
+            for w in workers:
+                if w not in entry.replies:
+                    self._take(w)
+            if self._complete and self._complete[0] is entry:
+                self._complete.popleft()
+            elif entry in self._complete:
+                self._complete.remove(entry)
+            replies = [entry.replies[w] for w in workers]
             batch, (rewards, terms, truncs, infos) = self._gather(replies, 4, workers, idx)
         return (
             batch,
@@ -1049,7 +1064,7 @@ class VectorEnv:
         self,
     ) -> tuple[tuple[int, ...], Any, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
         """(envs, observations, rewards, terminated, truncated, infos) of whichever pending
-        `step_async` is complete first (the oldest of those), its rows in `envs`' order.
+        `step_async` is complete first, its rows in `envs`' order.
 
         Barrier-free stepping: with groups that each lie in one worker's block (e.g. halves
         of every block) and every group sent again as soon as it is back, no worker waits
@@ -1066,23 +1081,22 @@ class VectorEnv:
         if self.in_process:
             first = self._pending[0].idx
             return (tuple(range(self.num_envs)) if first is None else first, *self.step_wait())
-        while not any(p.done() for p in self._pending):
-            owed: dict[int, _Pending] = {}  # worker -> its oldest step still without its reply
-            for p in self._pending:
-                for w in p.workers:
-                    if w not in p.replies:
-                        owed.setdefault(w, p)
-            spawned = [w for w in owed if self._procs[w] is not None]
+        while not self._complete:
+            spawned = [w for w, q in enumerate(self._owed) if q and self._procs[w] is not None]
             ready = self._ready_workers(spawned, block=False) if spawned else []
-            if not ready:  # the parent's own block works while the workers do
-                ready = [0] if 0 in owed and self._procs[0] is None else []
+            if not ready and self.parent_steps and self._owed[0]:
+                ready = [0]  # the parent's own block works while the workers do
             if not ready:
                 ready = self._ready_workers(spawned, block=True)
             for w in ready:
-                owed[w].replies[w] = self._recv(w, "stepping")
-        entry = next(p for p in self._pending if p.done())
-        self._pending.remove(entry)
+                self._take(w)
+        entry = self._complete.popleft()
+        if self._pending[0] is entry:
+            self._pending.popleft()
+        else:
+            self._pending.remove(entry)
         idx, workers = entry.idx, entry.workers
+        self._busy.difference_update(range(self.num_envs) if idx is None else idx)
         replies = [entry.replies[w] for w in workers]
         batch, (rewards, terms, truncs, infos) = self._gather(replies, 4, workers, idx)
         return (
@@ -1093,6 +1107,14 @@ class VectorEnv:
             np.asarray(truncs, bool),
             infos,
         )
+
+    def _take(self, w: int) -> None:
+        """Worker w's next reply, onto the oldest step it owes one (queued once complete)."""
+        reply = self._recv(w, "stepping")
+        entry = self._owed[w].popleft()
+        entry.replies[w] = reply
+        if entry.done():
+            self._complete.append(entry)
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
         """Step every env with its action; finished episodes are reset at once (see the
@@ -1145,14 +1167,14 @@ class VectorEnv:
                 conn.close()
         conns = [c for c, p in zip(conns, procs, strict=False) if p is not None]
         procs = [p for p in procs if p is not None]
-        pending = list(getattr(self, "_pending", ()))
+        owed = getattr(self, "_owed", [])
         live = [w for w, p in enumerate(getattr(self, "_procs", [])) if p is not None]
         for w, proc, conn in zip(live, procs, conns, strict=False):
             # Every live worker gets "close", even after a WorkerError (one that raised is
             # back in its loop); one with replies in flight is drained first so that it is
             # not left blocked on a full pipe. Whatever does not exit in time is terminated.
             try:
-                in_flight = sum(w in p.workers and w not in p.replies for p in pending)
+                in_flight = len(owed[w]) if w < len(owed) else 0
                 for _ in range(in_flight if self._broken is None else 0):
                     if not wait([conn, proc.sentinel], max(deadline - time.monotonic(), 0.0)):
                         break
