@@ -16,7 +16,11 @@ every few steps and measure episode sampling instead of stepping).
 All set-ups of a preset stay alive side by side and are timed in turns, one chunk each per
 round, so that every ratio compares rates measured under the same machine load (on a
 shared machine the load moves a lot); each rate is the median over the rounds, and each
-ratio the median of the per-round ratios:
+ratio the median of the per-round ratios. The speed-up of 2 workers (the target) is then
+measured again for the fastest set-up, in `--pairs` pairs of chunks, its own and the env's
+back to back (order swapped every pair), since the rounds pair each set-up with an env
+chunk up to ~20 s away and picking the best of many set-ups from the same rounds would
+flatter it (the rounds' figure is kept as ``speedup_2_workers_in_rounds``):
 
 * ``env``: one PointNavEnv stepped in a child process (its own GL context), and right after
   each env chunk the bare `Renderer.render` of the poses that chunk visited, with the
