@@ -471,3 +471,29 @@ def test_scalar_geodesic_fast_path_equals_the_general_path():
     assert g.geodesic_distance(a, other) == g._geodesic_arrays(a, other)
     with pytest.raises(ValueError, match="goal point b"):
         g.geodesic_distance(a, (-5.0, 0.0, -5.0))
+
+
+def test_island_domain_is_made_once_and_fields_match_a_fresh_grid():
+    """The goal-independent part of a field's march is kept per island; later fields on
+    the island (after its arrays were used by a march) equal those of a grid that never
+    cached anything, bit for bit."""
+    from hybridnav.scenes.procedural import generate_scene
+
+    scene = generate_scene("val", 3)
+    grid = build_navgrid(scene)
+    rng = np.random.default_rng(7)
+    goals = [grid.sample_navigable(rng) for _ in range(4)]
+    first = grid.distance_field(goals[0])
+    label = int(grid.islands[grid._resolve(goals[0], "goal")[1]])
+    assert list(grid._domains) == [label]
+    domain = grid._domains[label]
+    for g in goals[1:]:
+        grid.distance_field(g)
+    for g in goals:
+        fresh = build_navgrid(scene)
+        np.testing.assert_array_equal(grid.distance_field(g), fresh.distance_field(g))
+        assert fresh._domains.keys() == {int(fresh.islands[fresh._resolve(g, "goal")[1]])}
+    same_island = [g for g in goals if int(grid.islands[grid._resolve(g, "goal")[1]]) == label]
+    assert len(same_island) >= 2 and grid._domains[label] is domain
+    assert np.isfinite(first).any()
+    assert pickle.loads(pickle.dumps(grid))._domains == {}  # workers get no caches

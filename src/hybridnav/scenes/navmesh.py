@@ -291,6 +291,7 @@ class NavGrid:
         self._island_cells = np.bincount(self.islands.ravel(), minlength=self.n_islands + 1)
         self._flat_by_island: dict[int | None, np.ndarray] = {}
         self._fields: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._domains: dict[int, tuple] = {}  # island -> its FMM domain (`_island_domain`)
         self._last_goal: tuple | None = None  # see _geodesic_scalar
         # A query point may be this far from the nearest navigable cell centre (about one
         # cell off the navigable area) and is then snapped onto it.
@@ -301,6 +302,7 @@ class NavGrid:
         state = self.__dict__.copy()
         state["_fields"] = OrderedDict()
         state["_flat_by_island"] = {}
+        state["_domains"] = {}
         state["_last_goal"] = None
         return state
 
@@ -455,8 +457,13 @@ class NavGrid:
             self._fields.popitem(last=False)
         return field
 
-    def _compute_field(self, gxz: np.ndarray, label: int) -> np.ndarray:
-        out = np.full(self.shape, np.inf, dtype=np.float32)
+    def _island_domain(self, label: int) -> tuple:
+        """What a field's march on island `label` needs whatever the goal, made once per
+        island (~3 ms of a 13 ms field on a val scene): the island's bounding box (plus a
+        margin), its cells there, the cell centres' x and z, and the march's domain."""
+        got = self._domains.get(label)
+        if got is not None:
+            return got
         rows, cols = np.nonzero(self.islands == label)
         # FMM only over the goal island's bounding box (plus a margin): far cheaper on
         # multi-room scenes and identical, since nothing else is reachable.
@@ -464,11 +471,6 @@ class NavGrid:
         c0, c1 = max(cols.min() - 1, 0), min(cols.max() + 2, self.shape[1])
         sub = self.islands[r0:r1, c0:c1] == label
         centres = self.cell_to_world(*np.mgrid[r0:r1, c0:c1])
-        euclid = np.hypot(centres[..., 0] - gxz[0], centres[..., 2] - gxz[1])
-        # Zero level set: a circle of two cells around the exact goal (smaller circles give
-        # FMM a larger start-up error; any obstacle is > 2 * agent radius thick after
-        # dilation, so nothing on the far side of one falls inside the circle).
-        radius = _GOAL_CIRCLE * self.cell
         # The navigable area is the union of navigable cells' squares, whose edge lies half
         # a cell beyond the outermost navigable centres. FMM only sees centres, so on the
         # island alone it would run half a cell inside that edge and pay about 1.7 cells at
@@ -480,7 +482,21 @@ class NavGrid:
         # neighbourhood are left out (`_ring_bridges`). Only the island's cells are returned.
         ring = ndimage.binary_dilation(sub, structure=np.ones((3, 3), bool)) & ~sub
         domain = sub | (ring & ~_ring_bridges(sub, ring))
-        phi = np.ma.MaskedArray(euclid - radius, mask=~domain)
+        got = ((r0, r1, c0, c1), sub, centres[..., 0].copy(), centres[..., 2].copy(), ~domain)
+        for a in got[1:]:
+            a.setflags(write=False)
+        self._domains[label] = got
+        return got
+
+    def _compute_field(self, gxz: np.ndarray, label: int) -> np.ndarray:
+        out = np.full(self.shape, np.inf, dtype=np.float32)
+        (r0, r1, c0, c1), sub, cx, cz, outside = self._island_domain(label)
+        euclid = np.hypot(cx - gxz[0], cz - gxz[1])
+        # Zero level set: a circle of two cells around the exact goal (smaller circles give
+        # FMM a larger start-up error; any obstacle is > 2 * agent radius thick after
+        # dilation, so nothing on the far side of one falls inside the circle).
+        radius = _GOAL_CIRCLE * self.cell
+        phi = np.ma.MaskedArray(euclid - radius, mask=outside)
         try:
             d = skfmm.distance(phi, dx=self.cell, order=2)
             dist = np.ma.filled(d, np.inf) + radius
