@@ -51,13 +51,13 @@ group's message queued, so it never idles while the caller works or another work
 Each env's stream is the same as in lock-step (it sees only its own actions and draws).
 
 Barrier-free stepping. Double buffering still makes each group wait for its slowest
-worker: a reset's goal field (~15 ms at 160x120, some 25 env steps) stalls the other
+worker: a reset's goal field (~13 ms at 160x120, some 20 env steps) stalls the other
 worker once its group of slack is used up. `step_wait_any` returns whichever pending step
 is complete first: with groups that each lie inside one worker's block, sent again as
 soon as they come back, no worker ever waits for another, and with `parent_steps=True`
 the parent steps its own block's groups whenever no worker has a reply ready. On 2 cores
 (2 x 4 envs, the parent stepping one block in groups of one env) this was the fastest
-set-up of benchmarks/env.py, ~15 % above the best double-buffered one.
+set-up of benchmarks/env.py, 1.02-1.16x the best double-buffered one in the same run.
 
 Failures never hang the caller: an exception in an env comes back as `WorkerError` naming the
 worker, the env and its scene, with the worker's traceback; a worker that dies (killed,
