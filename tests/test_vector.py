@@ -459,23 +459,44 @@ def test_box_actions_reach_the_workers_envs_as_arrays():
         np.testing.assert_allclose(rewards, acts.sum(axis=1))
 
 
+def _four_env_case(
+    act_seed: int, stop_env: int, run_seed: int
+) -> tuple[list, int, np.ndarray, list]:
+    """Four envs (0, 2 in room_a; 1, 3 in room_b), seeded random moves with one STOP at step
+    2 of `stop_env`, and the lock-step stream of them in-process: what grouped runs match."""
+    fns = env_fns() * 2
+    n_steps = MAX_STEPS + 3
+    acts = np.random.default_rng(act_seed).integers(FWD, RIGHT + 1, size=(n_steps, 4))
+    acts[2, stop_env] = STOP
+    with VectorEnv(fns, in_process=True) as ref:
+        want = rollout(ref, run_seed, acts)
+    return fns, n_steps, acts, want
+
+
+def _stream_of_rows(obs0: dict, rows: dict[int, list], n_steps: int) -> list:
+    """Per-env rows (obs, reward, done) collected group by group, as a lock-step stream."""
+    n = len(rows)
+    return [obs0] + [
+        {
+            **{key: np.stack([rows[i][t][0][key] for i in range(n)]) for key in obs0},
+            "reward": np.array([rows[i][t][1] for i in range(n)]),
+            "done": np.array([rows[i][t][2] for i in range(n)]),
+        }
+        for t in range(n_steps)
+    ]
+
+
 @pytest.mark.parametrize("parent_steps", [False, True])
 def test_double_buffered_groups_give_each_env_its_own_stream(parent_steps):
     """Two groups in flight at once (`env_groups`, `step_async(envs=)`), in two workers or in
     the parent and one worker: every env sees the same observations, rewards and auto-resets
     as in a plain lock-step run; out-of-order waits, overlapping steps and commands while
     steps are pending are clear errors."""
-    fns = env_fns() * 2  # envs 0, 2 in room_a; 1, 3 in room_b
-    n_steps = MAX_STEPS + 3
-    acts = np.random.default_rng(4).integers(FWD, RIGHT + 1, size=(n_steps, 4))
-    acts[2, 1] = STOP
-    with VectorEnv(fns, in_process=True) as ref:
-        want = rollout(ref, 9, acts)
+    fns, n_steps, acts, want = _four_env_case(4, 1, 9)
     with deadline(60), VectorEnv(fns, num_workers=2, parent_steps=parent_steps) as vec:
         groups = vec.env_groups(2)
         assert groups == [[0, 2], [1, 3]]  # a share of each worker's block in each group
         obs, _ = vec.reset(seed=9)
-        got = [{k: v.copy() for k, v in obs.items()}]
         for g in groups:
             vec.step_async(acts[0, g], envs=g)
         with pytest.raises(RuntimeError, match="still pending"):
@@ -494,14 +515,7 @@ def test_double_buffered_groups_give_each_env_its_own_stream(parent_steps):
                 if sent[gi] < n_steps:
                     vec.step_async(acts[sent[gi], g], envs=g)
                     sent[gi] += 1
-        for t in range(n_steps):
-            got.append(
-                {
-                    **{key: np.stack([rows[i][t][0][key] for i in range(4)]) for key in obs},
-                    "reward": np.array([rows[i][t][1] for i in range(4)]),
-                    "done": np.array([rows[i][t][2] for i in range(4)]),
-                }
-            )
+        got = _stream_of_rows(obs, rows, n_steps)
         assert want[3]["done"][1]  # the stream goes through an auto-reset
         assert_same_stream(want, got)
         pids = vec.worker_pids
@@ -532,12 +546,7 @@ def test_step_wait_any_gives_each_env_its_own_stream(parent_steps):
     """Barrier-free stepping: each group (half of one worker's block) is sent again as soon
     as it comes back from `step_wait_any`, in whatever order the workers finish; every env
     still sees the observations, rewards and auto-resets of a plain lock-step run."""
-    fns = env_fns() * 2  # envs 0, 2 in room_a; 1, 3 in room_b; blocks [0, 1] and [2, 3]
-    n_steps = MAX_STEPS + 3
-    acts = np.random.default_rng(5).integers(FWD, RIGHT + 1, size=(n_steps, 4))
-    acts[2, 3] = STOP
-    with VectorEnv(fns, in_process=True) as ref:
-        want = rollout(ref, 11, acts)
+    fns, n_steps, acts, want = _four_env_case(5, 3, 11)  # blocks [0, 1] and [2, 3]
     with deadline(60), VectorEnv(fns, num_workers=2, parent_steps=parent_steps) as vec:
         groups = _worker_groups(vec)
         assert groups == [[0], [1], [2], [3]]
@@ -554,14 +563,7 @@ def test_step_wait_any_gives_each_env_its_own_stream(parent_steps):
                 rows[i].append(({key: o[key][k] for key in o}, rew[k], term[k] | trunc[k]))
                 if len(rows[i]) < n_steps:
                     vec.step_async(acts[len(rows[i]), [i]], envs=[i])
-        got = [obs] + [
-            {
-                **{key: np.stack([rows[i][t][0][key] for i in range(4)]) for key in obs},
-                "reward": np.array([rows[i][t][1] for i in range(4)]),
-                "done": np.array([rows[i][t][2] for i in range(4)]),
-            }
-            for t in range(n_steps)
-        ]
+        got = _stream_of_rows(obs, rows, n_steps)
         assert want[3]["done"][3]  # the stream goes through an auto-reset
         assert_same_stream(want, got)
         # a mix: step_wait after step_wait_any has taken some replies off the pipes
