@@ -225,13 +225,9 @@ def _grouped_chunk(vec: VectorEnv, rng: np.random.Generator, secs: float) -> flo
 
 
 def _any_chunk(vec: VectorEnv, rng: np.random.Generator, secs: float, per_block: int = 2) -> float:
-    """Barrier-free: each worker's block in two groups, every group sent again as soon as
-    `step_wait_any` gives it back, whichever worker (or the parent's block) finished it."""
-    groups = [
-        [int(i) for i in part]
-        for b in vec.worker_envs
-        for part in np.array_split(np.arange(b.start, b.stop), per_block)
-    ]
+    """Barrier-free: each worker's block in `per_block` groups, every group sent again as
+    soon as `step_wait_any` gives it back, whichever worker (or the parent's block) did it."""
+    groups = vec.env_groups(per_block, within_workers=True)
     acts = rng.choice(MOVES, size=(1_000_000, vec.num_envs))
     sent = 0
     for g in groups:
@@ -456,6 +452,8 @@ def main() -> None:
     secs = args.seconds if args.seconds is not None else (0.5 if args.quick else 1.5)
     rounds = args.rounds if args.rounds is not None else (3 if args.quick else 5)
     pairs = args.pairs if args.pairs is not None else (4 if args.quick else 10)
+    if pairs < 1 or rounds < 1 or not secs > 0:
+        ap.error("--pairs and --rounds must be >= 1 and --seconds > 0")
     scene = _scene()
     out: dict = {
         "scene": scene.meta.name,

@@ -525,20 +525,14 @@ def test_double_buffered_groups_give_each_env_its_own_stream(parent_steps):
             vec.reset()
         with pytest.raises(ValueError, match="groups must be an integer from 1 to 2"):
             vec.env_groups(3)
+        with pytest.raises(ValueError, match="groups must be an integer from 1 to 2"):
+            vec.env_groups(3, within_workers=True)
+        assert vec.env_groups(1, within_workers=True) == [[0, 1], [2, 3]]  # the blocks
         with pytest.raises(ValueError, match="distinct env indices"):
             vec.step_async([FWD], envs=[7])
         with pytest.raises(ValueError, match="ascending order"):  # actions follow envs' order
             vec.step_async([FWD, LEFT], envs=[2, 0])
     assert_all_gone(pids)
-
-
-def _worker_groups(vec: VectorEnv) -> list[list[int]]:
-    """Halves of every worker's block, each group inside one worker (for `step_wait_any`)."""
-    return [
-        [int(i) for i in part]
-        for b in vec.worker_envs
-        for part in np.array_split(np.arange(b.start, b.stop), 2)
-    ]
 
 
 @pytest.mark.parametrize("parent_steps", [False, True])
@@ -548,8 +542,8 @@ def test_step_wait_any_gives_each_env_its_own_stream(parent_steps):
     still sees the observations, rewards and auto-resets of a plain lock-step run."""
     fns, n_steps, acts, want = _four_env_case(5, 3, 11)  # blocks [0, 1] and [2, 3]
     with deadline(60), VectorEnv(fns, num_workers=2, parent_steps=parent_steps) as vec:
-        groups = _worker_groups(vec)
-        assert groups == [[0], [1], [2], [3]]
+        groups = vec.env_groups(2, within_workers=True)
+        assert groups == [[0], [1], [2], [3]]  # halves of blocks [0, 1] and [2, 3]
         obs, _ = vec.reset(seed=11)
         with pytest.raises(RuntimeError, match="without a pending"):
             vec.step_wait_any()
@@ -582,7 +576,9 @@ def test_step_wait_any_does_not_wait_for_a_slow_worker():
     fns = (Sleepy, [{"delay": 0.4}, {"delay": 0.4}, {"delay": 0.0}, {"delay": 0.0}])
     with deadline(60), VectorEnv(fns, num_workers=2) as vec:
         vec.reset(seed=0)
-        for g in _worker_groups(vec):
+        groups = vec.env_groups(2, within_workers=True)
+        assert groups == [[0], [1], [2], [3]]
+        for g in groups:
             vec.step_async([1] * len(g), envs=g)
         order = []
         while not order or order[-1][0] != 0:

@@ -947,17 +947,25 @@ class VectorEnv:
         self._has_reset = True
         return batch, infos
 
-    def env_groups(self, groups: int) -> list[list[int]]:
+    def env_groups(self, groups: int, *, within_workers: bool = False) -> list[list[int]]:
         """`groups` disjoint lists of env indices that cover every env, each with an equal
         share (within one) of every worker's block: the halves of double-buffered stepping
         (``step_async(a, envs=g)`` for each group, then wait for the oldest and send it
-        again; see the module docstring)."""
+        again; see the module docstring). `within_workers`: instead every worker's block
+        split in `groups` parts (``num_workers * groups`` lists, worker by worker), each
+        inside one worker, for barrier-free stepping with `step_wait_any`."""
         most = min(len(b) for b in self.worker_envs)
         if isinstance(groups, bool) or not isinstance(groups, int) or not 1 <= groups <= most:
             raise ValueError(
                 f"groups must be an integer from 1 to {most} (the fewest envs of a worker), "
                 f"got {groups!r}"
             )
+        if within_workers:
+            return [
+                [int(i) for i in part]
+                for b in self.worker_envs
+                for part in np.array_split(np.arange(b.start, b.stop), groups)
+            ]
         out: list[list[int]] = [[] for _ in range(groups)]
         for b in self.worker_envs:
             for g, part in enumerate(np.array_split(np.arange(b.start, b.stop), groups)):
