@@ -367,17 +367,58 @@ def test_a_pickled_model_gives_the_same_noise() -> None:
     model = RedwoodNoise(multiplier=1.5, truncate=True)
     d = wall(4.0, (60, 80))
     a = model(d, np.random.default_rng(9))
+    state = model.__getstate__()
+    assert "_delta" not in state and "_scaled_normal" not in state  # rebuilt, not shipped
     clone = pickle.loads(pickle.dumps(model))
-    assert clone._grids == {}  # the cache is not shipped
     np.testing.assert_array_equal(clone(d, np.random.default_rng(9)), a)
 
 
 def test_one_model_serves_several_image_sizes() -> None:
+    import hybridnav.sim.noise as noise_module
+
     model = RedwoodNoise()
-    for shape in [(120, 160), (256, 256), (120, 160), (480, 640), (2, 2)]:
+    shapes = [(120, 160), (256, 256), (120, 160), (480, 640), (2, 2)]
+    for shape in shapes:
         out = model(wall(2.0, shape), np.random.default_rng(0))
         assert out.shape == shape and out.dtype == np.float32
-    assert set(model._grids) == {(120, 160), (256, 256), (480, 640), (2, 2)}
+    grids = noise_module._thread_cache("redwood_grids")
+    assert {(h, w) for h, w, _ in grids} >= set(shapes)
+
+
+def test_models_of_one_process_share_tables_and_buffers_without_mixing_frames() -> None:
+    """Many envs in one worker: one copy of the tables and buffers, the same numbers."""
+    import threading
+
+    import hybridnav.sim.noise as noise_module
+
+    a, b = RedwoodNoise(truncate=True), RedwoodNoise(truncate=True)
+    assert a._padded is b._padded and a._delta is b._delta
+    assert a._scaled_normal is b._scaled_normal
+    other = RedwoodNoise(multiplier=2.0)  # another multiplier: other noise quantiles
+    assert other._scaled_normal is not a._scaled_normal and other._padded is a._padded
+    np.testing.assert_array_equal(other._scaled_normal, 2.0 * a._scaled_normal)
+    rng = np.random.default_rng(5)
+    frames = [rng.uniform(0.3, 12.0, (120, 160)).astype(np.float32) for _ in range(6)]
+    alone = [
+        [m(f, g) for f in frames]
+        for m, g in ((a, np.random.default_rng(1)), (b, np.random.default_rng(2)))
+    ]
+    ga, gb = np.random.default_rng(1), np.random.default_rng(2)
+    for k, f in enumerate(frames):  # interleaved, as a worker steps its envs in turns
+        np.testing.assert_array_equal(a(f, ga), alone[0][k])
+        np.testing.assert_array_equal(b(f, gb), alone[1][k])
+    mine = noise_module._thread_cache("redwood_grids")[(120, 160, a._width)]
+    seen = {}
+
+    def in_thread() -> None:
+        seen["out"] = a(frames[0], np.random.default_rng(1))
+        seen["grids"] = noise_module._thread_cache("redwood_grids")[(120, 160, a._width)]
+
+    t = threading.Thread(target=in_thread)
+    t.start()
+    t.join()
+    assert seen["grids"] is not mine  # another thread works in buffers of its own
+    np.testing.assert_array_equal(seen["out"], alone[0][0])
 
 
 def test_none_is_the_identity_and_float64_input_is_accepted() -> None:
@@ -681,6 +722,15 @@ def test_sensor_materials_give_apply_materials_numbers_and_draws(
         got = model(s.sensor, s.sensor_alpha, b)
         assert got.dtype == np.float32 and got.tobytes() == want.tobytes()
         assert a.random() == b.random()  # the same draws
+    # two instances (two envs of one worker) in turns: each result is the same as alone
+    other = noise_module.SensorMaterials(dark_dropout=dark, glass_dropout=glass)
+    for k, (f, s) in enumerate(sensor_frames):
+        want = apply_materials(
+            f.depth, f.depth_opaque, f.material, np.random.default_rng(k), dark, glass
+        )
+        first = model(s.sensor, s.sensor_alpha, np.random.default_rng(k)).copy()
+        second = other(s.sensor, s.sensor_alpha, np.random.default_rng(k))
+        assert first.tobytes() == want.tobytes() and second.tobytes() == want.tobytes()
     s = sensor_frames[0][1]
     with pytest.raises(ValueError, match="sensor must be"):
         model(np.stack([s.sensor, s.sensor], axis=-1), s.sensor_alpha, np.random.default_rng(0))

@@ -31,9 +31,11 @@ does in every noise setting, ``none`` included, while noiseless ground truth sta
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import sys
+import threading
 import warnings
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -316,8 +318,36 @@ class NoDepthNoise:
         return "NoDepthNoise()"
 
 
+# Per-process sharing. Several envs in one process (a worker's block) step in turns, and
+# each model's tables and work buffers (~1.5 MB at 160x120) then fell out of the core's
+# L2 cache between its frames: the same frames cost 8 % more stepped round-robin over 8
+# envs than env by env. One copy of the read-only tables per table and multiplier and one
+# set of work buffers per (thread, image size) make it 1.5 %. The buffers only live
+# during a call, so sharing them between the instances of one thread is safe.
+_SHARED_TABLES: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # padded table, deltas
+_SHARED_NORMALS: dict[float, np.ndarray] = {}  # scaled normal quantiles, per noise scale
+_SHARED_MAX = 16  # distinct tables or multipliers kept; more get copies of their own
+_THREAD_BUFFERS = threading.local()
+
+
+def _remember(cache: dict, key: object, value: object) -> object:
+    if len(cache) < _SHARED_MAX:
+        cache[key] = value
+    return value
+
+
+def _thread_cache(name: str) -> dict:
+    """This thread's dict `name` of shared work buffers."""
+    cache = getattr(_THREAD_BUFFERS, name, None)
+    if cache is None:
+        cache = {}
+        setattr(_THREAD_BUFFERS, name, cache)
+    return cache
+
+
 class _ShapeGrids:
-    """Per-image-size lookup grids, computed once per (H, W) and reused for every frame."""
+    """Per-image-size lookup grids, computed once per (H, W) and reused for every frame
+    (shared by the thread's RedwoodNoise instances: `_thread_cache`)."""
 
     def __init__(self, h: int, w: int, table_width: int) -> None:
         ys = np.arange(h)
@@ -471,8 +501,10 @@ class RedwoodNoise:
     multiplier scales the pixel jitter and the disparity noise (0: distortion and
     quantisation only, deterministic). max_depth is the threshold T (Habitat: 10 m).
     table_path (else ``$HYBRIDNAV_REDWOOD_TABLE``, else the built-in fit) selects the
-    distortion table. Instances cache per-image-size grids and work buffers, so reuse one
-    per camera, and give each thread its own.
+    distortion table. The per-image-size grids and work buffers are shared by the
+    instances of one thread, and the tables by those of one process (see `_SHARED_TABLES`),
+    so many envs in one process cost the cache one copy; an instance may be used from any
+    thread.
     """
 
     def __init__(
@@ -504,16 +536,24 @@ class RedwoodNoise:
         self._padded = np.ascontiguousarray(padded, dtype=np.float32).ravel()
         self._jitter = _JitterSampler(self.multiplier)
         self._disp_sigma = np.float32(_SUBPIXEL * _DISPARITY_SIGMA * self.multiplier)
-        self._grids: dict[tuple[int, int], _ShapeGrids] = {}
         self._derive()
 
     def _derive(self) -> None:
-        """Tables derived from the padded table and the multiplier (not pickled)."""
-        # hi - lo of each bin pair, so a frame gathers twice, not three times (the same
-        # float32 subtraction per pixel would give the same bits).
-        self._delta = np.append(np.diff(self._padded), np.float32(0.0)).astype(np.float32)
-        # The quantiles times the noise scale, once (bit for bit what scaling per pixel gives).
-        self._scaled_normal = _NORMAL_QUANTILES * self._disp_sigma
+        """Tables derived from the padded table and the multiplier (not pickled), shared
+        with every instance of this process with the same table or multiplier."""
+        key = hashlib.blake2b(self._padded.tobytes(), digest_size=16).digest()
+        tables = _SHARED_TABLES.get(key)
+        if tables is None:
+            # hi - lo of each bin pair, so a frame gathers twice, not three times (the same
+            # float32 subtraction per pixel would give the same bits).
+            delta = np.append(np.diff(self._padded), np.float32(0.0)).astype(np.float32)
+            tables = _remember(_SHARED_TABLES, key, (self._padded, delta))
+        self._padded, self._delta = tables
+        sigma = float(self._disp_sigma)
+        normal = _SHARED_NORMALS.get(sigma)
+        if normal is None:  # the quantiles times the noise scale (the bits of scaling per pixel)
+            normal = _remember(_SHARED_NORMALS, sigma, _NORMAL_QUANTILES * self._disp_sigma)
+        self._scaled_normal = normal
         self._consts: dict = {}  # the kernel's float32 constants, per normalisation
 
     def _kernel_consts(self, norm: tuple | None) -> np.ndarray:
@@ -546,7 +586,7 @@ class RedwoodNoise:
     def __getstate__(self) -> dict:
         # The per-size grids are a cache (megabytes) and the derived tables 400 KB: rebuild
         # them in the receiving process.
-        state = {**self.__dict__, "_grids": {}}
+        state = dict(self.__dict__)
         del state["_delta"], state["_scaled_normal"], state["_consts"]
         return state
 
@@ -555,9 +595,10 @@ class RedwoodNoise:
         self._derive()
 
     def _grids_for(self, h: int, w: int) -> _ShapeGrids:
-        grids = self._grids.get((h, w))
+        cache = _thread_cache("redwood_grids")
+        grids = cache.get((h, w, self._width))
         if grids is None:
-            grids = self._grids[(h, w)] = _ShapeGrids(h, w, self._width)
+            grids = cache[(h, w, self._width)] = _ShapeGrids(h, w, self._width)
         return grids
 
     def __call__(
@@ -760,9 +801,10 @@ class SensorMaterials:
 
     Why: the env then renders one R32F depth target instead of RG32F + the ids target and
     reads back one float image beside the colour it reads anyway, and the split is one
-    compiled pass. The result is a buffer of this object's, overwritten by the next call:
-    use it (or copy it) at once, and give each env (thread) its own instance. Depth is not
-    checked here; the noise model that follows checks it (NaN stays NaN).
+    compiled pass. The result is a work buffer shared by this thread's instances (one
+    copy in the cache however many envs a process steps), overwritten by the next call of
+    any of them: use it (or copy it) at once. Depth is not checked here; the noise model
+    that follows checks it (NaN stays NaN).
     """
 
     def __init__(self, dark_dropout: float = 0.5, glass_dropout: float = 0.0) -> None:
@@ -771,10 +813,6 @@ class SensorMaterials:
                 raise ValueError(f"{label} is a probability in [0, 1], got {p}")
         self.dark_dropout = float(dark_dropout)
         self.glass_dropout = float(glass_dropout)
-        self._buffers: tuple | None = None
-
-    def __getstate__(self) -> dict:
-        return {**self.__dict__, "_buffers": None}  # work buffers are rebuilt where used
 
     def __call__(
         self, sensor: np.ndarray, alpha: np.ndarray, rng: np.random.Generator
@@ -799,9 +837,10 @@ class SensorMaterials:
                 f"{getattr(alpha, 'dtype', type(alpha).__name__)} {np.shape(alpha)}"
             )
         h, w = sensor.shape
-        bufs = self._buffers
-        if bufs is None or bufs[0].shape != (h, w):
-            bufs = self._buffers = (
+        cache = _thread_cache("sensor_buffers")
+        bufs = cache.get((h, w))
+        if bufs is None:
+            bufs = cache[(h, w)] = (
                 np.empty((h, w), np.float32),
                 np.empty(h * w, np.intp),
                 np.empty(h * w, np.intp),
