@@ -2,8 +2,8 @@
 Redwood+ depth noise at both camera presets, for one env in-process and for two worker
 processes (VectorEnv), beside the renderer's own rate on the same scene and poses.
 
-    python benchmarks/env.py              # full run (~3 minutes on 2 cores)
-    python benchmarks/env.py --quick      # about a minute
+    python benchmarks/env.py              # full run (~8 minutes on 2 cores)
+    python benchmarks/env.py --quick      # about 3 minutes
     python benchmarks/env.py --profile    # adds where an in-process step spends its time
 
 Prints ONE JSON object. The scene is the generated val scene 0 (`generate_scene("val", 0)`);
@@ -16,11 +16,20 @@ every few steps and measure episode sampling instead of stepping).
 All set-ups of a preset stay alive side by side and are timed in turns, one chunk each per
 round, so that every ratio compares rates measured under the same machine load (on a
 shared machine the load moves a lot); each rate is the median over the rounds, and each
-ratio the median of the per-round ratios. The speed-up of 2 workers (the target) is then
-measured again for the fastest set-up, in `--pairs` pairs of chunks, its own and the env's
-back to back (order swapped every pair), since the rounds pair each set-up with an env
-chunk up to ~20 s away and picking the best of many set-ups from the same rounds would
-flatter it (the rounds' figure is kept as ``speedup_2_workers_in_rounds``):
+ratio the median of the per-round ratios.
+
+The speed-up of 2 workers (the target) is then measured again for the fastest set-up, on
+identical work: in `--pairs` pairs, a chunk of the set-up (its envs reset with a fresh
+seed, every move logged) and right after it a replica process, whose envs were reset with
+the same seeds, takes exactly the same env steps, env by env (the same frames, resets and
+draws; one more step of every env on both sides checks that their observations agree).
+``speedup_2_workers`` is the median of those ratios. Why not against the env child's own
+walk: an env step's cost depends on what the camera sees (800-step stretches of one
+random walk cost 350-620 us per step at 160x120, each measured twice, in two processes
+at once), so a 1.5 s chunk of one env measures its walk's views as much as the machine (those ratios, ``speedup_2_workers_vs_one_env``, went
+from 1.14 to 2.48 in one run, the identical-work ones from 1.53 to 1.73). The rounds pair
+each set-up with an env chunk up to ~20 s away, and picking the best of many set-ups from
+the same rounds flatters it (that figure is kept as ``speedup_2_workers_in_rounds``).
 
 * ``env``: one PointNavEnv stepped in a child process (its own GL context), and right after
   each env chunk the bare `Renderer.render` of the poses that chunk visited, with the
@@ -70,7 +79,7 @@ import numpy as np
 from hybridnav.scenes.procedural import generate_scene
 from hybridnav.scenes.scene import Material
 from hybridnav.sim.env import EnvConfig, PointNavEnv
-from hybridnav.sim.vector import VectorEnv
+from hybridnav.sim.vector import VectorEnv, derive_seeds
 
 NOISE = "redwood+"
 PRESETS = ("locobot", "sim-eval")
@@ -200,52 +209,102 @@ class _Child:
         self.proc.join(10)
 
 
-def _vector_chunk(vec: VectorEnv, rng: np.random.Generator, secs: float) -> float:
-    acts = rng.choice(MOVES, size=(1_000_000, vec.num_envs))
-    n, dt = _timed(lambda k: vec.step(acts[k]), secs, every=10)
+class _Moves:
+    """Seeded random moves for one chunk's env steps, handed out env by env; with `log`,
+    each env's moves in order, so that a replica of the envs can take the same steps."""
+
+    def __init__(self, rng: np.random.Generator, n_envs: int, log: bool = False) -> None:
+        self.rng, self.flat, self.p = rng, [], 0
+        self.log: list[list[int]] | None = [[] for _ in range(n_envs)] if log else None
+        self.in_flight = 0  # steps per env still pending when the chunk's timer stopped
+
+    def take(self, envs) -> list[int]:
+        k = len(envs)
+        if self.p + k > len(self.flat):  # a list of ints: slicing it is the cheapest draw
+            self.flat, self.p = self.rng.choice(MOVES, size=20_000).tolist(), 0
+        out = self.flat[self.p : self.p + k]
+        self.p += k
+        if self.log is not None:
+            for i, a in zip(envs, out, strict=True):
+                self.log[i].append(a)
+        return out
+
+
+def _vector_chunk(vec: VectorEnv, moves: _Moves, secs: float) -> float:
+    envs = range(vec.num_envs)
+    n, dt = _timed(lambda k: vec.step(moves.take(envs)), secs, every=10)
     return n * vec.num_envs / dt
 
 
-def _grouped_chunk(vec: VectorEnv, rng: np.random.Generator, secs: float) -> float:
+def _grouped_chunk(vec: VectorEnv, moves: _Moves, secs: float) -> float:
     """Double-buffered: two groups of envs in flight; wait for the oldest, send it again."""
     groups = vec.env_groups(2)
-    acts = rng.choice(MOVES, size=(1_000_000, vec.num_envs))
     for g in groups:
-        vec.step_async(acts[0, g], envs=g)
+        vec.step_async(moves.take(g), envs=g)
 
     def one(k: int) -> None:
         g = groups[k % 2]
         vec.step_wait(envs=g)
-        vec.step_async(acts[k + 1, g], envs=g)
+        vec.step_async(moves.take(g), envs=g)
 
     n, dt = _timed(one, secs, every=10)
+    moves.in_flight = 1
     for _ in groups:  # the two steps still in flight are not counted
         vec.step_wait()
     return n * vec.num_envs / 2 / dt
 
 
-def _any_chunk(vec: VectorEnv, rng: np.random.Generator, secs: float, per_block: int = 2) -> float:
+def _any_chunk(vec: VectorEnv, moves: _Moves, secs: float, per_block: int = 2) -> float:
     """Barrier-free: each worker's block in `per_block` groups, every group sent again as
     soon as `step_wait_any` gives it back, whichever worker (or the parent's block) did it."""
     groups = vec.env_groups(per_block, within_workers=True)
-    acts = rng.choice(MOVES, size=(1_000_000, vec.num_envs))
-    sent = 0
     for g in groups:
-        vec.step_async(acts[sent, g], envs=g)
-        sent += 1
+        vec.step_async(moves.take(g), envs=g)
     done = [0]
 
     def one(_: int) -> None:
-        envs = list(vec.step_wait_any()[0])
+        envs = vec.step_wait_any()[0]
         done[0] += len(envs)
-        nonlocal sent
-        vec.step_async(acts[sent, envs], envs=envs)
-        sent += 1
+        vec.step_async(moves.take(envs), envs=envs)
 
     _, dt = _timed(one, secs, every=10)
+    moves.in_flight = 1
     for _ in groups:  # the steps still in flight are not counted
         vec.step_wait()
     return done[0] / dt
+
+
+def _replica(conn, preset: str, n: int, seed: int) -> None:
+    """A child process with replicas of a VectorEnv's n envs (reset with its seeds): it
+    takes the steps the VectorEnv's envs took, env by env, timing all but the last
+    `in_flight` of each (those not counted in the VectorEnv's chunk either)."""
+    scene = _scene()
+    envs = [PointNavEnv(_config(preset, 0), scenes=[scene]) for _ in range(n)]
+    for env, s in zip(envs, derive_seeds(seed, n), strict=True):
+        env.reset(seed=s)
+    goal = [None] * n
+
+    def steps(j: int, actions: list[int]) -> None:
+        env = envs[j]
+        for a in actions:
+            obs, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                obs, _ = env.reset()
+            goal[j] = obs["pointgoal_with_gps_compass"]
+
+    conn.send("ready")
+    while (msg := conn.recv()) is not None:
+        log, in_flight = msg
+        cut = [len(acts) - in_flight for acts in log]
+        t0 = time.perf_counter()
+        for j, acts in enumerate(log):
+            steps(j, acts[: cut[j]])
+        dt = time.perf_counter() - t0
+        for j, acts in enumerate(log):
+            steps(j, acts[cut[j] :])
+        conn.send((sum(cut) / dt, [None if g is None else g.tolist() for g in goal]))
+    for env in envs:
+        env.close()
 
 
 def _measure_preset(preset: str, secs: float, rounds: int, seed: int, pairs: int) -> dict:
@@ -285,12 +344,13 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int, pairs: int
         "2x4_parent_any": VectorEnv([fn] * 8, num_workers=2, parent_steps=True),
     }
 
-    def chunk(key: str, secs: float) -> float:
+    def chunk(key: str, secs: float, moves: _Moves | None = None) -> float:
+        moves = moves or _Moves(rng, vecs[key].num_envs)
         if "any" in key:  # the parent's block in groups of one env: it looks at the worker's
             # replies after each env it steps, so the worker's queue never runs dry
-            return _any_chunk(vecs[key], rng, secs, 4 if "parent" in key else 2)
+            return _any_chunk(vecs[key], moves, secs, 4 if "parent" in key else 2)
         fn = _grouped_chunk if "groups" in key else _vector_chunk
-        return fn(vecs[key], rng, secs)
+        return fn(vecs[key], moves, secs)
 
     for key, v in vecs.items():
         v.reset(seed=seed)
@@ -314,22 +374,9 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int, pairs: int
                 s.conn.send(secs)
             add("independent", sum(s.conn.recv()["env"] for s in solos))
         med = {k: statistics.median(v) for k, v in samples.items()}
-        # The speed-up of the fastest set-up, measured again: its chunks alternate with the
-        # env's, back to back (order swapped every pair), so that each ratio compares rates a
-        # second apart; the rounds above pair each set-up with an env chunk up to ~20 s
-        # away, and picking the best of many set-ups by those same rounds would flatter it.
         workers = {k[8:]: v for k, v in med.items() if k.startswith("workers_")}
         best = max(workers, key=workers.get)
-        paired: list[float] = []
-        for i in range(pairs):
-            rates = {}
-            for what in ("env", "workers") if i % 2 == 0 else ("workers", "env"):
-                if what == "env":
-                    env_child.conn.send(("env", secs))
-                    rates[what] = env_child.conn.recv()
-                else:
-                    rates[what] = chunk(best, secs)
-            paired.append(rates["workers"] / rates["env"])
+        same, vs_env = _pairs(ctx, preset, vecs[best], chunk, best, env_child, secs, pairs, seed)
     finally:
         for v in vecs.values():
             v.close()
@@ -353,9 +400,14 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int, pairs: int
         "env_vs_renderer_env_outputs": ratio("env", "env_outputs"),
         "workers_steps_per_s": workers,
         "best_workers": best,
-        # the best set-up against one env in chunks back to back (median of `pairs` ratios)
-        "speedup_2_workers": round(statistics.median(paired), 3),
-        "speedup_2_workers_pairs": [round(x, 3) for x in paired],
+        # the best set-up against one process taking the same env steps, env by env, right
+        # after it (median of `pairs` ratios): the target
+        "speedup_2_workers": round(statistics.median(same), 3),
+        "speedup_2_workers_pairs": [round(x, 3) for x in same],
+        # the same chunks against one env on its own walk, back to back (order swapped
+        # every pair): each ratio also measures how dear that walk's views were
+        "speedup_2_workers_vs_one_env": round(statistics.median(vs_env), 3),
+        "speedup_2_workers_vs_one_env_pairs": [round(x, 3) for x in vs_env],
         "speedup_2_workers_in_rounds": ratio("workers_" + best, "env"),
         "two_independent_processes_steps_per_s": round(med["independent"], 1),
         "speedup_2_independent_processes": ratio("independent", "env"),
@@ -380,6 +432,47 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int, pairs: int
         "env_samples": [round(x, 1) for x in samples["env"]],
         "workers_best_samples": [round(x, 1) for x in samples["workers_" + best]],
     }
+
+
+def _pairs(ctx, preset, vec, chunk, key, env_child, secs, pairs, seed):
+    """The speed-up of set-up `key` (VectorEnv `vec`) in `pairs` pairs of chunks: its own,
+    then a replica process taking exactly the same env steps env by env (the same frames,
+    the same resets: the work of one env in-process, without the luck of the views); and
+    against the env child's own walk, before or after (swapped every pair)."""
+    conn, child = ctx.Pipe()
+    proc = ctx.Process(target=_replica, args=(child, preset, vec.num_envs, seed + 1000),
+                       daemon=True)  # fmt: skip
+    proc.start()
+    rng = np.random.default_rng(seed + 1000)
+    try:
+        vec.reset(seed=seed + 1000)
+        conn.recv()
+        same, vs_env = [], []
+
+        def env_rate() -> float:
+            env_child.conn.send(("env", secs))
+            return env_child.conn.recv()
+
+        for i in range(pairs + 1):  # the first pair warms both up and is not counted
+            before = env_rate() if i % 2 == 1 else None
+            moves = _Moves(rng, vec.num_envs, log=True)
+            rate = chunk(key, secs if i else 0.3, moves)
+            conn.send((moves.log, moves.in_flight))
+            replica_rate, _ = conn.recv()
+            # one more step of every env on both sides: the same observations, or the
+            # replica did not take the same steps
+            last = _Moves(rng, vec.num_envs, log=True)
+            got = vec.step(last.take(range(vec.num_envs)))[0]["pointgoal_with_gps_compass"]
+            conn.send((last.log, 0))
+            if not np.array_equal(np.asarray(conn.recv()[1], np.float32), got):
+                raise RuntimeError("the replica's envs did not take the VectorEnv's steps")
+            if i:
+                same.append(rate / replica_rate)
+                vs_env.append(rate / (before if before is not None else env_rate()))
+    finally:
+        conn.send(None)
+        proc.join(10)
+    return same, vs_env
 
 
 # -- extras ---------------------------------------------------------------------------------

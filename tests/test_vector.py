@@ -449,6 +449,55 @@ class Pusher(gym.Env):
         return action.astype(np.float32), float(action.sum()), False, False, {}
 
 
+class Reuser(gym.Env):
+    """Returns one array of its own every step, overwritten with the step count (as envs
+    with preallocated buffers do): a batch must not change when the env steps again."""
+
+    observation_space = gym.spaces.Dict(
+        {"count": gym.spaces.Box(0.0, 1e6, (2, 3), np.float32),
+         "id": gym.spaces.Box(0.0, 1e6, (1,), np.float32)}
+    )  # fmt: skip
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.buf, self.n = np.zeros((2, 3), np.float32), 0
+        self.ident = np.array([self.np_random.integers(1000)], np.float32)
+        return {"count": self.buf, "id": self.ident}, {}
+
+    def step(self, action):
+        self.n += 1
+        self.buf[:] = self.n
+        return {"count": self.buf, "id": self.ident}, 0.0, False, False, {}
+
+
+@pytest.mark.parametrize("parent_steps", [False, True])
+def test_batches_are_copies_even_of_envs_that_reuse_their_arrays(parent_steps):
+    """The parent's own block hands its observations over without the shared rows: still
+    copies, in lock-step and barrier-free batches, and each row the right env's."""
+    with deadline(60), VectorEnv([Reuser] * 4, num_workers=2, parent_steps=parent_steps) as vec:
+        first, _ = vec.reset(seed=1)
+        ids = [Reuser().reset(seed=s)[0]["id"][0] for s in derive_seeds(1, 4)]
+        np.testing.assert_array_equal(first["id"][:, 0], ids)
+        one, *_ = vec.step([0] * 4)
+        two, *_ = vec.step([0] * 4)
+        assert (one["count"] == 1).all() and (two["count"] == 2).all()
+        assert (first["count"] == 0).all()
+        got = {}
+        for g in vec.env_groups(2, within_workers=True):
+            vec.step_async([0] * len(g), envs=g)
+        for _ in range(4):
+            envs, obs, *_ = vec.step_wait_any()
+            got[envs] = obs
+        for envs, obs in got.items():
+            assert (obs["count"] == 3).all() and obs["count"].shape == (len(envs), 2, 3)
+            np.testing.assert_array_equal(obs["id"][:, 0], [ids[i] for i in envs])
+        for g in vec.env_groups(2, within_workers=True):
+            vec.step_async([0] * len(g), envs=g)
+            vec.step_wait()
+        assert all((obs["count"] == 3).all() for obs in got.values())  # not overwritten
+
+
 def test_box_actions_reach_the_workers_envs_as_arrays():
     # (integer actions travel as plain ints: every PointNavEnv test above steps with them)
     with VectorEnv([Pusher] * 2, num_workers=2) as vec:
