@@ -26,8 +26,9 @@ draws; one more step of every env on both sides checks that their observations a
 ``speedup_2_workers`` is the median of those ratios. Why not against the env child's own
 walk: an env step's cost depends on what the camera sees (800-step stretches of one
 random walk cost 350-620 us per step at 160x120, each measured twice, in two processes
-at once), so a 1.5 s chunk of one env measures its walk's views as much as the machine (those ratios, ``speedup_2_workers_vs_one_env``, went
-from 1.14 to 2.48 in one run, the identical-work ones from 1.53 to 1.73). The rounds pair
+at once), so a 1.5 s chunk of one env measures its walk's views as much as the machine
+(those ratios, ``speedup_2_workers_vs_one_env``, went from 1.14 to 2.48 in one run, the
+identical-work ones from 1.53 to 1.73). The rounds pair
 each set-up with an env chunk up to ~20 s away, and picking the best of many set-ups from
 the same rounds flatters it (that figure is kept as ``speedup_2_workers_in_rounds``).
 
