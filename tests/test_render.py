@@ -376,8 +376,78 @@ def test_missing_egl_says_which_packages_to_install(room: Scene, monkeypatch) ->
     monkeypatch.setattr(moderngl, "create_context", no_egl)
     r = Renderer(CameraSpec.preset("locobot"))
     r.set_scene(room)
+    # in a thread of its own: this thread may hold a context that other renderers share
     with pytest.raises(RendererUnavailable, match="libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1"):
-        r.render(np.array([2.0, 1.2, 2.0]), 0.0)
+        _in_thread(lambda: r.render(np.array([2.0, 1.2, 2.0]), 0.0))
+
+
+def _in_thread(fn):
+    """fn() in a fresh thread (no GL context yet), its result or its exception here."""
+    out: dict = {}
+
+    def run() -> None:
+        try:
+            out["value"] = fn()
+        except BaseException as e:  # noqa: BLE001 - handed back to the caller
+            out["error"] = e
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join()
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
+
+
+def test_the_renderers_of_a_thread_share_one_context_and_draw_as_if_alone(room: Scene) -> None:
+    """Envs of one worker: one GL context per thread for all its renderers (no context
+    switch per frame); interleaved frames are bit for bit those of renderers alone, closing
+    one leaves the others drawing, the last one releases the context."""
+    import hybridnav.sim.render as render_module
+
+    pane = _pane_room(True)
+    eye = np.array([1.0, 1.2, 0.5])
+    poses = [(eye, math.pi), (eye + [0.3, 0.0, 0.4], math.pi - 0.3), (eye, math.pi + 0.2)]
+    specs = [(CameraSpec.preset("locobot"), room), (CameraSpec.preset("sim-eval"), pane),
+             (CameraSpec.preset("locobot"), pane)]  # fmt: skip
+    outputs = ("rgb", "depth", "semantic", "material")
+
+    def alone() -> list:
+        frames = []
+        for cam, scene in specs:  # each in a thread of its own, so in a context of its own
+            def one(cam=cam, scene=scene):
+                with _make(cam, scene) as r:
+                    return [r.render(p, y, outputs=outputs) for p, y in poses]
+            frames.append(_in_thread(one))
+        return frames
+
+    def together() -> tuple:
+        rs = [_make(cam, scene) for cam, scene in specs]
+        ctxs = {id(r._ctx) for r in rs}
+        frames = [[None] * len(poses) for _ in rs]
+        for k, (p, y) in enumerate(poses):  # in turns, as a worker steps its envs
+            for j, r in enumerate(rs):
+                frames[j][k] = r.render(p, y, outputs=outputs)
+        rs[0].close()
+        after = [rs[1].render(p, y, outputs=outputs) for p, y in poses]
+        shared = render_module._shared.context
+        users = shared.users
+        for r in rs[1:]:
+            r.close()
+        return ctxs, frames, after, users, render_module._shared.context
+
+    ctxs, frames, after, users, left = _in_thread(together)
+    assert len(ctxs) == 1 and users == 2 and left is None
+    assert abs(frames[0][0].depth[60, 80] - 2.5) < 0.01  # room's wall at z = 3, from z = 0.5
+    assert abs(frames[2][0].depth[60, 80] - 1.5) < 0.01  # the pane at z = 2
+    assert not np.array_equal(frames[0][0].rgb, frames[0][1].rgb)  # each its own pose
+    for j, want in enumerate(alone()):
+        for k, (got, ref) in enumerate(zip(frames[j], want, strict=True)):
+            for key in outputs:
+                a, b = getattr(got, key), getattr(ref, key)
+                assert np.array_equal(a, b), (j, k, key)
+    for got, ref in zip(after, alone()[1], strict=True):
+        assert np.array_equal(got.rgb, ref.rgb) and np.array_equal(got.depth, ref.depth)
 
 
 def test_render_before_set_scene_is_an_error() -> None:

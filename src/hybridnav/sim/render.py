@@ -42,8 +42,10 @@ are one draw. Readback reads only the attachments asked for, straight into numpy
 down so GL's bottom-up rows come out top-down.
 
 Threads and processes: the GL context is made lazily, on the first `render`, in the
-process and thread that renders, and made current again whenever another renderer's
-context was used in between. Using a renderer from another thread raises; so does
+process and thread that renders, and the renderers of one thread share it (each with its
+own buffers, programs and framebuffers; the last one closed releases it), so a worker's
+envs switch no context between frames. It is made current again whenever another
+library's context was used in between. Using a renderer from another thread raises; so does
 rendering in a *forked* child of a process that already had a GL context (OpenGL state
 does not survive fork; a hang is the alternative). Build a renderer anywhere and pickle
 it to a worker started with 'spawn': it makes its own context there. llvmpipe's
@@ -296,6 +298,20 @@ GLASS_OPACITY = 0.35
 _context_pids: set[int] = set()
 # The context current in each thread (set when one is made current by a renderer).
 _current = threading.local()
+# The renderers of one thread share one GL context (`_SharedContext`): several envs in one
+# worker then cost no context switch per frame (Mesa flushes on every eglMakeCurrent), and
+# the same frames stepped in turns over 8 renderers cost 2.6 % more than one by one, not
+# 6.5 % (4 renderers: 2.4 against 3.4 %).
+_shared = threading.local()
+
+
+class _SharedContext:
+    """A thread's GL context and how many renderers use it (released with the last)."""
+
+    __slots__ = ("ctx", "users", "pose_owner")
+
+    def __init__(self, ctx) -> None:
+        self.ctx, self.users, self.pose_owner = ctx, 0, None
 _LIGHT = np.array([0.45, 0.8, 0.3]) / np.linalg.norm([0.45, 0.8, 0.3])
 _AMBIENT = 0.35  # share of a face's albedo that it shows whatever way it faces
 _CMD = 5  # uint32 per DrawElementsIndirectCommand
@@ -604,17 +620,46 @@ class Renderer:
         return self._read(wanted, out, fbos[0])
 
     def close(self) -> None:
-        """Release the GL context (only in the process that made it)."""
-        if self._ctx is not None and self._pid == os.getpid():
-            if getattr(_current, "ctx", None) is self._ctx:
-                _current.ctx = None
+        """Release this renderer's GL objects, and the thread's GL context with its last
+        renderer (only in the process that made them)."""
+        shared = getattr(self, "_gl_shared", None)
+        if self._ctx is not None and self._pid == os.getpid() and shared is not None:
+            ctx = self._ctx
+            mine = threading.get_ident() == self._thread
             try:
-                self._ctx.release()
+                if mine and shared.users > 1:  # the others go on: free only our objects
+                    if getattr(_current, "ctx", None) is not ctx:
+                        ctx.__enter__()
+                        _current.ctx = ctx
+                    for obj in self._gl_objects():
+                        obj.release()
             except Exception:  # best effort at shutdown
                 pass
+            shared.users -= 1
+            if shared.pose_owner is self:
+                shared.pose_owner = None
+            if shared.users <= 0:
+                if getattr(_shared, "context", None) is shared:
+                    _shared.context = None
+                if getattr(_current, "ctx", None) is ctx:
+                    _current.ctx = None
+                try:
+                    ctx.release()
+                except Exception:  # best effort at shutdown
+                    pass
         self._ctx = None
         self._pid = None
+        self._gl_shared = None
         self._scene_dirty = self._scene is not None
+
+    def _gl_objects(self) -> list:
+        """Every GL object this renderer made in the shared context, once each."""
+        objs = [self._gl_pose, *self._gl_buffers, *self._gl_textures, *self._gl_vaos.values(),
+                *self._gl_all_progs.values(), *self._gl_targets.values()]  # fmt: skip
+        for fbos in self._gl_fbos.values():
+            objs.extend(fbos[:2])
+        seen: set[int] = set()
+        return [o for o in objs if not (id(o) in seen or seen.add(id(o)))]
 
     def __enter__(self) -> Renderer:
         return self
@@ -669,14 +714,31 @@ class Renderer:
             raise RendererUnavailable(
                 f"moderngl is not importable ({e}); pip install moderngl"
             ) from e
-        try:
-            ctx = moderngl.create_context(standalone=True, backend="egl", require=430)
-        except Exception as e:  # glcontext raises plain Exceptions
-            raise RendererUnavailable(
-                f"could not create an EGL OpenGL 4.3 context ({e}); {_INSTALL_HINT}"
-            ) from e
+        shared = getattr(_shared, "context", None)
+        if shared is None:
+            try:
+                ctx = moderngl.create_context(standalone=True, backend="egl", require=430)
+            except Exception as e:  # glcontext raises plain Exceptions
+                raise RendererUnavailable(
+                    f"could not create an EGL OpenGL 4.3 context ({e}); {_INSTALL_HINT}"
+                ) from e
+            # The state every renderer draws with (a draw restores what it changes).
+            ctx.enable(moderngl.DEPTH_TEST)
+            ctx.disable(moderngl.CULL_FACE)  # scans have mixed winding; see cull_back_faces
+            # The projection flips y (rows come out top-down), which turns the outward
+            # faces' counter-clockwise winding clockwise on screen.
+            ctx.front_face = "cw"
+            ctx.cull_face = "back"
+            ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+            ctx.provoking_vertex = moderngl.LAST_VERTEX_CONVENTION
+            shared = _shared.context = _SharedContext(ctx)
+        ctx = shared.ctx
+        if getattr(_current, "ctx", None) is not ctx:
+            ctx.__enter__()
+        _current.ctx = ctx
+        shared.users += 1
+        self._gl_shared = shared
         self._ctx = ctx
-        _current.ctx = ctx  # a new context is made current
         self._pid = os.getpid()
         _context_pids.add(self._pid)
         self._thread = threading.get_ident()
@@ -685,20 +747,11 @@ class Renderer:
         self._gl_fbos: dict = {}
         self._gl_targets: dict = {}
         self._gl_all_progs: dict = {}
-        self._gl_pose = ctx.buffer(reserve=64, dynamic=True)
-        self._gl_pose.bind_to_uniform_block(0)
+        self._gl_pose = ctx.buffer(reserve=64, dynamic=True)  # bound to block 0 by `_draw`
         self._gl_vaos: dict = {}
         self._gl_buffers: list = []
         self._gl_textures: list = []
-        ctx.enable(moderngl.DEPTH_TEST)
-        ctx.disable(moderngl.CULL_FACE)  # scans have mixed winding; see cull_back_faces
-        # The projection flips y (rows come out top-down), which turns the outward faces'
-        # counter-clockwise winding clockwise on screen.
-        ctx.front_face = "cw"
-        ctx.cull_face = "back"
         self._cull_flag = moderngl.CULL_FACE
-        ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-        ctx.provoking_vertex = moderngl.LAST_VERTEX_CONVENTION
         self._blend_flag = moderngl.BLEND
         self._gl_nearest_mip = moderngl.NEAREST_MIPMAP_NEAREST
         self._gl_nearest = moderngl.NEAREST
@@ -922,6 +975,10 @@ class Renderer:
             self._cull(vp, pose[:3])
             self._last_pose = pose
         ctx = self._ctx
+        shared = self._gl_shared
+        if shared.pose_owner is not self:  # the programs read the pose from block 0
+            self._gl_pose.bind_to_uniform_block(0)
+            shared.pose_owner = self
         fbo, fbo_glass, sensor = fbos
         fbo.use()
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
