@@ -18,10 +18,11 @@ round, so that every ratio compares rates measured under the same machine load (
 shared machine the load moves a lot); each rate is the median over the rounds, and each
 ratio the median of the per-round ratios.
 
-The speed-up of 2 workers (the target) is then measured again for the fastest set-up, on
-identical work: in `--pairs` pairs, a chunk of the set-up (its envs reset with a fresh
-seed, every move logged) and right after it a replica process, whose envs were reset with
-the same seeds, takes exactly the same env steps, env by env (the same frames, resets and
+The speed-up of 2 workers (the target) is then measured again for the two fastest
+set-ups of the rounds, on identical work, and the better of the two is reported: in
+`--pairs` pairs, a chunk of the set-up (its envs reset with a fresh seed, every move
+logged) and right after it a replica process, whose envs were reset with the same seeds,
+takes exactly the same env steps, env by env (the same frames, resets and
 draws; one more step of every env on both sides checks that their observations agree).
 ``speedup_2_workers`` is the median of those ratios. Why not against the env child's own
 walk: an env step's cost depends on what the camera sees (800-step stretches of one
@@ -30,7 +31,9 @@ at once), so a 1.5 s chunk of one env measures its walk's views as much as the m
 (those ratios, ``speedup_2_workers_vs_one_env``, went from 1.14 to 2.48 in one run, the
 identical-work ones from 1.53 to 1.73). The rounds pair
 each set-up with an env chunk up to ~20 s away, and picking the best of many set-ups from
-the same rounds flatters it (that figure is kept as ``speedup_2_workers_in_rounds``).
+the same rounds flatters it (that figure is kept as ``speedup_2_workers_in_rounds``);
+the better of two medians of 10 identical-work pairs is flattered by about their noise
+(the pairs of one set-up spread ~0.05 around their median), both are printed.
 
 * ``env``: one PointNavEnv stepped in a child process (its own GL context), and right after
   each env chunk the bare `Renderer.render` of the poses that chunk visited, with the
@@ -376,8 +379,16 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int, pairs: int
             add("independent", sum(s.conn.recv()["env"] for s in solos))
         med = {k: statistics.median(v) for k, v in samples.items()}
         workers = {k[8:]: v for k, v in med.items() if k.startswith("workers_")}
-        best = max(workers, key=workers.get)
-        same, vs_env = _pairs(ctx, preset, vecs[best], chunk, best, env_child, secs, pairs, seed)
+        # The two fastest set-ups of the rounds, each on identical work: the rounds compare
+        # set-ups of different envs (8 or 16, each on its own walk), so their order there
+        # is partly the views' luck; the faster of the two on identical work is reported.
+        ranked = sorted(workers, key=workers.get, reverse=True)[:2]
+        paired = {
+            key: _pairs(ctx, preset, vecs[key], chunk, key, env_child, secs, pairs, seed)
+            for key in ranked
+        }
+        best = max(ranked, key=lambda key: statistics.median(paired[key][0]))
+        same, vs_env = paired[best]
     finally:
         for v in vecs.values():
             v.close()
@@ -401,6 +412,11 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int, pairs: int
         "env_vs_renderer_env_outputs": ratio("env", "env_outputs"),
         "workers_steps_per_s": workers,
         "best_workers": best,
+        "fastest_in_rounds": ranked,
+        # each of the two on identical work (median over the pairs)
+        "speedup_2_workers_by_setup": {
+            key: round(statistics.median(paired[key][0]), 3) for key in ranked
+        },
         # the best set-up against one process taking the same env steps, env by env, right
         # after it (median of `pairs` ratios): the target
         "speedup_2_workers": round(statistics.median(same), 3),
