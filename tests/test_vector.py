@@ -498,6 +498,26 @@ def test_batches_are_copies_even_of_envs_that_reuse_their_arrays(parent_steps):
         assert all((obs["count"] == 3).all() for obs in got.values())  # not overwritten
 
 
+class Misfit(Reuser):
+    """Reuser whose step returns a count of the wrong shape for its observation space."""
+
+    def step(self, action):
+        obs, *rest = super().step(action)
+        return {**obs, "count": np.zeros(6, np.float32)}, *rest
+
+
+@pytest.mark.parametrize("parent_steps", [False, True])
+def test_an_observation_off_its_space_is_a_worker_error_in_either_block(parent_steps):
+    where = "in-process" if parent_steps else "worker 0"
+    with deadline(60), VectorEnv([Misfit, Reuser], num_workers=2,
+                                 parent_steps=parent_steps) as vec:  # fmt: skip
+        vec.reset(seed=0)
+        with pytest.raises(WorkerError, match="observation 'count' with shape") as err:
+            vec.step([0, 0])
+        assert where in str(err.value) and err.value.env_index == 0
+        assert "observation_space says (2, 3)" in str(err.value)
+
+
 def test_box_actions_reach_the_workers_envs_as_arrays():
     # (integer actions travel as plain ints: every PointNavEnv test above steps with them)
     with VectorEnv([Pusher] * 2, num_workers=2) as vec:

@@ -341,8 +341,11 @@ def _serve(runner: _Runner, bufs: Mapping[Any, np.ndarray], first: int, cmd: str
         pipe_obs = []
         for k, o in enumerate(obs):
             j = k if which is None else which[k]
-            for key, buf in bufs.items():
-                _write_row(buf, first + j, _get(o, key), key, first + j)
+            try:
+                for key, buf in bufs.items():
+                    _write_row(buf, first + j, _get(o, key), key, first + j)
+            except ValueError as e:  # an observation off its space: name the env
+                raise _EnvFailure(j, runner.scenes[j], e) from e
             if None in bufs:
                 o = None
             elif bufs:
@@ -889,16 +892,23 @@ class VectorEnv:
         out = {}
         n = len(pipe_obs)
         for key in self._keys:
-            if key in self._bufs and local < n:
+            if key in self._bufs:
                 buf = self._bufs[key]
-                if idx is None:
+                if local == n:  # the parent's rows only
+                    a = np.empty((n, *buf.shape[1:]), buf.dtype)
+                elif idx is None:
                     a = buf.copy()
                 elif idx[-1] - idx[0] + 1 == len(idx):  # ascending and distinct: contiguous
                     a = buf[idx[0] : idx[-1] + 1].copy()
                 else:  # a fancy index copies too; a slice's copy is quicker
                     a = buf[list(idx)]
-                for r in range(local):
-                    a[r] = _get(pipe_obs[r], key)
+                for r in range(local):  # checked as a worker checks its rows
+                    env = r if idx is None else idx[r]
+                    try:
+                        _write_row(a, r, _get(pipe_obs[r], key), key, env)
+                    except ValueError as e:
+                        tb = "".join(traceback.format_exception(e))
+                        raise self._env_error(0, env, None, "ValueError", str(e), tb) from None
                 out[key] = a
             elif n == 1 and not local:  # unpickled, so no one else's: no copy needed
                 out[key] = np.asarray(_get(pipe_obs[0], key))[None]
