@@ -2,8 +2,8 @@
 Redwood+ depth noise at both camera presets, for one env in-process and for two worker
 processes (VectorEnv), beside the renderer's own rate on the same scene and poses.
 
-    python benchmarks/env.py              # full run (~8 minutes on 2 cores)
-    python benchmarks/env.py --quick      # about 3 minutes
+    python benchmarks/env.py              # full run (~11 minutes on 2 cores)
+    python benchmarks/env.py --quick      # about 4 minutes
     python benchmarks/env.py --profile    # adds where an in-process step spends its time
 
 Prints ONE JSON object. The scene is the generated val scene 0 (`generate_scene("val", 0)`);
@@ -22,8 +22,8 @@ The speed-up of 2 workers (the target) is then measured again for the two fastes
 set-ups of the rounds, on identical work, and the better of the two is reported: in
 `--pairs` pairs, a chunk of the set-up (its envs reset with a fresh seed, every move
 logged) and right after it a replica process, whose envs were reset with the same seeds,
-takes exactly the same env steps, env by env (the same frames, resets and
-draws; one more step of every env on both sides checks that their observations agree).
+takes exactly the same env steps, env by env (the same frames, resets and draws; one
+more step of every env on both sides checks that their observations agree).
 ``speedup_2_workers`` is the median of those ratios. Why not against the env child's own
 walk: an env step's cost depends on what the camera sees (800-step stretches of one
 random walk cost 350-620 us per step at 160x120, each measured twice, in two processes
@@ -554,7 +554,7 @@ def main() -> None:
         "--pairs",
         type=int,
         default=None,
-        help="back-to-back env / best 2-worker chunk pairs for the speed-up",
+        help="identical-work pairs (set-up chunk, replica) per set-up for the speed-up",
     )
     ap.add_argument("--profile", action="store_true", help="add a cProfile of in-process steps")
     ap.add_argument("--seed", type=int, default=0)

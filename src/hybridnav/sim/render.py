@@ -658,8 +658,7 @@ class Renderer:
                 *self._gl_all_progs.values(), *self._gl_targets.values()]  # fmt: skip
         for fbos in self._gl_fbos.values():
             objs.extend(fbos[:2])
-        seen: set[int] = set()
-        return [o for o in objs if not (id(o) in seen or seen.add(id(o)))]
+        return list({id(o): o for o in objs}.values())
 
     def __enter__(self) -> Renderer:
         return self
