@@ -292,6 +292,7 @@ class NavGrid:
         self._flat_by_island: dict[int | None, np.ndarray] = {}
         self._fields: OrderedDict[tuple, np.ndarray] = OrderedDict()
         self._domains: dict[int, tuple] = {}  # island -> its FMM domain (`_island_domain`)
+        self._radii: dict[int, float] = {}  # island -> `island_radius`
         self._last_goal: tuple | None = None  # see _geodesic_scalar
         # A query point may be this far from the nearest navigable cell centre (about one
         # cell off the navigable area) and is then snapped onto it.
@@ -365,6 +366,22 @@ class NavGrid:
         if not 1 <= label <= self.n_islands:
             raise ValueError(f"island {label} does not exist (labels are 1..{self.n_islands})")
         return float(self._island_cells[label]) * self.cell * self.cell
+
+    def island_radius(self, label: int) -> float:
+        """Radius of island `label` around its centroid (Habitat's ``island_radius``: the
+        largest distance from the island's centroid to its points), in metres; 0 if it has
+        no cells. Cached: episode sampling asks at every reset (~0.9 ms each on a val scene)."""
+        radii = self.__dict__.setdefault("_radii", {})  # absent on grids pickled before it
+        got = radii.get(label)
+        if got is None:
+            rows, cols = np.nonzero(self.islands == label)
+            if len(rows) == 0:
+                got = 0.0
+            else:
+                pts = self.cell_to_world(rows, cols)[:, [0, 2]]
+                got = float(np.max(np.hypot(*(pts - pts.mean(axis=0)).T)) + 0.5 * self.cell)
+            radii[label] = got
+        return got
 
     def _nearest_navigable(
         self, point: np.ndarray, max_dist: float

@@ -416,12 +416,8 @@ def ratio_keep_probability(ratio: float, threshold: float = RATIO_THRESHOLD) -> 
 
 def island_radius(grid: NavGrid, island: int) -> float:
     """Radius of the island around its centroid (Habitat's ``island_radius``: the largest
-    distance from the island's centroid to its points), in metres."""
-    rows, cols = np.nonzero(grid.islands == island)
-    if len(rows) == 0:
-        return 0.0
-    pts = grid.cell_to_world(rows, cols)[:, [0, 2]]
-    return float(np.max(np.hypot(*(pts - pts.mean(axis=0)).T)) + 0.5 * grid.cell)
+    distance from the island's centroid to its points), in metres (`NavGrid.island_radius`)."""
+    return grid.island_radius(island)
 
 
 def _scene_id_of(scene: Scene | str) -> str:
