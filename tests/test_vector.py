@@ -338,6 +338,7 @@ def test_close_leaves_no_children_and_rejects_use(vec2):
 
 
 def test_bad_input_is_a_clear_error(vec2):
+    vec2.reset(seed=0)  # (run alone, the shared fixture has not been reset yet)
     with pytest.raises(ValueError, match="one action per env"):
         vec2.step([FWD])
     with pytest.raises(ValueError, match="more than the 2 envs"):
@@ -637,6 +638,48 @@ def test_step_wait_any_gives_each_env_its_own_stream(parent_steps):
         _, rew, *_ = vec.step_wait()
         assert rew.shape == (2,)
         assert not vec._pending
+
+
+@pytest.mark.parametrize("parent_steps", [False, True])
+def test_uneven_blocks_give_each_env_its_own_stream(parent_steps):
+    """`block_sizes=[1, 3]`: worker 0 (or the parent) hosts env 0, worker 1 envs 1-3 (the
+    number of workers follows from the sizes); lock-step and barrier-free stepping in
+    groups of one env give the in-process stream, and an env of the large block that
+    raises is named by its own index."""
+    fns, n_steps, acts, want = _four_env_case(6, 2, 13)
+    with deadline(60), VectorEnv(fns, parent_steps=parent_steps, block_sizes=[1, 3]) as vec:
+        assert vec.num_workers == 2 and vec.worker_envs == [range(0, 1), range(1, 4)]
+        assert len(vec.worker_pids) == 2 - parent_steps and "blocks of [1, 3] envs" in repr(vec)
+        assert_same_stream(want, rollout(vec, 13, acts))
+        obs, _ = vec.reset(seed=13)
+        rows: dict[int, list] = {i: [] for i in range(4)}
+        for i in range(4):
+            vec.step_async(acts[0, [i]], envs=[i])
+        while vec._pending:
+            envs, o, rew, term, trunc, _ = vec.step_wait_any()
+            for k, i in enumerate(envs):
+                rows[i].append(({key: o[key][k] for key in o}, rew[k], term[k] | trunc[k]))
+                if len(rows[i]) < n_steps:
+                    vec.step_async(acts[len(rows[i]), [i]], envs=[i])
+        assert want[3]["done"][2]  # env 2, in the large block, goes through an auto-reset
+        assert_same_stream(want, _stream_of_rows(obs, rows, n_steps))
+        with pytest.raises(ValueError, match="groups must be an integer from 1 to 1"):
+            vec.env_groups(2, within_workers=True)  # the smallest block has one env
+        vec.reset(seed=0)
+        with pytest.raises(WorkerError, match="worker 1.*env 3.*room_b.glb"):
+            vec.step([FWD, FWD, FWD, 9])  # not an action: env 3 raises
+    for bad, msg in (
+        ([2, 1], "add up to 3 envs, not the 4 given"),
+        ([4, 0], "integers >= 1"),
+        ([2.0, 2], "integers >= 1"),
+        ("22", "a list of env counts"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            VectorEnv(fns, block_sizes=bad)
+    with pytest.raises(ValueError, match="2 blocks but the VectorEnv has 3"):
+        VectorEnv(fns, num_workers=3, block_sizes=[1, 3])
+    with VectorEnv(fns, in_process=True, block_sizes=[1, 3]) as local:  # checked, no effect
+        assert local.worker_envs == [range(0, 4)] and local.worker_pids == []
 
 
 def test_step_wait_any_does_not_wait_for_a_slow_worker():

@@ -535,6 +535,27 @@ def _env_fns(
     return env_fns
 
 
+def _blocks(n: int, num_blocks: int | None, sizes: Sequence[int] | None) -> list[range]:
+    """Contiguous blocks of the env indices: as even as can be, or of the given `sizes`
+    (`num_blocks` of them; None: any number)."""
+    if sizes is None:
+        return [range(int(b[0]), int(b[-1]) + 1) for b in np.array_split(np.arange(n), num_blocks)]
+    if isinstance(sizes, str | bytes) or not isinstance(sizes, Sequence):
+        raise ValueError(f"block_sizes must be a list of env counts, got {sizes!r}")
+    sizes = list(sizes)
+    if any(isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1 for k in sizes):
+        raise ValueError(f"block_sizes must be integers >= 1 (envs per block), got {sizes}")
+    if sum(sizes) != n:
+        raise ValueError(f"block_sizes {sizes} add up to {sum(sizes)} envs, not the {n} given")
+    if num_blocks is not None and len(sizes) != num_blocks:
+        raise ValueError(
+            f"block_sizes has {len(sizes)} blocks but the VectorEnv has {num_blocks} "
+            f"(num_workers); give one size per worker"
+        )
+    ends = np.cumsum([0, *sizes])
+    return [range(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:], strict=True)]
+
+
 def _per_env(value: Any, n: int, what: str) -> list:
     if value is None or isinstance(value, int | np.integer | Mapping):
         return [value] * n
@@ -558,6 +579,13 @@ class VectorEnv:
     lives; start-up gets at least 120 s). `pin_workers`: each worker process on a CPU of its
     own (`worker_cpus`; Linux), so that a worker that slept while the parent worked wakes
     where its envs' caches are; off where there are more processes than CPUs.
+    `block_sizes`: the number of envs of each block, one per worker (default: as even as can
+    be; `num_workers` defaults to their count). Uneven blocks suit barrier-free stepping
+    with `parent_steps=True`: the parent, which also batches every reply, steps fewer envs,
+    and the worker has more queued to go on with while the parent resets one of its own
+    (see the module docstring). Lock-step waits for the largest block: keep them even
+    there. In-process the sizes are checked and have no effect (results never depend on
+    the blocks).
     """
 
     def __init__(
@@ -570,9 +598,14 @@ class VectorEnv:
         shared_memory: bool = True,
         timeout: float | None = 600.0,
         pin_workers: bool = False,
+        block_sizes: Sequence[int] | None = None,
     ) -> None:
         fns = _env_fns(env_fns)
         n = len(fns)
+        if block_sizes is not None:  # checked first: it may give num_workers
+            block_sizes = [b.stop - b.start for b in _blocks(n, None, block_sizes)]
+            if num_workers is None and not in_process:
+                num_workers = len(block_sizes)
         if num_workers is not None and (
             isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 0
         ):
@@ -609,10 +642,11 @@ class VectorEnv:
         self._shms: list[shm_module.SharedMemory] = []
         self._bufs: dict[Any, np.ndarray] = {}
         self._runner: _Runner | None = None
-        blocks = np.array_split(np.arange(n), max(num_workers, 1))
+        if self.in_process:
+            block_sizes = None
+        self.worker_envs: list[range] = _blocks(n, max(num_workers, 1), block_sizes)
         # per worker, the steps sent to it whose reply is still on its pipe, oldest first
-        self._owed: list[deque[_Pending]] = [deque() for _ in blocks]
-        self.worker_envs: list[range] = [range(int(b[0]), int(b[-1]) + 1) for b in blocks]
+        self._owed: list[deque[_Pending]] = [deque() for _ in self.worker_envs]
         try:
             if self.in_process:
                 try:
@@ -717,10 +751,19 @@ class VectorEnv:
         except (BrokenPipeError, EOFError, OSError):
             raise self._dead_error(w, doing) from None
 
-    def _recv(self, w: int, doing: str, timeout: float | None = -1.0) -> Any:
+    def _recv(
+        self, w: int, doing: str, timeout: float | None = -1.0, ready: bool = False
+    ) -> Any:
+        """Worker w's next reply. `ready`: a poll has just seen its pipe (or its end), so
+        it is read without polling again (~2 us less per reply in `step_wait_any`)."""
         conn = self._conns[w]
         if isinstance(conn, _ParentBlock):  # runs the block's command here and now
             status, payload = conn.recv()
+        elif ready:
+            try:
+                status, payload = conn.recv()
+            except (EOFError, OSError):
+                raise self._dead_error(w, doing) from None
         else:
             status, payload = self._wait_reply(w, doing, timeout)
         if status == "error":
@@ -1132,7 +1175,7 @@ class VectorEnv:
             if not ready:
                 ready = self._ready_workers(spawned, block=True)
             for w in ready:
-                self._take(w)
+                self._take(w, ready=True)
         entry = self._complete.popleft()
         if self._pending[0] is entry:
             self._pending.popleft()
@@ -1151,9 +1194,9 @@ class VectorEnv:
             infos,
         )
 
-    def _take(self, w: int) -> None:
+    def _take(self, w: int, ready: bool = False) -> None:
         """Worker w's next reply, onto the oldest step it owes one (queued once complete)."""
-        reply = self._recv(w, "stepping")
+        reply = self._recv(w, "stepping", ready=ready)
         entry = self._owed[w].popleft()
         entry.replies[w] = reply
         if entry.done():
@@ -1278,6 +1321,9 @@ class VectorEnv:
             where = f"the parent + {self.num_workers - 1} workers"
         else:
             where = f"{self.num_workers} workers"
+        sizes = [len(b) for b in self.worker_envs]
+        if max(sizes) - min(sizes) > 1:  # set by block_sizes
+            where += f", blocks of {sizes} envs"
         return f"VectorEnv({self.num_envs} envs, {where})"
 
     # -- in-process helpers -----------------------------------------------------------------
