@@ -18,8 +18,10 @@ round, so that every ratio compares rates measured under the same machine load (
 shared machine the load moves a lot); each rate is the median over the rounds, and each
 ratio the median of the per-round ratios.
 
-The speed-up of 2 workers (the target) is then measured again for the two fastest
-set-ups of the rounds, on identical work, and the better of the two is reported: in
+The speed-up of 2 workers (the target) is then measured again on identical work for two
+set-ups, the fastest of the rounds and ``2+6_parent_any`` (the set-up recommended for
+barrier-free callers; if it was the fastest, the rounds' second), and the better of the
+two is reported: in
 `--pairs` pairs, a chunk of the set-up (its envs reset with a fresh seed, every move
 logged) and right after it a replica process, whose envs were reset with the same seeds,
 takes exactly the same env steps, env by env (the same frames, resets and draws; one
@@ -92,6 +94,7 @@ from hybridnav.sim.vector import VectorEnv, derive_seeds
 NOISE = "redwood+"
 PRESETS = ("locobot", "sim-eval")
 MOVES = (1, 2, 3)  # MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+RECOMMENDED = "2+6_parent_any"  # always measured on identical work (see `_measure_preset`)
 
 
 def _scene():
@@ -394,10 +397,13 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int, pairs: int
             add("independent", sum(s.conn.recv()["env"] for s in solos))
         med = {k: statistics.median(v) for k, v in samples.items()}
         workers = {k[8:]: v for k, v in med.items() if k.startswith("workers_")}
-        # The two fastest set-ups of the rounds, each on identical work: the rounds compare
-        # set-ups of different envs (8 or 16, each on its own walk), so their order there
-        # is partly the views' luck; the faster of the two on identical work is reported.
-        ranked = sorted(workers, key=workers.get, reverse=True)[:2]
+        # Two set-ups on identical work: the fastest of the rounds and the one the docs
+        # recommend for barrier-free callers (RECOMMENDED; else the rounds' second): the
+        # rounds compare set-ups of different envs (8 or 16, each on its own walk), so
+        # their order there is partly the views' luck; the faster of the two on identical
+        # work is reported.
+        ranked = sorted(workers, key=workers.get, reverse=True)
+        ranked = [ranked[0], RECOMMENDED if ranked[0] != RECOMMENDED else ranked[1]]
         paired = {
             key: _pairs(ctx, preset, vecs[key], chunk, key, env_child, secs, pairs, seed)
             for key in ranked
@@ -427,7 +433,7 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int, pairs: int
         "env_vs_renderer_env_outputs": ratio("env", "env_outputs"),
         "workers_steps_per_s": workers,
         "best_workers": best,
-        "fastest_in_rounds": ranked,
+        "paired_setups": ranked,  # the fastest of the rounds, then RECOMMENDED or the second
         # each of the two on identical work (median over the pairs)
         "speedup_2_workers_by_setup": {
             key: round(statistics.median(paired[key][0]), 3) for key in ranked

@@ -59,6 +59,10 @@ soon as they come back, no worker ever waits for another, and with `parent_steps
 the parent steps its own block's groups whenever no worker has a reply ready. On 2 cores
 (2 x 4 envs, the parent stepping one block in groups of one env) this was the fastest
 set-up of benchmarks/env.py, 1.02-1.16x the best double-buffered one in the same run.
+Uneven blocks (``block_sizes=[2, 6]``) went further at 160x120: the parent, which also
+batches every reply, steps fewer envs, and the worker's queue of 6 outlasts more of a
+reset of one of the parent's envs (~11 ms), during which the parent answers no one
+(identical-work pairs 1.73-1.74x one env against 1.70-1.71x for 4 + 4; level at 256x256).
 
 Failures never hang the caller: an exception in an env comes back as `WorkerError` naming the
 worker, the env and its scene, with the worker's traceback; a worker that dies (killed,
