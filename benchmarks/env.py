@@ -62,11 +62,14 @@ the better of two medians of 10 identical-work pairs is flattered by about their
   every group sent again as soon as `VectorEnv.step_wait_any` gives it back, whichever
   worker finished it, so no worker waits for the other; ``2x4_parent_any``: the parent
   steps its block, in groups of one env, whenever the worker has no reply ready (two
-  processes on two cores); ``2+6_parent_any``: the same with uneven blocks
-  (`VectorEnv(block_sizes=[2, 6])`), the parent stepping 2 envs and the worker 6: the
-  parent also batches every reply, and the worker's queue of 6 lasts longer through a
-  reset of one of the parent's envs (~11 ms, some 20 env steps) that keeps the parent from
-  answering. For callers that act on each group as it comes (a policy that needs all envs
+  processes on two cores); ``2+6_parent_any``: uneven blocks
+  (`VectorEnv(block_sizes=[2, 6])`), the parent stepping its 2 envs one by one and the
+  worker its 6 in two groups of 3 (`env_groups([2, 2], within_workers=True)`): the parent
+  also batches every reply, so it steps fewer envs and gets a reply per 3 of the worker's
+  env steps, and
+  the worker's queue of 6 lasts longer through a reset of one of the parent's envs
+  (~11 ms, some 20 env steps) that keeps the parent from answering.
+  For callers that act on each group as it comes (a policy that needs all envs
   at once gains nothing over ``_groups``);
 * ``independent``: two processes each stepping its own env with nothing between them,
   the ceiling for two workers on this machine at that moment.
@@ -95,6 +98,8 @@ NOISE = "redwood+"
 PRESETS = ("locobot", "sim-eval")
 MOVES = (1, 2, 3)  # MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 RECOMMENDED = "2+6_parent_any"  # always measured on identical work (see `_measure_preset`)
+# groups per block of the barrier-free set-ups (`env_groups(..., within_workers=True)`)
+ANY_GROUPS: dict[str, int | list[int]] = {"2x4_parent_any": 4, "2+6_parent_any": [2, 2]}
 
 
 def _scene():
@@ -265,15 +270,11 @@ def _grouped_chunk(vec: VectorEnv, moves: _Moves, secs: float) -> float:
     return n * vec.num_envs / 2 / dt
 
 
-def _any_chunk(vec: VectorEnv, moves: _Moves, secs: float, per_block: int | None = 2) -> float:
-    """Barrier-free: each worker's block in `per_block` groups (None: a group per env),
+def _any_chunk(vec: VectorEnv, moves: _Moves, secs: float, per_block: int | list = 2) -> float:
+    """Barrier-free: each worker's block in `per_block` groups (or one count per block),
     every group sent again as soon as `step_wait_any` gives it back, whichever worker (or
     the parent's block) did it."""
-    groups = (
-        [[i] for i in range(vec.num_envs)]
-        if per_block is None
-        else vec.env_groups(per_block, within_workers=True)
-    )
+    groups = vec.env_groups(per_block, within_workers=True)
     for g in groups:
         vec.step_async(moves.take(g), envs=g)
     done = [0]
@@ -368,9 +369,10 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int, pairs: int
 
     def chunk(key: str, secs: float, moves: _Moves | None = None) -> float:
         moves = moves or _Moves(rng, vecs[key].num_envs)
-        if "any" in key:  # with the parent stepping, groups of one env: it looks at the
+        if "any" in key:  # with the parent stepping, its envs one by one: it looks at the
             # worker's replies after each env it steps, so the worker's queue never runs dry
-            return _any_chunk(vecs[key], moves, secs, None if "parent" in key else 2)
+            # (2+6: the worker's 6 in two groups of 3, fewer messages and batches)
+            return _any_chunk(vecs[key], moves, secs, ANY_GROUPS.get(key, 2))
         fn = _grouped_chunk if "groups" in key else _vector_chunk
         return fn(vecs[key], moves, secs)
 

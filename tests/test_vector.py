@@ -644,27 +644,33 @@ def test_step_wait_any_gives_each_env_its_own_stream(parent_steps):
 def test_uneven_blocks_give_each_env_its_own_stream(parent_steps):
     """`block_sizes=[1, 3]`: worker 0 (or the parent) hosts env 0, worker 1 envs 1-3 (the
     number of workers follows from the sizes); lock-step and barrier-free stepping in
-    groups of one env give the in-process stream, and an env of the large block that
-    raises is named by its own index."""
+    groups of a count per block give the in-process stream, and an env of the large block
+    that raises is named by its own index."""
     fns, n_steps, acts, want = _four_env_case(6, 2, 13)
     with deadline(60), VectorEnv(fns, parent_steps=parent_steps, block_sizes=[1, 3]) as vec:
         assert vec.num_workers == 2 and vec.worker_envs == [range(0, 1), range(1, 4)]
         assert len(vec.worker_pids) == 2 - parent_steps and "blocks of [1, 3] envs" in repr(vec)
         assert_same_stream(want, rollout(vec, 13, acts))
+        groups = vec.env_groups([1, 2], within_workers=True)
+        assert groups == [[0], [1, 2], [3]]  # block 0 whole, block 1 in two parts
         obs, _ = vec.reset(seed=13)
         rows: dict[int, list] = {i: [] for i in range(4)}
-        for i in range(4):
-            vec.step_async(acts[0, [i]], envs=[i])
+        for g in groups:
+            vec.step_async(acts[0, g], envs=g)
         while vec._pending:
             envs, o, rew, term, trunc, _ = vec.step_wait_any()
             for k, i in enumerate(envs):
                 rows[i].append(({key: o[key][k] for key in o}, rew[k], term[k] | trunc[k]))
-                if len(rows[i]) < n_steps:
-                    vec.step_async(acts[len(rows[i]), [i]], envs=[i])
+            if len(rows[envs[0]]) < n_steps:
+                vec.step_async(acts[len(rows[envs[0]]), list(envs)], envs=list(envs))
         assert want[3]["done"][2]  # env 2, in the large block, goes through an auto-reset
         assert_same_stream(want, _stream_of_rows(obs, rows, n_steps))
         with pytest.raises(ValueError, match="groups must be an integer from 1 to 1"):
             vec.env_groups(2, within_workers=True)  # the smallest block has one env
+        with pytest.raises(ValueError, match=r"from 1 to the envs of its worker \(\[1, 3\]\)"):
+            vec.env_groups([2, 2], within_workers=True)
+        with pytest.raises(ValueError, match="3 counts for 2 workers"):
+            vec.env_groups([1, 1, 1], within_workers=True)
         vec.reset(seed=0)
         with pytest.raises(WorkerError, match="worker 1.*env 3.*room_b.glb"):
             vec.step([FWD, FWD, FWD, 9])  # not an action: env 3 raises

@@ -1020,13 +1020,36 @@ class VectorEnv:
         self._has_reset = True
         return batch, infos
 
-    def env_groups(self, groups: int, *, within_workers: bool = False) -> list[list[int]]:
+    def env_groups(
+        self, groups: int | Sequence[int], *, within_workers: bool = False
+    ) -> list[list[int]]:
         """`groups` disjoint lists of env indices that cover every env, each with an equal
         share (within one) of every worker's block: the halves of double-buffered stepping
         (``step_async(a, envs=g)`` for each group, then wait for the oldest and send it
         again; see the module docstring). `within_workers`: instead every worker's block
         split in `groups` parts (``num_workers * groups`` lists, worker by worker), each
-        inside one worker, for barrier-free stepping with `step_wait_any`."""
+        inside one worker, for barrier-free stepping with `step_wait_any`; there `groups`
+        may also give one count per worker (uneven blocks: e.g. ``[2, 2]`` for blocks of
+        2 and 6 envs, the parent's envs one by one and the worker's in two threes)."""
+        if within_workers and not isinstance(groups, int | str | bytes) and isinstance(
+            groups, Sequence
+        ):
+            counts = list(groups)
+            if len(counts) != len(self.worker_envs):
+                raise ValueError(
+                    f"groups has {len(counts)} counts for {len(self.worker_envs)} workers"
+                )
+            for k, b in zip(counts, self.worker_envs, strict=True):
+                if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= len(b):
+                    raise ValueError(
+                        f"groups {counts}: each count must be an integer from 1 to the envs "
+                        f"of its worker ({[len(b) for b in self.worker_envs]})"
+                    )
+            return [
+                [int(i) for i in part]
+                for k, b in zip(counts, self.worker_envs, strict=True)
+                for part in np.array_split(np.arange(b.start, b.stop), k)
+            ]
         most = min(len(b) for b in self.worker_envs)
         if isinstance(groups, bool) or not isinstance(groups, int) or not 1 <= groups <= most:
             raise ValueError(
