@@ -59,10 +59,12 @@ soon as they come back, no worker ever waits for another, and with `parent_steps
 the parent steps its own block's groups whenever no worker has a reply ready. On 2 cores
 (2 x 4 envs, the parent stepping one block in groups of one env) this was the fastest
 set-up of benchmarks/env.py, 1.02-1.16x the best double-buffered one in the same run.
-Uneven blocks (``block_sizes=[2, 6]``) went further at 160x120: the parent, which also
-batches every reply, steps fewer envs, and the worker's queue of 6 outlasts more of a
-reset of one of the parent's envs (~11 ms), during which the parent answers no one
-(identical-work pairs 1.73-1.74x one env against 1.70-1.71x for 4 + 4; level at 256x256).
+Uneven blocks went further: ``block_sizes=[2, 6]``, the parent's two envs one by one and
+the worker's six in two groups of three (``env_groups([2, 2], within_workers=True)``). The
+parent, which also batches every reply, steps fewer envs and gets one reply per three of
+the worker's steps, and the worker's queue outlasts more of a reset of one of the
+parent's envs (~11 ms), during which the parent answers no one: 1.76-1.78x one env on
+identical work at 160x120 in three full runs, against 1.68-1.72x for 4 + 4 one by one.
 
 Failures never hang the caller: an exception in an env comes back as `WorkerError` naming the
 worker, the env and its scene, with the worker's traceback; a worker that dies (killed,
@@ -1345,7 +1347,8 @@ class VectorEnv:
         if self.in_process:
             where = "in-process"
         elif self.parent_steps:
-            where = f"the parent + {self.num_workers - 1} workers"
+            k = self.num_workers - 1
+            where = f"the parent + {k} worker{'s' if k != 1 else ''}"
         else:
             where = f"{self.num_workers} workers"
         sizes = [len(b) for b in self.worker_envs]
