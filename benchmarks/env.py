@@ -66,11 +66,10 @@ the better of two medians of 10 identical-work pairs is flattered by about their
   (`VectorEnv(block_sizes=[2, 6])`), the parent stepping its 2 envs one by one and the
   worker its 6 in two groups of 3 (`env_groups([2, 2], within_workers=True)`): the parent
   also batches every reply, so it steps fewer envs and gets a reply per 3 of the worker's
-  env steps, and
-  the worker's queue of 6 lasts longer through a reset of one of the parent's envs
-  (~11 ms, some 20 env steps) that keeps the parent from answering.
-  For callers that act on each group as it comes (a policy that needs all envs
-  at once gains nothing over ``_groups``);
+  env steps, and the worker's queue of 6 lasts longer through a reset of one of the
+  parent's envs (~11 ms, some 20 env steps) that keeps the parent from answering. For
+  callers that act on each group as it comes (a policy that needs all envs at once gains
+  nothing over ``_groups``);
 * ``independent``: two processes each stepping its own env with nothing between them,
   the ceiling for two workers on this machine at that moment.
 """
@@ -359,9 +358,9 @@ def _measure_preset(preset: str, secs: float, rounds: int, seed: int, pairs: int
         "2x4_any": VectorEnv([fn] * 8, num_workers=2),
         "2x8_any": VectorEnv([fn] * 16, num_workers=2),
         "2x4_parent_any": VectorEnv([fn] * 8, num_workers=2, parent_steps=True),
-        # the same with uneven blocks (`block_sizes`): the parent, which also batches every
-        # reply, steps 2 envs, the worker 6, whose queue then lasts longer through the
-        # parent's resets
+        # uneven blocks (`block_sizes`): the parent, which also batches every reply, steps
+        # 2 envs, the worker 6 (in two groups of 3, `ANY_GROUPS`), whose queue then lasts
+        # longer through the parent's resets
         "2+6_parent_any": VectorEnv(
             [fn] * 8, num_workers=2, parent_steps=True, block_sizes=[2, 6]
         ),
