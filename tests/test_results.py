@@ -174,7 +174,7 @@ def test_the_val_split_is_still_the_one_the_results_ran_on(tmp_path):
 
     digests = {json.loads((r / "config.json").read_text())["episodes_digest"] for r in RUNS}
     assert len(digests) == 1
-    episodes = load_split_episodes("val", data_dir=tmp_path)
+    episodes = load_split_episodes("val", data_dir=tmp_path, world=1)
     assert len(episodes) == 994
     assert _episodes_digest(episodes) == digests.pop()
 

@@ -159,6 +159,7 @@ class TrainConfig:
     workers: int = 2
     parent_steps: bool = False
     split: str | None = "train"
+    world: int = 2  # the split's world (hybridnav.scenes.procedural.world_config)
     dataset: str | None = None
     scenes: str | None = None
     data_dir: str | None = None
@@ -199,6 +200,8 @@ class TrainConfig:
             raise ValueError(f"parent_steps must be true or false, got {self.parent_steps!r}")
         if self.dataset is None and self.split is None:
             raise ValueError("give a split (e.g. train) or a dataset with its scenes root")
+        if isinstance(self.world, bool) or self.world not in (1, 2):
+            raise ValueError(f"world must be 1 or 2 (the generator's worlds), got {self.world!r}")
         if self.dataset is not None and self.scenes is None:
             raise ValueError("a dataset needs its scenes root: set scenes: DIR")
         if self.device not in ("auto", "cpu", "cuda") and not str(self.device).startswith("cuda:"):

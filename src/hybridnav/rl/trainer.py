@@ -288,7 +288,7 @@ class NeuralTrainer:
         if c.dataset is not None:
             return [dict(env_config=env, dataset=c.dataset, scenes_root=c.scenes, **wrap)
                     for _ in range(n)]  # fmt: skip
-        data = ensure_split(c.split, c.data_dir, 0)
+        data = ensure_split(c.split, c.data_dir, 0, world=c.world)
         if data.dataset_path is not None:
             return [dict(env_config=env, dataset=str(data.dataset_path),
                          scenes_root=str(data.scenes_dir), **wrap)

@@ -86,6 +86,7 @@ class RoomPlanner:
     inner: Rect
     reserved: list[Rect]
     windows: list[Rect]
+    free_margin: float = FREE_MARGIN  # default room to walk round free-standing groups
 
     def __post_init__(self) -> None:
         self.taken: list[Rect] = []
@@ -150,9 +151,11 @@ class RoomPlanner:
         return F.move_group(group, side, dx, dz)
 
     def free(
-        self, group: list[Piece], margin: float = FREE_MARGIN, tries: int = 24
+        self, group: list[Piece], margin: float | None = None, tries: int = 24
     ) -> list[Piece] | None:
-        """Put a free-standing group (centred on the origin) somewhere in the room."""
+        """Put a free-standing group (centred on the origin) somewhere in the room, `margin`
+        (default `free_margin`) from the walls and other groups."""
+        margin = self.free_margin if margin is None else margin
         x0, z0, x1, z1 = self.inner
         for _ in range(tries):
             k = int(self.rng.integers(4))

@@ -109,14 +109,22 @@ _TYPE_ORDER = [
 ]
 
 
-def _room_types(rng: np.random.Generator, rects: list[Rect]) -> list[str]:
+def _room_types(rng: np.random.Generator, rects: list[Rect], archetype: str = "apartment"
+                ) -> list[str]:  # fmt: skip
     """Largest room is the living room, smallest the bathroom (from 3 rooms), the rest
-    get the other types of the list in a random order."""
+    get the other types of the list in a random order. An open-plan office is offices
+    (its largest the open floor) around a bathroom."""
     n = len(rects)
     types = [_TYPE_ORDER[i % len(_TYPE_ORDER)] for i in range(n)]
     area = [(r[2] - r[0]) * (r[3] - r[1]) for r in rects]
     order = sorted(range(n), key=lambda i: (-area[i], i))
     out = [""] * n
+    if archetype == "office":
+        for i in order:
+            out[i] = "office"
+        if n >= 3:
+            out[order[-1]] = "bathroom"
+        return out
     out[order[0]] = "living"
     rest = types[1:]
     if n >= 3:
@@ -179,7 +187,11 @@ def make_layout(rng: np.random.Generator, cfg: GeneratorConfig, n_rooms: int) ->
     area = n_rooms * math.exp(float(rng.uniform(lo, hi)))
     aspect = float(rng.uniform(1.0, 1.6))
     corridor = n_rooms >= 4 and rng.random() < cfg.corridor_prob
-    cw = _snap(float(rng.uniform(1.3, 1.7))) if corridor else 0.0
+    cw = (
+        _snap(float(rng.uniform(cfg.min_corridor_width, cfg.max_corridor_width)))
+        if corridor
+        else 0.0
+    )
     w, d = math.sqrt(area * aspect), math.sqrt(area / aspect)
     if rng.random() < 0.5:
         w, d = d, w
@@ -218,7 +230,7 @@ def make_layout(rng: np.random.Generator, cfg: GeneratorConfig, n_rooms: int) ->
         rects = _bsp(rng, (0.0, 0.0, w, d), n_rooms, lines, min_side)
     if len(rects) < min(n_rooms, cfg.min_rooms):
         return None
-    types = _room_types(rng, rects)
+    types = _room_types(rng, rects, cfg.archetype)
     rooms = []
     count: dict[str, int] = {}
     for r, ty in zip(rects, types, strict=True):
@@ -321,14 +333,21 @@ def make_layout(rng: np.random.Generator, cfg: GeneratorConfig, n_rooms: int) ->
     return Layout(w, d, height, rooms, lines, openings, doors, windows)
 
 
-def reserved_zones(layout: Layout, ri: int, variant: int = 0) -> tuple[list[Rect], list[Rect]]:
+def reserved_zones(
+    layout: Layout,
+    ri: int,
+    variant: int = 0,
+    lane_width: float = LANE_WIDTH,
+    door_depth: float = DOOR_ZONE_DEPTH,
+) -> tuple[list[Rect], list[Rect]]:
     """Door clearance zones + lanes joining them (nothing may stand there), and the strips
-    in front of windows (no tall furniture) of room ri."""
+    in front of windows (no tall furniture) of room ri. Lived-in homes keep narrower lanes
+    than show flats: `lane_width` and `door_depth` say how much."""
     room = layout.rooms[ri]
     x0, z0, x1, z1 = room.inner
     zones: list[Rect] = []
     ends: list[tuple[float, float]] = []
-    dd, side = DOOR_ZONE_DEPTH, DOOR_ZONE_SIDE
+    dd, side = door_depth, DOOR_ZONE_SIDE
     for door in layout.doors:
         if ri not in door["rooms"]:
             continue
@@ -340,7 +359,7 @@ def reserved_zones(layout: Layout, ri: int, variant: int = 0) -> tuple[list[Rect
             zones.append(
                 (min(wall, wall + inward * dd), a - side, max(wall, wall + inward * dd), b + side)
             )
-            ends.append((wall + inward * (dd - LANE_WIDTH / 2), 0.5 * (a + b)))
+            ends.append((wall + inward * (dd - lane_width / 2), 0.5 * (a + b)))
         else:
             z = door["center"][1]
             inward = 1.0 if abs(z - z0) < abs(z - z1) else -1.0
@@ -348,19 +367,19 @@ def reserved_zones(layout: Layout, ri: int, variant: int = 0) -> tuple[list[Rect
             zones.append(
                 (a - side, min(wall, wall + inward * dd), b + side, max(wall, wall + inward * dd))
             )
-            ends.append((0.5 * (a + b), wall + inward * (dd - LANE_WIDTH / 2)))
+            ends.append((0.5 * (a + b), wall + inward * (dd - lane_width / 2)))
     if room.type == "corridor":
         h = CORRIDOR_LANE / 2
         cx, cz = 0.5 * (x0 + x1), 0.5 * (z0 + z1)
         zones.append((x0, cz - h, x1, cz + h) if x1 - x0 >= z1 - z0 else (cx - h, z0, cx + h, z1))
     elif len(ends) > 1:
-        m = LANE_WIDTH / 2 + 0.05
+        m = lane_width / 2 + 0.05
         hub = (
             float(np.clip(np.mean([e[0] for e in ends]), x0 + m, x1 - m)),
             float(np.clip(np.mean([e[1] for e in ends]), z0 + m, z1 - m)),
         )
         for k, e in enumerate(ends):  # variants route the lanes' L-bends differently
-            zones += lane(e, hub, LANE_WIDTH, z_first=variant == 1 or (variant == 2 and k % 2))
+            zones += lane(e, hub, lane_width, z_first=variant == 1 or (variant == 2 and k % 2))
     wins: list[Rect] = []
     for win in layout.windows:
         if win["room"] != ri:

@@ -32,7 +32,7 @@ import numpy as np
 import skfmm
 from scipy import ndimage
 
-from hybridnav.scenes.scene import Scene, SemanticClass
+from hybridnav.scenes.scene import Material, Scene, SemanticClass
 
 UP_NORMAL_Y = 0.85  # faces with normal y above this are floor-like (about 32 deg of slope)
 FIELD_CACHE_SIZE = 64  # geodesic fields kept per grid (one per goal; float32, read-only)
@@ -67,6 +67,31 @@ class AgentSpec:
                 f"AgentSpec needs 0 <= max_step < height, got max_step={self.max_step}, "
                 f"height={self.height}"
             )
+
+
+def agent_for(scene: Scene) -> AgentSpec:
+    """The agent a scene was built for: ``scene.meta.extra["agent"]`` where the generator
+    recorded one (its world fixes how high a step the robot's base climbs), else the
+    default `AgentSpec`. Why per scene: the climbable step is what separates a threshold
+    the robot drives over from one it is stopped by, and a world is made for one robot."""
+    spec = scene.meta.extra.get("agent") if isinstance(scene.meta.extra, dict) else None
+    if not isinstance(spec, dict):
+        return AgentSpec()
+    try:
+        return AgentSpec(**{k: float(spec[k]) for k in ("radius", "height", "max_step")
+                            if k in spec})  # fmt: skip
+    except (TypeError, ValueError) as e:
+        raise ValueError(
+            f"scene {scene.meta.name!r}: meta.extra['agent'] = {spec!r} is not an agent spec "
+            f"({e}); it needs numbers radius, height, max_step"
+        ) from None
+
+
+def _solid_faces(scene: Scene) -> np.ndarray | None:
+    """Mask of the faces the agent's body meets, or None when all are (the common case):
+    PHANTOM faces (a scan's floating fragments) are seen by the camera, not met by the body."""
+    phantom = scene.face_material == int(Material.PHANTOM)
+    return ~phantom if phantom.any() else None
 
 
 # -- geometry helpers -----------------------------------------------------------------------
@@ -223,6 +248,9 @@ def detect_floor_y(scene: Scene, max_step: float = 0.10, min_area: float = 0.1) 
         )
     normals = scene.face_normals()
     up = (normals[:, 1] > UP_NORMAL_Y) & (areas > 1e-12)
+    solid = _solid_faces(scene)
+    if solid is not None:
+        up &= solid
     labelled = up & np.isin(scene.face_class, [SemanticClass.FLOOR, SemanticClass.CARPET])
     use = labelled if areas[labelled].sum() >= min_area else up
     if areas[use].sum() < min_area:
@@ -715,10 +743,13 @@ def _ring_bridges(sub: np.ndarray, ring: np.ndarray) -> np.ndarray:
 
 
 def build_navgrid(
-    scene: Scene, agent: AgentSpec = AgentSpec(), cell: float = 0.05, floor_y: float | None = None
+    scene: Scene, agent: AgentSpec | None = None, cell: float = 0.05, floor_y: float | None = None
 ) -> NavGrid:
-    """Navigable grid of the level at `floor_y` (auto-detected when None) for `agent`."""
+    """Navigable grid of the level at `floor_y` (auto-detected when None) for `agent`
+    (None: the scene's own, `agent_for`). PHANTOM faces are not solid and are left out."""
     name = scene.meta.name
+    if agent is None:
+        agent = agent_for(scene)
     if not (cell > 0 and math.isfinite(cell)):
         raise ValueError(f"cell must be a positive number of metres, got {cell}")
     if floor_y is None:
@@ -739,8 +770,10 @@ def build_navgrid(
             "Otherwise pass a coarser cell"
         )
     origin, shape = (ox, oz), (nz, nx)
-    tri = scene.vertices[scene.faces].astype(np.float64)
-    normals = scene.face_normals()
+    solid = _solid_faces(scene)
+    faces = scene.faces if solid is None else scene.faces[solid]
+    tri = scene.vertices[faces].astype(np.float64)
+    normals = scene.face_normals() if solid is None else scene.face_normals()[solid]
 
     # Floor: up-facing surface within max_step of the level under each cell centre.
     up = normals[:, 1] > UP_NORMAL_Y

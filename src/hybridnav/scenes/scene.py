@@ -34,6 +34,10 @@ class SemanticClass(IntEnum):
     GLASS_PARTITION = 14
     WINDOW = 15
     CARPET = 16
+    MIRROR = 17
+    RAILING = 18
+    ARTIFACT = 19  # a scan's floating fragment or surface noise
+    LOW_OBSTACLE = 20  # shoes, bowls, cables, thresholds: below a depth map's height band
 
 
 class Material(IntEnum):
@@ -42,12 +46,24 @@ class Material(IntEnum):
     GLASS: the depth sensor sees through it, RGB shows a tinted pane.
     DARK: absorbs the depth sensor's infrared light (drops out to 0 under noise).
     TEXTURED_FLOOR: a floor with a visible pattern (planks, tiles).
+    MIRROR: a planar mirror; camera and depth sensor both report the reflected room (the
+        optical path), so a map built from depth sees free space behind it. It is solid.
+    GLOSSY: a polished floor; specular, so the projector's light leaves at grazing
+        incidence and the depth sensor gets no return from far floor pixels.
+    HIDDEN: solid but never drawn: a hole in a scanned wall or floor, a thin part the
+        reconstruction lost. The agent meets it; its camera does not see it.
+    PHANTOM: drawn but not solid: a scan's floating fragment or a fused gap. The camera
+        sees it; the agent walks through it.
     """
 
     MATTE = 0
     GLASS = 1
     DARK = 2
     TEXTURED_FLOOR = 3
+    MIRROR = 4
+    GLOSSY = 5
+    HIDDEN = 6
+    PHANTOM = 7
 
 
 # Colours for pictures (top-down maps, semantic images), one per class id.
@@ -69,6 +85,10 @@ CLASS_COLORS: dict[SemanticClass, tuple[int, int, int]] = {
     SemanticClass.GLASS_PARTITION: (120, 220, 240),
     SemanticClass.WINDOW: (170, 240, 255),
     SemanticClass.CARPET: (180, 60, 60),
+    SemanticClass.MIRROR: (200, 200, 255),
+    SemanticClass.RAILING: (90, 90, 90),
+    SemanticClass.ARTIFACT: (255, 0, 255),
+    SemanticClass.LOW_OBSTACLE: (255, 150, 0),
 }
 
 

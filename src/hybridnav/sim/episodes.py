@@ -609,7 +609,7 @@ def generate_for_scenes(
     for (scene_id, scene), count in zip(scenes, counts, strict=True):
         if count == 0:
             continue
-        grid = build_navgrid(scene, agent or AgentSpec())
+        grid = build_navgrid(scene, agent)
         episodes += sample_episodes(
             scene_id,
             grid,
@@ -652,10 +652,17 @@ def _code_fingerprint() -> str:
     return h.hexdigest()[:16]
 
 
-def _expected_manifest(split: str, seed: int, count: int, per_scene: list[int]) -> dict:
+def _expected_manifest(
+    split: str, seed: int, count: int, per_scene: list[int], world: int = 1
+) -> dict:
     from hybridnav import __version__
+    from hybridnav.scenes.procedural import world_config
 
+    cfg = world_config(world)
+    agent = AgentSpec(cfg.agent_radius, cfg.agent_height, cfg.agent_max_step)
+    world_keys = {} if world == 1 else {"world": int(world)}  # world 1's manifest as it was
     return {
+        **world_keys,
         "format": SPLIT_FORMAT,
         "format_version": SPLIT_FORMAT_VERSION,
         "hybridnav_version": __version__,
@@ -665,7 +672,7 @@ def _expected_manifest(split: str, seed: int, count: int, per_scene: list[int]) 
         "scene_count": int(count),
         "episodes_per_scene": per_scene,
         "episodes": int(sum(per_scene)),
-        "agent": asdict(AgentSpec()),
+        "agent": asdict(agent),
         "sampler": {
             "min_geodesic": MIN_GEODESIC,
             "max_geodesic": MAX_GEODESIC,
@@ -704,10 +711,14 @@ def ensure_split(
     scene_count: int | None = None,
     episodes_per_scene: int | None = None,
     progress: bool = True,
+    world: int | None = None,
 ) -> SplitData:
     """The default scenes (and, but for train, the dataset) of `split`, built on first use.
 
-    Scenes are `generate_scene(split, i, seed)` saved as ``NAME.glb``; episodes are
+    `world` picks the generator (`hybridnav.scenes.procedural.world_config`; None: the
+    default world, 2); world 1 is the first releases' apartments, kept so that their
+    committed results stay reproducible. Scenes are `generate_scene(split, i, seed,
+    world_config(world))` saved as ``NAME.glb``; episodes are
     `SPLIT_EPISODES[split]` spread over them with `split_counts`, sampled with a generator
     per scene (`scene_rng`). The result lives in ``DATA_DIR/splits/SPLIT-seedS/`` (DATA_DIR:
     `data_dir`, else ``$HYBRIDNAV_DATA``, else ``~/.cache/hybridnav``) with a manifest of
@@ -717,8 +728,16 @@ def ensure_split(
     `scene_count` / `episodes_per_scene` override the sizes (tests, quick looks); such
     splits get their own folder."""
     from hybridnav.scenes.loaders import save_scene
-    from hybridnav.scenes.procedural import SPLITS, generate_scene, scene_seed
+    from hybridnav.scenes.procedural import (
+        DEFAULT_WORLD,
+        SPLITS,
+        generate_scene,
+        scene_seed,
+        world_config,
+    )
 
+    world = DEFAULT_WORLD if world is None else world
+    gen_config = world_config(world)  # validates the world
     scene_seed(split, 0, seed)  # validates split and seed before any work
     count = SPLITS[split] if scene_count is None else scene_count
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
@@ -738,11 +757,11 @@ def ensure_split(
             split_counts(SPLIT_EPISODES[split], count) if SPLIT_EPISODES[split] else [0] * count
         )
     root = Path(data_dir).expanduser() if data_dir is not None else default_data_dir()
-    name = f"{split}-seed{seed}"
+    name = f"{split}-seed{seed}" if world == 1 else f"{split}-w{world}-seed{seed}"
     if scene_count is not None or episodes_per_scene is not None:
         name += f"-{count}x{episodes_per_scene if episodes_per_scene is not None else 'default'}"
     target = root / "splits" / name
-    expected = _expected_manifest(split, seed, count, per_scene)
+    expected = _expected_manifest(split, seed, count, per_scene, world)
     hit = _cached(target, expected)
     if hit is not None:
         return hit
@@ -773,7 +792,7 @@ def ensure_split(
                 for i in tqdm(
                     range(count), desc=f"{split} split", unit="scene", disable=not progress
                 ):
-                    scene = generate_scene(split, i, seed=seed)
+                    scene = generate_scene(split, i, seed=seed, config=gen_config)
                     path = save_scene(scene, tmp / "scenes" / f"{scene.meta.name}.glb")
                     names.append(scene.meta.name)
                     generator.append(scene.meta.extra.get("generator"))
@@ -824,10 +843,10 @@ def _lock(path: Path) -> Iterator[None]:
 
 
 def load_split_episodes(
-    split: str, data_dir: str | Path | None = None, seed: int = 0
+    split: str, data_dir: str | Path | None = None, seed: int = 0, world: int | None = None
 ) -> list[Episode]:
-    """The default dataset of `split` (built and cached on first use)."""
-    data = ensure_split(split, data_dir, seed)
+    """The default dataset of `split` in `world` (built and cached on first use)."""
+    data = ensure_split(split, data_dir, seed, world=world)
     if data.dataset_path is None:
         raise ValueError(
             f"split {split!r} has no fixed dataset: its episodes are sampled on the fly"
