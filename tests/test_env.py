@@ -410,7 +410,7 @@ def test_episodes_sampled_on_the_fly_over_scenes(apartment, room):
     first = [env.reset(seed=3)[1] for _ in range(1)] + [env.reset()[1] for _ in range(7)]
     again = [env.reset(seed=3)[1]] + [env.reset()[1] for _ in range(7)]
     assert [i["distance_to_goal"] for i in first] == [i["distance_to_goal"] for i in again]
-    assert {i["scene_id"] for i in first} == {"val_0_000.glb", "room6x3.glb"}
+    assert {i["scene_id"] for i in first} == {f"{scene.meta.name}.glb", "room6x3.glb"}
     assert all(1.0 <= i["geodesic_distance"] <= 30.0 for i in first)
     assert len({i["episode_id"] for i in first}) == len(first)
 

@@ -15,14 +15,18 @@ from scipy.special import ndtr
 from hybridnav.scenes.primitives import box_room
 from hybridnav.scenes.scene import Material, SceneMeta, SemanticClass
 from hybridnav.sim.noise import (
+    DEFAULT_REDWOOD_FIT,
     DEPTH_NOISE_NAMES,
+    REDWOOD_FITS,
     TABLE_ENV_VAR,
     DepthNoise,
     NoDepthNoise,
     RedwoodNoise,
     apply_materials,
+    distortion_unit_mask,
     distortion_zero_mask,
     fit_distortion_coefficients,
+    fit_residual_statistics,
     fitted_distortion_table,
     load_distortion_table,
     make_depth_noise,
@@ -65,9 +69,10 @@ def data_pixels(h: int, w: int) -> np.ndarray:
     return inner
 
 
-# -- the shipped fit of the published table ------------------------------------------------
-def test_fit_matches_the_published_table(published: np.ndarray) -> None:
-    fit = fitted_distortion_table()
+# -- the shipped fits of the published table -----------------------------------------------
+@pytest.mark.parametrize("name", REDWOOD_FITS)
+def test_fit_matches_the_published_table(published: np.ndarray, name: str) -> None:
+    fit = fitted_distortion_table(fit=name)
     assert fit.shape == published.shape == (80, 80, 5) and fit.dtype == np.float32
     pub_zero, fit_zero = published == 0, fit == 0
     mask_agreement = (pub_zero == fit_zero).mean()
@@ -79,7 +84,7 @@ def test_fit_matches_the_published_table(published: np.ndarray) -> None:
         for b in range(5)
     ]
     print(
-        f"\nRedwood table fit: zero mask agreement {mask_agreement:.4f}, median |rel err| "
+        f"\nRedwood table {name}: zero mask agreement {mask_agreement:.4f}, median |rel err| "
         f"{np.median(rel):.5f} (p95 {np.percentile(rel, 95):.5f}, max {rel.max():.4f}); "
         f"'factor 1' baseline median {np.median(baseline):.5f}; per bin "
         + ", ".join(f"{e:.5f}" for e in per_bin)
@@ -114,9 +119,22 @@ def test_zero_mask_rule_is_the_tables_border_exactly(published: np.ndarray) -> N
 def test_shipped_coefficients_are_the_least_squares_fit_of_the_table(published) -> None:
     from hybridnav.sim import noise
 
-    refit = fit_distortion_coefficients(published)
+    refit = fit_distortion_coefficients(published, "fit-v1")
     np.testing.assert_allclose(refit, noise._FIT_COEFFS, rtol=0, atol=1e-6)
     assert noise._FIT_COEFFS.size <= 80  # compact: "a few dozen" numbers
+    refit = fit_distortion_coefficients(published, "fit-v2")
+    assert refit.shape == noise._FIT_V2_COEFFS.shape == (5, 45)
+    np.testing.assert_allclose(refit, noise._FIT_V2_COEFFS, rtol=0, atol=1e-6)
+    rms, corr = fit_residual_statistics(published)
+    np.testing.assert_allclose(rms, noise._FIT_V2_RESIDUAL_RMS, rtol=1e-4)
+    np.testing.assert_allclose(corr, noise._FIT_V2_RESIDUAL_CORR, rtol=0, atol=1e-4)
+    # fit-v2's numbers, unit-region rule included, are a few hundred, not a table
+    n_rule = sum(map(len, (noise._UNIT_LEFT_END, noise._UNIT_RIGHT_START))) + 2 * sum(
+        map(len, (noise._UNIT_PATCH, noise._UNIT_HOLES))
+    )
+    n_v2 = refit.size + rms.size + 10 + len(noise._FIT_V2_FILTER) + n_rule
+    print(f"\nfit-v2: {n_v2} numbers ({n_rule} of them the unit-region rule)")
+    assert n_v2 < 500 < published.size / 50
 
 
 def test_table_can_be_given_by_path_or_environment(published, monkeypatch, tmp_path) -> None:
@@ -152,6 +170,210 @@ def test_bad_table_files_are_clear_errors(tmp_path, monkeypatch) -> None:
         RedwoodNoise(table_path=text)
 
 
+# -- fit-v1 kept, fit-v2 made for the table's error spread -----------------------------------
+# sha256 of fit-v1's table and of two frames of noise with it, as made before fit-v2 existed:
+# the committed runs (env_config without redwood_fit) used these bits.
+FIT_V1_TABLE_SHA256 = "0e5c75bfc18ee94783121f6181d7bb30e4cad733681cca5bb9ea7bacc2f7ed44"
+FIT_V1_WALL_SHA256 = "0a63da4d34bfbd74d35ce340416c03376caa3ee68505a95f28236c32e24a59a7"
+FIT_V1_PLUS_SHA256 = "9fdc8b2cdc263ca80c0577ccdad78fc70e628f794348151389aeda4921ddaad3"
+# fit-v2's table: runs made with it replay only while these bits stay
+FIT_V2_TABLE_SHA256 = "7da97aee6e9e7574ad3840e74c230224ff3d2f05a27021353bff2001f2c2fda3"
+
+
+def _sha256(a: np.ndarray) -> str:
+    import hashlib
+
+    return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
+
+
+def test_fit_v1_is_bit_for_bit_what_earlier_runs_used(monkeypatch) -> None:
+    monkeypatch.delenv(TABLE_ENV_VAR, raising=False)
+    assert _sha256(fitted_distortion_table(fit="fit-v1")) == FIT_V1_TABLE_SHA256
+    model = RedwoodNoise(table="fit-v1")
+    assert _sha256(model.table) == FIT_V1_TABLE_SHA256
+    wall4 = model(wall(4.0, (64, 64)), np.random.default_rng(0))
+    assert _sha256(wall4) == FIT_V1_WALL_SHA256
+    depth = np.random.default_rng(1).uniform(0.2, 12.0, (120, 160)).astype(np.float32)
+    plus = make_depth_noise("redwood+", table="fit-v1")(depth, np.random.default_rng(2))
+    assert _sha256(plus) == FIT_V1_PLUS_SHA256
+
+
+def test_fit_v2_table_is_pinned_made_once_and_read_only_inside(monkeypatch) -> None:
+    from hybridnav.sim import noise
+
+    monkeypatch.delenv(TABLE_ENV_VAR, raising=False)
+    a = fitted_distortion_table()
+    assert DEFAULT_REDWOOD_FIT == "fit-v2" and _sha256(a) == FIT_V2_TABLE_SHA256
+    a[40, 40, 2] = 7.0  # a copy: the shared one is untouched
+    noise._builtin_table.cache_clear()  # made afresh: the same bits
+    assert _sha256(fitted_distortion_table(fit="fit-v2")) == FIT_V2_TABLE_SHA256
+    assert _sha256(RedwoodNoise().table) == FIT_V2_TABLE_SHA256
+    assert not noise._builtin_table("fit-v2").flags.writeable
+    # from the shipped coefficients given explicitly: the same table
+    same = fitted_distortion_table(noise._FIT_V2_COEFFS, fit="fit-v2")
+    assert _sha256(same) == FIT_V2_TABLE_SHA256
+    with pytest.raises(ValueError, match=r"fit-v2 has 45 coefficients per bin"):
+        fitted_distortion_table(noise._FIT_COEFFS, fit="fit-v2")
+
+
+def test_unit_mask_rule_is_the_tables_9m_region_of_factor_1_exactly(published) -> None:
+    unit = distortion_unit_mask()
+    np.testing.assert_array_equal(unit, (published[..., 4] == 1.0) & ~distortion_zero_mask())
+    assert 0.15 < unit.sum() / (~distortion_zero_mask()).sum() < 0.18  # 912 of 5,600 blocks
+    v2 = fitted_distortion_table(fit="fit-v2")
+    assert np.all(v2[..., 4][unit] == 1.0)
+    np.testing.assert_array_equal(v2 == 0, published == 0)  # the same border, every bin
+
+
+def _lag1(x: np.ndarray, cells: np.ndarray) -> tuple[float, float]:
+    """Lag-1 autocorrelation of x over `cells` along a row and along a column."""
+    out = []
+    for a, b, ok in ((x[:, :-1], x[:, 1:], cells[:, :-1] & cells[:, 1:]),
+                     (x[:-1], x[1:], cells[:-1] & cells[1:])):  # fmt: skip
+        out.append(float(np.corrcoef(a[ok], b[ok])[0, 1]))
+    return out[0], out[1]
+
+
+def test_fit_v2_has_the_tables_spread_per_bin_and_between_bins(published) -> None:
+    from hybridnav.sim import noise
+
+    pub = published.astype(np.float64)
+    v2 = fitted_distortion_table(fit="fit-v2").astype(np.float64)
+    v1 = fitted_distortion_table(fit="fit-v1").astype(np.float64)
+    data = ~distortion_zero_mask()
+    for b in range(5):  # mean and spread of every bin over its data blocks: the table's
+        assert v2[..., b][data].mean() == pytest.approx(pub[..., b][data].mean(), abs=1e-6)
+        assert v2[..., b][data].std() == pytest.approx(pub[..., b][data].std(), rel=1e-4)
+    # fit-v1 lacks part of the spread in every bin (8-45 % of the std)
+    lacking = [1 - v1[..., b][data].std() / pub[..., b][data].std() for b in range(5)]
+    assert min(lacking) > 0.05
+    # between bins (it sets the spread at depths between the bin centres): the residuals'
+    # correlation is the table's where every bin is fitted; the tables' differ a little more,
+    # as the 9 m bin is fitted on fewer blocks than the others
+    np.testing.assert_allclose(np.corrcoef(v2[data].T), np.corrcoef(pub[data].T), atol=0.025)
+    # the procedural residual: the table residual's RMS (by construction) and about its
+    # correlation with the neighbouring block, along a row and a column
+    cells = noise._fit_cells("fit-v2")
+    smooth = noise._fit_basis(noise._FIT_V2_TERMS) @ noise._FIT_V2_COEFFS.T
+    for b in range(5):
+        r_pub, r_v2 = pub[..., b] - smooth[..., b], v2[..., b] - smooth[..., b]
+        keep = cells[..., b]
+        assert np.sqrt(np.mean(r_v2[keep] ** 2)) == pytest.approx(
+            np.sqrt(np.mean(r_pub[keep] ** 2)), rel=2e-3
+        )
+        lag_pub, lag_v2 = _lag1(r_pub, keep), _lag1(r_v2, keep)
+        print(
+            f"bin {b}: residual lag-1 autocorrelation (row, column) table "
+            f"{lag_pub[0]:.2f}, {lag_pub[1]:.2f}; fit-v2 {lag_v2[0]:.2f}, {lag_v2[1]:.2f}"
+        )
+        assert abs(lag_v2[0] - lag_pub[0]) < 0.15 and abs(lag_v2[1] - lag_pub[1]) < 0.15
+        # noise, not the table: fit-v2's residual is uncorrelated with the table's
+        assert abs(np.corrcoef(r_v2[keep], r_pub[keep])[0, 1]) < 0.1
+
+
+WALL_DEPTHS = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0, 8.5,
+               9.0, 9.5)  # fmt: skip
+
+
+def wall_statistics(model: RedwoodNoise, z: float, frames: int = 6) -> tuple[float, ...]:
+    """(bias, error std, dropout fraction) of a model on a 256x256 wall at z metres: the
+    error over the returned pixels of `frames` frames (seeds 0, 1, ...)."""
+    errors, dropped = [], 0
+    for seed in range(frames):
+        out = model(wall(z), np.random.default_rng(seed))
+        errors.append(out[out > 0] - np.float32(z))
+        dropped += int((out == 0).sum())
+    e = np.concatenate(errors).astype(np.float64)
+    return float(e.mean()), float(e.std()), dropped / (frames * 256 * 256)
+
+
+def test_fit_v2_wall_error_spread_matches_the_published_table(published, monkeypatch) -> None:
+    monkeypatch.delenv(TABLE_ENV_VAR, raising=False)
+    real = RedwoodNoise(table_path=SHARED_TABLE)
+    v1, v2 = RedwoodNoise(table="fit-v1"), RedwoodNoise(table="fit-v2")
+    print("\nwall error std, 256x256, 6 frames: depth m, table m, fit-v1 m, fit-v2 m, "
+          "v1/table, v2/table; bias mm table / v1 / v2")  # fmt: skip
+    ratios_v1 = []
+    for z in WALL_DEPTHS:
+        (b_t, s_t, d_t), (b_1, s_1, d_1), (b_2, s_2, d_2) = (
+            wall_statistics(m, z) for m in (real, v1, v2)
+        )
+        ratios_v1.append(s_1 / s_t)
+        print(f"{z:4.1f} {s_t:.4f} {s_1:.4f} {s_2:.4f} {s_1 / s_t:.3f} {s_2 / s_t:.3f}; "
+              f"{1e3 * b_t:+.1f} / {1e3 * b_1:+.1f} / {1e3 * b_2:+.1f}")  # fmt: skip
+        assert s_2 == pytest.approx(s_t, rel=0.02), z  # the spread: within 2 %
+        assert abs(b_2 - b_t) < 0.003 + 0.005 * s_t, z  # the bias: within a few mm
+        assert d_2 == d_1 == d_t, z  # the same pixels return
+    assert min(ratios_v1) < 0.9  # what fit-v2 is for: fit-v1 is too gentle
+
+
+def test_fit_is_chosen_by_name_and_named_in_repr(monkeypatch, tmp_path) -> None:
+    monkeypatch.delenv(TABLE_ENV_VAR, raising=False)
+    assert REDWOOD_FITS == ("fit-v1", "fit-v2")
+    default, v1 = RedwoodNoise(), RedwoodNoise(table="fit-v1")
+    assert default.fit == "fit-v2" and v1.fit == "fit-v1" and default.table_path is None
+    assert "table='fit-v2'" in repr(default) and "table='fit-v1'" in repr(v1)
+    assert "table='fit-v1'" in repr(make_depth_noise("redwood+", table="fit-v1"))
+    np.testing.assert_array_equal(v1.table, fitted_distortion_table(fit="fit-v1"))
+    assert not np.array_equal(default.table, v1.table)
+    d = wall(5.0, (64, 64))
+    assert not np.array_equal(default(d, np.random.default_rng(0)), v1(d, np.random.default_rng(0)))
+    for bad in ("fit-v3", "FIT-V2", "", 2):
+        with pytest.raises(ValueError, match="unknown Redwood table fit .* 'fit-v1', 'fit-v2'"):
+            RedwoodNoise(table=bad)
+    with pytest.raises(ValueError, match="unknown Redwood table fit"):
+        make_depth_noise("none", table="v2")
+    # a pickled model keeps its fit; one pickled before fit-v2 (no `fit`) is fit-v1
+    again = pickle.loads(pickle.dumps(v1))
+    assert again.fit == "fit-v1" and np.array_equal(again.table, v1.table)
+    state = v1.__getstate__()
+    del state["fit"]
+    old = RedwoodNoise.__new__(RedwoodNoise)
+    old.__setstate__(state)
+    assert old.fit == "fit-v1" and "fit-v1" in repr(old)
+
+
+def test_a_table_file_wins_over_the_fit_name(published, monkeypatch) -> None:
+    monkeypatch.delenv(TABLE_ENV_VAR, raising=False)
+    by_path = RedwoodNoise(table_path=SHARED_TABLE, table="fit-v1")
+    assert by_path.fit is None and by_path.table_path == str(SHARED_TABLE)
+    np.testing.assert_array_equal(by_path.table, published)
+    assert repr(by_path).endswith(f"table={str(SHARED_TABLE)!r})")
+    monkeypatch.setenv(TABLE_ENV_VAR, str(SHARED_TABLE))  # the variable, too
+    for fit in REDWOOD_FITS:
+        np.testing.assert_array_equal(make_depth_noise("redwood", table=fit).table, published)
+
+
+def test_env_config_chooses_the_fit_and_saved_configs_mean_fit_v1(monkeypatch) -> None:
+    from hybridnav.sim.env import EnvConfig, PointNavEnv
+
+    monkeypatch.delenv(TABLE_ENV_VAR, raising=False)
+    assert EnvConfig().redwood_fit == "fit-v2"
+    scene = box_room().build(SceneMeta("fit"))
+    for fit in REDWOOD_FITS:
+        env = PointNavEnv(EnvConfig(depth_noise="redwood+", redwood_fit=fit), scenes=[scene])
+        assert env._depth_noise.fit == fit
+    if SHARED_TABLE.is_file():  # a table file wins over the fit
+        cfg = EnvConfig(depth_noise="redwood", redwood_table=str(SHARED_TABLE))
+        assert PointNavEnv(cfg, scenes=[scene])._depth_noise.fit is None
+    with pytest.raises(ValueError, match="EnvConfig.redwood_fit is not a built-in"):
+        EnvConfig(redwood_fit="fit-v3")
+    # a run saved before fit-v2 (no redwood_fit) reads back as fit-v1; a new one as saved
+    saved = {"depth_noise": "redwood+", "redwood_table": None, "max_steps": 500}
+    assert EnvConfig.from_saved(saved).redwood_fit == "fit-v1"
+    as_made = {**saved, "redwood_fit": "fit-v1", "glossy_dropout": 0.0}  # no glossy floors then
+    assert EnvConfig.saved_defaults(saved) == as_made
+    assert EnvConfig.from_dict(saved).redwood_fit == "fit-v2"  # a config file: the default
+    assert EnvConfig.from_saved({**saved, "redwood_fit": "fit-v2"}).redwood_fit == "fit-v2"
+    committed = Path(__file__).resolve().parents[1] / "results/val_redwood+/hybrid/config.json"
+    if committed.is_file():
+        import json
+
+        env_config = json.loads(committed.read_text())["env_config"]
+        assert "redwood_fit" not in env_config
+        assert EnvConfig.from_saved(env_config).redwood_fit == "fit-v1"
+
+
 # -- the model is Habitat's algorithm --------------------------------------------------------
 def reference_redwood(depth: np.ndarray, table: np.ndarray, t_max: float) -> np.ndarray:
     """Habitat's Redwood model with multiplier 0, restated pixel by pixel in plain Python."""
@@ -184,6 +406,7 @@ def test_noiseless_path_matches_habitats_algorithm_pixel_by_pixel(shape, publish
     for table, model in [
         (published, RedwoodNoise(multiplier=0.0, table_path=SHARED_TABLE)),
         (fitted_distortion_table(), RedwoodNoise(multiplier=0.0)),
+        (fitted_distortion_table(fit="fit-v1"), RedwoodNoise(multiplier=0.0, table="fit-v1")),
     ]:
         got = model(depth, rng).astype(np.float64)
         want = reference_redwood(depth, table, 10.0)

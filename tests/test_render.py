@@ -226,18 +226,24 @@ def _scenes() -> list[tuple[str, Scene, tuple, tuple]]:
 
 @pytest.mark.parametrize("name, scene, lo, hi, targets", _scenes(), ids=[s[0] for s in _scenes()])
 def test_agrees_with_embree_on_random_views(name: str, scene: Scene, lo, hi, targets) -> None:
+    """Hidden faces are not drawn; in a mirror's pixels depth is the reflection's (tested in
+    test_mirrors.py), so there only the ids are compared."""
     cam = CameraSpec.preset("locobot")
+    drawn = scene.face_material != Material.HIDDEN
     glass = scene.face_material == Material.GLASS
-    everything = np.ones(scene.n_faces, bool)
     with _make(cam, scene) as r:
         for eye, yaw, pitch in _views(6, seed=7, lo=lo, hi=hi, targets=targets):
             f = r.render(eye, yaw, pitch, outputs=ALL)
-            d_all, face = _embree_depth(scene, everything, cam, eye, yaw, pitch)
-            d_opaque, _ = _embree_depth(scene, ~glass, cam, eye, yaw, pitch)
-            ok_depth = np.abs(f.depth - d_all) < 0.01
-            ok_opaque = np.abs(f.depth_opaque - d_opaque) < 0.01
+            d_all, face = _embree_depth(scene, drawn, cam, eye, yaw, pitch)
+            d_opaque, face_opaque = _embree_depth(scene, drawn & ~glass, cam, eye, yaw, pitch)
             cls = np.where(face >= 0, scene.face_class[np.maximum(face, 0)], 0)
             mat = np.where(face >= 0, scene.face_material[np.maximum(face, 0)], 0)
+            mirror = mat == Material.MIRROR
+            mirror_opaque = (face_opaque >= 0) & (
+                scene.face_material[np.maximum(face_opaque, 0)] == Material.MIRROR
+            )
+            ok_depth = (np.abs(f.depth - d_all) < 0.01) | mirror | mirror_opaque
+            ok_opaque = (np.abs(f.depth_opaque - d_opaque) < 0.01) | mirror_opaque
             assert ok_depth.mean() >= 0.99, (name, eye, yaw, pitch, ok_depth.mean())
             assert ok_opaque.mean() >= 0.99, (name, eye, yaw, pitch, ok_opaque.mean())
             assert (f.semantic == cls).mean() >= 0.99, (name, eye, yaw, pitch)

@@ -21,7 +21,8 @@ what a Habitat-trained policy expects. With no image sensor the env renders noth
 oracle and metric tests run at thousands of steps per second).
 
 Depth goes through the sensor's stages in order: materials (glass shows what lies
-behind it, dark surfaces drop out; in every noise setting), then the depth noise model,
+behind it, dark surfaces and polished floors seen at grazing incidence drop out; in every
+noise setting), then the depth noise model,
 then normalisation. All random draws (noise, actuation noise, episode order, on-the-fly
 sampling) come from the env's `np_random`, seeded by ``reset(seed=...)``; within an
 episode the body (actuation noise) and the sensors draw from two streams split off it at
@@ -49,7 +50,7 @@ from gymnasium.utils import seeding
 
 from hybridnav.configs import check_keys
 from hybridnav.geometry import Pose2D, quat_to_yaw
-from hybridnav.scenes.navmesh import AgentSpec, NavGrid, build_navgrid
+from hybridnav.scenes.navmesh import NavGrid, build_navgrid
 from hybridnav.scenes.scene import Material, Scene
 from hybridnav.sim.actuation import ACTUATION_NOISE_NAMES, actuation_noise
 from hybridnav.sim.agent import ODOMETRY_MODES, Action, Agent, AgentConfig, Odometry
@@ -62,7 +63,12 @@ from hybridnav.sim.episodes import (
     resolve_scene_id,
     sample_episodes,
 )
-from hybridnav.sim.noise import DEPTH_NOISE_NAMES, SensorMaterials, make_depth_noise
+from hybridnav.sim.noise import (
+    DEPTH_NOISE_NAMES,
+    REDWOOD_FITS,
+    SensorMaterials,
+    make_depth_noise,
+)
 from hybridnav.sim.render import CameraSpec, Frame, Renderer
 
 __all__ = [
@@ -92,9 +98,14 @@ class EnvConfig:
 
     sensors: observation keys, any of `SENSORS`; the default is Habitat's PointNav dict.
     depth_noise: "none" | "redwood" | "redwood+"; redwood_table: the original distortion
-    table (.npy) instead of the built-in fit. actuation_noise: "none" | "locobot" (and
-    "locobot-ilqr", "locobot-movebase"). odometry: what the ``odometry`` sensor reports,
-    "true" (the pose change really made) or "dead_reckoning" (the commanded one).
+    table (.npy) instead of the built-in fit; redwood_fit: that built-in fit, "fit-v2" or
+    "fit-v1" (the one runs made before fit-v2 used; `from_saved` reads a saved config
+    without the key as that), ignored when redwood_table is set. actuation_noise: "none" |
+    "locobot" (and "locobot-ilqr", "locobot-movebase"). odometry: what the ``odometry``
+    sensor reports, "true" (the pose change really made) or "dead_reckoning" (the
+    commanded one). dark_dropout / glass_dropout / glossy_dropout: the IR sensor's
+    material effects (`hybridnav.sim.noise.SensorMaterials`): the chance that a dark pixel,
+    a pixel behind glass, or a polished floor's pixel at grazing incidence gives no return.
     success_radius: Habitat's task success distance, used for every episode (an episode's
     own ``goals[0].radius`` is kept in the dataset but, as in Habitat, not used for success).
     render_threads: llvmpipe rasteriser threads (None: Mesa's default; 0 with one env
@@ -113,10 +124,12 @@ class EnvConfig:
     depth_noise: str = "none"
     depth_noise_multiplier: float = 1.0
     redwood_table: str | None = None
+    redwood_fit: str = "fit-v2"
     actuation_noise: str = "none"
     actuation_noise_multiplier: float = 1.0
     dark_dropout: float = 0.5
     glass_dropout: float = 0.0
+    glossy_dropout: float = 0.9
     max_steps: int = 500
     success_radius: float = 0.2
     success_reward: float = 2.5
@@ -158,6 +171,10 @@ class EnvConfig:
             raise bad(
                 "depth_noise", f"is not a known depth noise; choose one of {DEPTH_NOISE_NAMES}"
             )
+        if self.redwood_fit not in REDWOOD_FITS:
+            raise bad(
+                "redwood_fit", f"is not a built-in Redwood table fit; choose one of {REDWOOD_FITS}"
+            )
         if str(self.actuation_noise).strip().lower() not in ACTUATION_NOISE_NAMES:
             raise bad(
                 "actuation_noise",
@@ -167,7 +184,7 @@ class EnvConfig:
             v = getattr(self, name)
             if not (_number(v) and math.isfinite(v) and v >= 0):
                 raise bad(name, "must be a finite number >= 0")
-        for name in ("dark_dropout", "glass_dropout"):
+        for name in ("dark_dropout", "glass_dropout", "glossy_dropout"):
             v = getattr(self, name)
             if not (_number(v) and 0.0 <= v <= 1.0):
                 raise bad(name, "is a probability and must lie in [0, 1]")
@@ -202,6 +219,28 @@ class EnvConfig:
         """From a config file's mapping; unknown keys are an error naming them."""
         return cls(**check_keys(cls, d, "env"))
 
+    @staticmethod
+    def saved_defaults(d: Mapping[str, Any]) -> dict[str, Any]:
+        """A saved env mapping (a run's config.json, a checkpoint's or weights file's
+        ``env``) as a dict with the fields added since it was written set to what that run
+        used, where their default has since changed what a run does (`_SAVED_DEFAULTS`):
+        compare or rebuild saved configs through this, new ones through `from_dict`."""
+        out = dict(d)
+        for key, value in _SAVED_DEFAULTS.items():
+            out.setdefault(key, value)
+        return out
+
+    @classmethod
+    def from_saved(cls, d: Mapping[str, Any]) -> EnvConfig:
+        """`from_dict` of a saved env mapping (`saved_defaults`), so that an old run
+        resumes and replays as it was made: no ``redwood_fit`` means "fit-v1"."""
+        return cls.from_dict(cls.saved_defaults(d))
+
+
+# Fields whose default changed what a run does, and the value a saved config without them
+# was made with (`EnvConfig.saved_defaults`).
+_SAVED_DEFAULTS: dict[str, Any] = {"redwood_fit": "fit-v1", "glossy_dropout": 0.0}
+
 
 @dataclass
 class _Loaded:
@@ -209,7 +248,7 @@ class _Loaded:
 
     scene: Scene
     grid: NavGrid
-    needs_materials: bool  # the scene has glass or dark faces
+    needs_materials: bool  # the scene has glass, dark or glossy faces
     has_glass: bool
 
 
@@ -292,6 +331,7 @@ class PointNavEnv(gym.Env):
             config.depth_noise_multiplier,
             config.max_depth,
             config.redwood_table,
+            table=config.redwood_fit,
         )
         self._actuation = actuation_noise(config.actuation_noise, config.actuation_noise_multiplier)
         sensors = set(config.sensors)
@@ -311,7 +351,9 @@ class PointNavEnv(gym.Env):
             False: frozenset(outputs),
             True: frozenset(outputs - {"depth"} | {"sensor"} if "depth" in outputs else outputs),
         }
-        self._materials = SensorMaterials(config.dark_dropout, config.glass_dropout)
+        self._materials = SensorMaterials(
+            config.dark_dropout, config.glass_dropout, config.glossy_dropout, self.camera
+        )
         # `_observe` fills the depth sensors first, then the others in config order; the
         # dict is reordered to the config's order only where that differs.
         self._plain_sensors = tuple(s for s in config.sensors if s not in _DEPTH_SENSORS)
@@ -339,11 +381,13 @@ class PointNavEnv(gym.Env):
         config: EnvConfig = EnvConfig(),
         data_dir: str | Path | None = None,
         seed: int = 0,
+        world: int | None = None,
         **kwargs: Any,
     ) -> PointNavEnv:
-        """The env of a default split (built and cached on first use): the dataset of
-        "val"/"custom", on-the-fly episodes over the scenes of "train"."""
-        data = ensure_split(split, data_dir, seed)
+        """The env of a default split of `world` (None: the default world; built and cached
+        on first use): the dataset of "val"/"custom", on-the-fly episodes over the scenes
+        of "train"."""
+        data = ensure_split(split, data_dir, seed, world=world)
         if data.dataset_path is None:
             return cls(config, scenes=list(data.scene_paths), **kwargs)
         return cls(
@@ -412,10 +456,11 @@ class PointNavEnv(gym.Env):
             from hybridnav.scenes.loaders import load_scene
 
             scene = load_scene(src)
-        grid = build_navgrid(scene, AgentSpec())
+        grid = build_navgrid(scene)
         mats = scene.face_material
         has_glass = bool(np.any(mats == Material.GLASS))
-        loaded = _Loaded(scene, grid, has_glass or bool(np.any(mats == Material.DARK)), has_glass)
+        special = np.isin(mats, (Material.GLASS, Material.DARK, Material.GLOSSY)).any()
+        loaded = _Loaded(scene, grid, bool(special), has_glass)
         self._cache[key] = loaded
         while len(self._cache) > self.config.scene_cache:
             self._cache.popitem(last=False)

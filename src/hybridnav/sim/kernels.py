@@ -41,6 +41,7 @@ __all__ = [
     "redwood_pixels",
     "rgba_to_rgb",
     "sensor_split",
+    "sensor_split_glossy",
 ]
 
 _OPTS = {"cache": True, "nogil": True, "error_model": "numpy"}
@@ -188,8 +189,8 @@ def sensor_split(sensor: np.ndarray, alpha: np.ndarray, out: np.ndarray, glass: 
                  dark: np.ndarray):  # fmt: skip
     """From the renderer's "sensor" images, C-contiguous (H, W) float32 depth_opaque signed
     by dark and the (H, W) uint8 alpha (may be strided): the opaque depth into `out` (flat),
-    the glass pixels (alpha neither 0 nor 255) and the dark ones (negative, no glass in
-    front) into `glass` and `dark`, increasing. Returns (n glass, n dark)."""
+    the glass pixels (alpha neither 0 nor 254 nor 255) and the dark ones (negative, no glass
+    in front) into `glass` and `dark`, increasing. Returns (n glass, n dark)."""
     flat = sensor.reshape(-1)
     n = out.size
     for i in range(n):  # vectorised
@@ -201,13 +202,43 @@ def sensor_split(sensor: np.ndarray, alpha: np.ndarray, out: np.ndarray, glass: 
         for c in range(w):
             i = r * w + c
             a = alpha[r, c]
-            if a != 0 and a != 255:
+            if a != 0 and a < 254:
                 glass[ng] = i
                 ng += 1
             elif flat[i] < 0:
                 dark[nd] = i
                 nd += 1
     return ng, nd
+
+
+@njit(**_OPTS)
+def sensor_split_glossy(sensor: np.ndarray, alpha: np.ndarray, out: np.ndarray,
+                        glass: np.ndarray, dark: np.ndarray, glossy: np.ndarray):  # fmt: skip
+    """`sensor_split`, and the glossy pixels (alpha 254) into `glossy`. Returns (n glass,
+    n dark, n glossy). Its own loop, so that the sensor stage without glossy dropout runs
+    the other's two tests a pixel, not three."""
+    flat = sensor.reshape(-1)
+    n = out.size
+    for i in range(n):  # vectorised
+        out[i] = abs(flat[i])
+    h, w = alpha.shape
+    ng = 0
+    nd = 0
+    nl = 0
+    for r in range(h):
+        for c in range(w):
+            i = r * w + c
+            a = alpha[r, c]
+            if a != 0 and a < 254:
+                glass[ng] = i
+                ng += 1
+            elif flat[i] < 0:
+                dark[nd] = i
+                nd += 1
+            elif a == 254:
+                glossy[nl] = i
+                nl += 1
+    return ng, nd, nl
 
 
 @njit(**_OPTS)

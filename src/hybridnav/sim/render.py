@@ -41,6 +41,39 @@ are one draw. Readback reads only the attachments asked for, straight into numpy
 (or the caller's, with ``out=``), with no vertical flip: the projection renders upside
 down so GL's bottom-up rows come out top-down.
 
+Materials beyond matte, glass and dark cost nothing in scenes without them: HIDDEN faces
+(solid for the navigability grid, never seen) are dropped at upload; PHANTOM faces are drawn
+as matte ones (the material image reports their own id, 7); GLOSSY faces are drawn as the
+floor they are (the material image reports 5) by a program variant, compiled only for scenes
+that have them, that marks them in the "sensor" output with colour alpha 254
+(`GLOSSY_ALPHA`). Blending never gives 254 (a pane over an opaque surface leaves 197, and
+more panes less), so glass stays "neither 0 nor 254 nor 255" and the IR stage
+(`hybridnav.sim.noise.SensorMaterials`) reads glass, dark and glossy from the one image.
+
+Mirrors (MIRROR faces) show the reflected room, as a depth camera sees it: the optical path.
+A mirror reflects on the side its faces' winding faces (counter-clockwise seen from the
+room); faces of one plane (normal and offset within tolerance) reflect together. After the
+opaque pass, for each plane in view (`Renderer._cull_mirrors`: the eye on its mirror side,
+its faces' box in the frustum and their projection on the image; a frame without one costs
+this test alone, a scene without mirrors not even that), a mask pass draws the plane's faces
+again with the opaque pass's depth buffer (test <=: exactly where the mirror is the visible
+surface), writing the plane's code into an R8 mask and zeroing colour and depths there;
+then the reflected pass draws the scene through view-projection x reflection, clipped to
+the mirror's side of its plane (gl_ClipDistance: the wall behind the mirror and the room
+beyond it never show), the winding of front faces turned over (a reflection is improper),
+with a depth buffer of its own, into the mask's pixels only (scissored to the mirror's pixel
+rectangle; other fragments discarded), its chunks culled by that rectangle's frustum
+through the reflection. Glass is drawn after the mirrors, so that a pane in front of one
+blends over the reflection. In a mirror's pixels: rgb is the reflection x
+`MIRROR_REFLECTANCE`; depth, depth_opaque and the sensor depth are the optical path's
+optical-axis depth (the reflected point's -z_view, the reflected pass's own 1 / w), 0 where
+the reflection shows nothing; semantic and material stay the mirror's own (material
+MIRROR), so that analyses can find mirrors in view while depth, like a real depth
+camera's, shows free space behind them. One bounce: a mirror seen in a mirror shows its own
+colour. Glass seen in a mirror tints it but leaves its depths the reflected opaque
+surface's, and the sensor output marks no dark, glass or glossy surface along a reflected
+path: `apply_materials` applies no effect to MIRROR pixels, and the two must agree.
+
 Threads and processes: the GL context is made lazily, on the first `render`, in the
 process and thread that renders, and the renderers of one thread share it (each with its
 own buffers, programs and framebuffers; the last one closed releases it), so a worker's
@@ -210,10 +243,14 @@ class Frame:
     (`hybridnav.sim.noise.SensorMaterials` reads them): sensor is (H, W) float32
     depth_opaque, negated where that surface is dark; sensor_alpha is the (H, W) uint8
     alpha of the colour (a view of the frame's RGBA buffer): glass lies in front exactly
-    where it is neither 0 (nothing hit) nor 255 (opaque surfaces only). The same
-    information as depth_opaque + material for those effects, without the ids target and
-    its readback. Not combinable with depth or depth_opaque in one render (they share its
-    target).
+    where it is neither 0 (nothing hit) nor 255 (opaque surfaces only) nor 254 (a glossy
+    surface, no glass in front). The same information as depth_opaque + material for
+    those effects, without the ids target and its readback. Not combinable with depth or
+    depth_opaque in one render (they share its target).
+
+    Mirrors: in a mirror's pixels every depth output is the depth along the optical path
+    (the reflection), rgb the reflection, semantic and material the mirror's own (see the
+    module's docstring). Hidden faces are in no output; phantom ones are, as matte.
     """
 
     rgb: np.ndarray | None
@@ -234,9 +271,17 @@ class Frame:
 # and writes no gl_FragDepth, so the depth test can reject hidden fragments before shading.
 _VERTEX_SHADER = """
 #version 330 core
+#ifdef MIRRORED
+layout(std140) uniform Mirror { // the reflected pass: view-projection x reflection, the
+    mat4 u_mirror_vp;           // mirror's plane (> 0 on the room's side) and its code in the
+    vec4 u_mirror_plane;        // mask (x)
+    vec4 u_mirror_code;
+};
+#else
 layout(std140) uniform Pose {   // one buffer write per frame, shared by both programs
     mat4 u_view_proj;
 };
+#endif
 in vec3 in_pos;
 in vec4 in_color;
 in vec4 in_flat;                // (class, material, shade, layer) / 255 of the provoking face
@@ -249,8 +294,16 @@ flat
 #endif
 out vec3 v_color;
 flat out vec4 v_flat;
+#ifdef INVARIANT
+invariant gl_Position;          // the mirrors' mask pass must find the opaque pass's depths
+#endif
 void main() {
+#ifdef MIRRORED
+    gl_Position = u_mirror_vp * vec4(in_pos, 1.0);
+    gl_ClipDistance[0] = dot(u_mirror_plane, vec4(in_pos, 1.0));
+#else
     gl_Position = u_view_proj * vec4(in_pos, 1.0);
+#endif
     v_color = in_color.rgb;
     v_flat = in_flat;
 #ifdef TEXTURED
@@ -262,10 +315,20 @@ void main() {
 _FRAGMENT_SHADER = """
 #version 330 core
 uniform float u_alpha;          // 1 for opaque faces, the pane's opacity for glass
+#ifndef MIRRORED
 uniform bool u_sensor;          // the "sensor" output: depth_opaque, negated on dark faces
+#endif
 #ifdef TEXTURED
 uniform sampler2DArray u_tex;
 in vec2 v_uv;
+#endif
+#ifdef MIRRORED
+uniform sampler2D u_mask;       // the code of the mirror that is the visible surface, / 255
+layout(std140) uniform Mirror {
+    mat4 u_mirror_vp;
+    vec4 u_mirror_plane;
+    vec4 u_mirror_code;
+};
 #endif
 #ifdef FLAT_COLOR
 flat
@@ -276,23 +339,72 @@ layout(location = 0) out vec4 f_color;
 layout(location = 1) out vec4 f_depth;   // R32F depth, or RG32F (depth, depth_opaque)
 layout(location = 2) out vec4 f_ids;     // RG8: (class, material) / 255
 void main() {
+#ifdef MIRRORED
+    if (abs(texelFetch(u_mask, ivec2(gl_FragCoord.xy), 0).r * 255.0 - u_mirror_code.x) > 0.5)
+        discard;
+#endif
     vec3 albedo = v_color * v_flat.z;
 #ifdef TEXTURED
     albedo *= texture(u_tex, vec3(v_uv, v_flat.w * 255.0)).rgb;
 #endif
+#ifdef MIRRORED
+    albedo *= MIRROR_REFLECTANCE;
+#endif
     // 1 / w_clip is -z_view, interpolated exactly by the rasteriser: linear depth for free.
     float d = 1.0 / gl_FragCoord.w;
     f_color = vec4(albedo, u_alpha);
+#ifdef MIRRORED
+    // Glass seen in a mirror tints it but leaves its depths alone (alpha 0: the blend keeps
+    // the reflected opaque surface), and the sensor's is unsigned: the sensor stage finds no
+    // material effect along a reflected path, as apply_materials finds none on MIRROR.
+    f_depth = vec4(d, d, 0.0, u_alpha < 1.0 ? 0.0 : 1.0);
+#else
     f_depth = vec4(d, d, 0.0, 1.0);
+#endif
+#ifndef MIRRORED
     if (u_sensor) {  // glass: alpha 0, so the blend keeps what the opaque pass wrote
         bool dark = abs(v_flat.y * 255.0 - MATERIAL_DARK) < 0.5;
         f_depth = vec4(dark ? -d : d, 0.0, 0.0, u_alpha < 1.0 ? 0.0 : 1.0);
+#ifdef GLOSSY
+        if (u_alpha == 1.0 && abs(v_flat.y * 255.0 - MATERIAL_GLOSSY) < 0.5)
+            f_color.a = GLOSSY_ALPHA / 255.0;
+#endif
     }
+#endif
     f_ids = vec4(v_flat.xy, 0.0, 1.0);
 }
 """
 
+# The mirror's mask pass: the mirror's faces drawn again with the opaque pass's depth buffer
+# (depth test <=, so exactly where the mirror is the visible surface), writing the plane's
+# code (1, 2, ... in this frame) into the mask and zeroing colour and depth there (what a
+# reflection of nothing leaves). The vertex stage is `_VERTEX_SHADER`'s, so that the depths
+# are the opaque pass's to the bit.
+_MASK_FRAGMENT_SHADER = """
+#version 330 core
+layout(std140) uniform Mirror {
+    mat4 u_mirror_vp;
+    vec4 u_mirror_plane;
+    vec4 u_mirror_code;
+};
+layout(location = 0) out vec4 f_color;
+layout(location = 1) out vec4 f_depth;
+layout(location = 2) out vec4 f_mask;
+void main() {
+    f_color = vec4(0.0);
+    f_depth = vec4(0.0);
+    f_mask = vec4(u_mirror_code.x / 255.0);
+}
+"""
+
 GLASS_OPACITY = 0.35
+MIRROR_REFLECTANCE = 0.9  # share of the light a mirror reflects: its pixels' rgb, x the reflection
+GLOSSY_ALPHA = 254  # the "sensor" colour alpha of a glossy surface (no glass in front)
+# Geometry closer than this to a mirror's plane, or behind it (the mirror itself, its frame,
+# the wall and the room behind it), is clipped from its reflection, metres.
+_MIRROR_CLIP = 1e-3
+_GL_CLIP_DISTANCE0 = 0x3000
+_MIRROR_BLOCK = 256  # bytes per mirror's uniform block (a multiple of any UBO offset alignment)
 # Processes that have made a GL context. A forked child inherits this set without being in
 # it, which is how it knows it must not touch GL.
 _context_pids: set[int] = set()
@@ -416,6 +528,7 @@ def _texture_arrays(textures: list[np.ndarray]) -> tuple[list[np.ndarray], np.nd
 
 
 _PACK_MAT4 = struct.Struct("16f").pack
+_PACK_BLOCK = struct.Struct("24f").pack  # a mirror's uniform block: mat4, plane, code
 _KERNELS: object = None  # hybridnav.sim.kernels once imported; False where numba is missing
 
 
@@ -501,6 +614,62 @@ def outward_wound(scene: Scene) -> bool:
     )
 
 
+def _drawn_faces(scene: Scene) -> Scene:
+    """`scene` without its HIDDEN faces (solid, never drawn), or `scene` itself when it has
+    none. A scene of hidden faces only keeps one degenerate face, which draws nothing."""
+    keep = scene.face_material != int(Material.HIDDEN)
+    if keep.all():
+        return scene
+    faces = scene.faces[keep]
+    mats, cls, tex = scene.face_material[keep], scene.face_class[keep], scene.face_texture[keep]
+    if not len(faces):
+        faces = np.zeros((1, 3), np.int32)
+        mats, cls, tex = np.zeros(1, np.uint8), np.zeros(1, np.uint8), np.full(1, -1, np.int16)
+    return Scene(scene.vertices, faces, cls, mats, scene.vertex_colors, scene.meta, scene.uv,
+                 scene.textures, tex)  # fmt: skip
+
+
+def _mirror_planes(
+    vertices: np.ndarray, faces: np.ndarray, idx: np.ndarray
+) -> list[tuple[np.ndarray, float, np.ndarray]]:
+    """The mirror faces `idx` grouped by plane (normals within ~1 degree, offsets within
+    5 mm): one reflected pass draws a plane's mirrors together. Returns (unit normal, offset
+    d of the plane n . x = d, face indices) per plane, largest first. The normal is the
+    faces' winding's (counter-clockwise seen from the room): a mirror reflects on that side
+    only, so the back and the edges of a mirror box cost no pass where they are seen from
+    behind. Degenerate faces are left out (drawn, never reflecting)."""
+    tri = vertices[faces[idx]].astype(np.float64)
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = np.linalg.norm(cross, axis=1)
+    ok = area > 1e-12
+    idx, tri, cross, area = idx[ok], tri[ok], cross[ok], area[ok]
+    unit = cross / area[:, None] if len(area) else cross
+    offset = np.einsum("ij,ij->i", unit, tri.mean(axis=1))
+    planes = []
+    left = np.arange(len(idx))
+    while left.size:
+        i = left[0]
+        same = (unit[left] @ unit[i] > math.cos(math.radians(1.0))) & (
+            np.abs(offset[left] - offset[i]) < 5e-3
+        )
+        members = left[same]
+        left = left[~same]
+        n = cross[members].sum(axis=0)
+        n /= np.linalg.norm(n)
+        d = float(np.average(tri[members].mean(axis=1) @ n, weights=area[members]))
+        planes.append((float(area[members].sum()), n, d, idx[members]))
+    planes.sort(key=lambda p: -p[0])
+    return [(n, d, members) for _, n, d, members in planes]
+
+
+def _reflection(n: np.ndarray, d: float) -> np.ndarray:
+    """4x4 reflection about the plane n . x = d (n a unit vector)."""
+    m = np.eye(4)
+    m[:3, :3] -= 2.0 * np.outer(n, n)
+    m[:3, 3] = 2.0 * d * n
+    return m
+
+
 @dataclass
 class _Group:
     """Faces drawn with one program/texture state: a run of chunks in the index buffer."""
@@ -525,6 +694,9 @@ class Renderer:
     faces turned away from the camera are dropped before they are binned: in our scenes
     about half of a frame's triangles, and transforming and binning them, not shading
     pixels, is most of a small frame's time (a 40x30 frame costs over half a 160x120 one).
+
+    `mirror_passes` counts the reflected passes drawn (one per mirror plane in view per
+    frame drawn), for tests and benchmarks: frames without a mirror in view add none.
     """
 
     def __init__(
@@ -561,6 +733,9 @@ class Renderer:
         self._last_pose: tuple | None = None
         self._drawn: tuple | None = None  # (pose, framebuffers) of what the targets now hold
         self._rgba: np.ndarray | None = None  # the colour readback, before alpha is dropped
+        self._mirror_n: np.ndarray | None = None  # the scene's mirror planes (None: none)
+        self._mirror_list: list = []  # this pose's mirror passes (`_cull_mirrors`)
+        self.mirror_passes = 0  # reflected passes drawn so far (one per mirror plane in view)
         proj = projection_matrix(camera, flip_y=True)
         self._proj_coeffs = (proj[0, 0], proj[1, 1], proj[2, 2], proj[2, 3])
 
@@ -658,6 +833,8 @@ class Renderer:
                 *self._gl_all_progs.values(), *self._gl_targets.values()]  # fmt: skip
         for fbos in self._gl_fbos.values():
             objs.extend(fbos[:2])
+        for fbos in self._gl_mirror_fbos.values():
+            objs.extend(fbos)
         return list({id(o): o for o in objs}.values())
 
     def __enter__(self) -> Renderer:
@@ -752,41 +929,84 @@ class Renderer:
         self._gl_textures: list = []
         self._cull_flag = moderngl.CULL_FACE
         self._blend_flag = moderngl.BLEND
+        self._blend_alpha = (moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA)
+        self._blend_keep_alpha = (*self._blend_alpha, moderngl.ZERO, moderngl.ONE)
+        self._gl_mirror_fbos: dict = {}
         self._gl_nearest_mip = moderngl.NEAREST_MIPMAP_NEAREST
         self._gl_nearest = moderngl.NEAREST
 
-    def _programs(self, flat_color: bool) -> dict:
+    def _programs(self, flat_color: bool, variant: str = "") -> dict:
         """{textured: program} for the scene's kind of colour (made once per context).
 
         Untextured faces get a program without a sampler. `flat_color`: every face has one
         colour (builder meshes), so colour is a flat attribute like the ids and nothing but
         the texture coordinates is interpolated per pixel; scans with per-vertex colours
-        interpolate it."""
+        interpolate it. `variant`, words joined by "+": "glossy" for scenes with glossy
+        faces (the "sensor" output marks them in the alpha), "invariant" for scenes with
+        mirrors (gl_Position invariant, as in the mask pass's program, so that the mask
+        pass's depth test finds the opaque pass's depths on any driver), "mirrored" for the
+        reflected pass; the other scenes' programs are compiled from exactly the text they
+        always were."""
         progs = {}
         for textured in (False, True):
-            prog = self._gl_all_progs.get((textured, flat_color))
+            key = (textured, flat_color, variant) if variant else (textured, flat_color)
+            prog = self._gl_all_progs.get(key)
             if prog is None:
                 defs = ("#define TEXTURED\n" if textured else "") + (
                     "#define FLAT_COLOR\n" if flat_color else ""
                 )
                 defs += f"#define MATERIAL_DARK {int(Material.DARK)}.0\n"
+                words = variant.split("+")
+                if "glossy" in words:
+                    defs += (
+                        f"#define GLOSSY\n#define MATERIAL_GLOSSY {int(Material.GLOSSY)}.0\n"
+                        f"#define GLOSSY_ALPHA {GLOSSY_ALPHA}.0\n"
+                    )
+                if "invariant" in words:
+                    defs += "#define INVARIANT\n"
+                if "mirrored" in words:
+                    defs += f"#define MIRRORED\n#define MIRROR_REFLECTANCE {MIRROR_REFLECTANCE!r}\n"
                 vs = _VERTEX_SHADER.replace("core\n", "core\n" + defs, 1)
                 fs = _FRAGMENT_SHADER.replace("core\n", "core\n" + defs, 1)
                 prog = self._ctx.program(vertex_shader=vs, fragment_shader=fs)
                 if "u_tex" in prog:
                     prog["u_tex"].value = 0
-                prog["Pose"].binding = 0
-                self._gl_all_progs[(textured, flat_color)] = prog
+                if variant == "mirrored":
+                    prog["Mirror"].binding = 1
+                    prog["u_mask"].value = 1
+                else:
+                    prog["Pose"].binding = 0
+                self._gl_all_progs[key] = prog
             progs[textured] = prog
         return progs
+
+    def _mask_program(self, flat_color: bool):
+        """The mirrors' mask pass (`_MASK_FRAGMENT_SHADER`), with the vertex stage of the
+        untextured program of the same kind of colour (invariant gl_Position, as the
+        opaque pass's programs have it in scenes with mirrors)."""
+        key = ("mask", flat_color)
+        prog = self._gl_all_progs.get(key)
+        if prog is None:
+            defs = ("#define FLAT_COLOR\n" if flat_color else "") + (
+                f"#define MATERIAL_DARK {int(Material.DARK)}.0\n#define INVARIANT\n"
+            )
+            vs = _VERTEX_SHADER.replace("core\n", "core\n" + defs, 1)
+            prog = self._ctx.program(vertex_shader=vs, fragment_shader=_MASK_FRAGMENT_SHADER)
+            prog["Pose"].binding = 0
+            prog["Mirror"].binding = 1
+            self._gl_all_progs[key] = prog
+        return prog
 
     def _target(self, name: str):
         """One render target, made on first use (the ones never asked for cost nothing)."""
         t = self._gl_targets.get(name)
         if t is None:
             ctx, size = self._ctx, (self.camera.width, self.camera.height)
-            if name == "zbuf":
+            if name in ("zbuf", "zbuf_mirror"):  # the mirrors' reflected pass has its own
                 t = ctx.depth_renderbuffer(size)
+            elif name == "mirror_mask":  # sampled by the reflected pass: a texture
+                t = ctx.texture(size, 1, dtype="f1")
+                t.filter = (self._gl_nearest, self._gl_nearest)
             else:
                 components, dtype = {
                     "color": (4, "f1"),
@@ -839,6 +1059,7 @@ class Renderer:
         ctx = self._ctx
         for obj in [*self._gl_buffers, *self._gl_textures, *self._gl_vaos.values()]:
             obj.release()
+        scene = _drawn_faces(scene)
         arrays, tex_array, tex_layer = _texture_arrays(scene.textures)
         textured = scene.face_texture >= 0
         tex = np.where(textured, tex_array[np.maximum(scene.face_texture, 0)], -1)
@@ -855,7 +1076,16 @@ class Renderer:
         if flat_color:  # the colour is per face too: part of what the provoking vertex carries
             keys |= (fc[:, 0, 0] << 32) | (fc[:, 0, 1] << 40) | (fc[:, 0, 2] << 48)
         faces, src, vert_keys = _provoking_layout(scene.faces, keys, len(scene.vertices))
-        progs = self._programs(flat_color)
+        mirror = np.flatnonzero(scene.face_material == int(Material.MIRROR))
+        variant = "+".join(
+            word
+            for word, present in (
+                ("glossy", np.any(scene.face_material == int(Material.GLOSSY))),
+                ("invariant", len(mirror) > 0),
+            )
+            if present
+        )
+        progs = self._programs(flat_color, variant)
         self._gl_u_alpha = {t: p["u_alpha"] for t, p in progs.items()}
         self._alpha = {t: -1.0 for t in progs}
         self._gl_u_sensor = {t: p["u_sensor"] for t, p in progs.items()}
@@ -941,7 +1171,11 @@ class Renderer:
         if scene.uv is not None:
             vdata["uv"] = scene.uv[src]
         vbo = ctx.buffer(vdata.tobytes())
-        ibo = ctx.buffer(np.ascontiguousarray(faces[order], dtype=np.uint32).tobytes())
+        index = faces[order]
+        planes = _mirror_planes(scene.vertices, scene.faces, mirror) if len(mirror) else []
+        if planes:  # each plane's faces again after the chunks, for its mask pass
+            index = np.concatenate([index, *(faces[members] for _, _, members in planes)])
+        ibo = ctx.buffer(np.ascontiguousarray(index, dtype=np.uint32).tobytes())
         self._gl_indirect = ctx.buffer(reserve=max(cmds.nbytes, 4), dynamic=True)
         self._gl_buffers = [vbo, ibo, self._gl_indirect]
         layouts = {
@@ -952,6 +1186,10 @@ class Renderer:
             t: ctx.vertex_array(progs[t], [layouts[t]], ibo, index_element_size=4, skip_errors=True)
             for t in (False, True)
         }
+        self._mirror_n = None  # no mirror: `_draw` is what it always was
+        self._mirror_list = []
+        if planes:
+            self._upload_mirrors(planes, scene, flat_color, len(order), vbo, ibo, layouts)
         self._gl_textures = []
         for stack in arrays:
             n, h, w = stack.shape[:3]
@@ -966,8 +1204,59 @@ class Renderer:
         self._cull_back = self.culls_back_faces
         self._last_pose = self._drawn = None
 
+    def _upload_mirrors(self, planes: list, scene: Scene, flat_color: bool, n_faces: int,
+                        vbo, ibo, layouts: dict) -> None:  # fmt: skip
+        """The mirror planes' per-frame test data, programs, vertex arrays and buffers."""
+        ctx = self._ctx
+        self._mirror_n = np.array([n for n, _, _ in planes])
+        self._mirror_d = np.array([d for _, d, _ in planes])
+        counts = np.array([3 * len(members) for _, _, members in planes])
+        self._mirror_first = (3 * n_faces + np.concatenate([[0], np.cumsum(counts)[:-1]])).tolist()
+        self._mirror_count = counts.tolist()
+        corners, boxes = [], []
+        for _, _, members in planes:
+            v = scene.vertices[np.unique(scene.faces[members])].astype(np.float64)
+            corners.append(np.column_stack([v, np.ones(len(v))]))
+            lo, hi = v.min(axis=0), v.max(axis=0)
+            boxes.append([*(lo + hi) / 2, 1.0, *(hi - lo) / 2])
+        self._mirror_corners = np.concatenate(corners)
+        self._mirror_corner_starts = np.cumsum([0] + [len(c) for c in corners[:-1]])
+        self._mirror_box = np.array(boxes)
+        self._mirror_center = np.ascontiguousarray(self._mirror_box[:, :3])
+        self._mirror_half = np.ascontiguousarray(self._mirror_box[:, 4:])
+        self._mirror_one, self._mirror_zero = np.ones(len(planes)), np.zeros(len(planes))
+        self._mirror_nd = [(*n.tolist(), float(d)) for n, d, _ in planes]
+        self._mirror_refl = np.array([_reflection(n, d) for n, d, _ in planes])
+        self._mirror_plane = np.array([[*n, -d - _MIRROR_CLIP] for n, d, _ in planes])
+        self._mirror_cull_planes = np.zeros((7, 6))
+        # columns: rows (0, 1, 2, 3) of the clip matrix combined into the planes x - x0 w,
+        # x1 w - x, y - y0 w, y1 w - y, w - z (row 3 is set per rectangle)
+        self._mirror_select = np.array([[1.0, -1, 0, 0, 0], [0, 0, 1, -1, 0], [0, 0, 0, 0, -1],
+                                        [0, 0, 0, 0, 1]])  # fmt: skip
+        progs = self._programs(flat_color, "mirrored")
+        self._gl_mu_alpha = {t: p["u_alpha"] for t, p in progs.items()}
+        self._malpha = {t: -1.0 for t in progs}
+        self._gl_mirror_vaos = {
+            t: ctx.vertex_array(progs[t], [layouts[t]], ibo, index_element_size=4, skip_errors=True)
+            for t in (False, True)
+        }
+        self._gl_vaos.update({("mirrored", t): v for t, v in self._gl_mirror_vaos.items()})
+        self._gl_vaos["mask"] = ctx.vertex_array(
+            self._mask_program(flat_color), [(vbo, "3f 16x", "in_pos")], ibo,
+            index_element_size=4, skip_errors=True,
+        )  # fmt: skip
+        n = len(planes)
+        self._gl_mirror_indirect = ctx.buffer(
+            reserve=max(n * self._chunk_cmds.nbytes, 4), dynamic=True
+        )
+        self._gl_mirror_block = ctx.buffer(reserve=n * _MIRROR_BLOCK, dynamic=True)
+        self._gl_buffers += [self._gl_mirror_indirect, self._gl_mirror_block]
+
     # -- per frame -----------------------------------------------------------------------
     def _draw(self, pose: tuple[float, float, float, float, float], fbos: tuple) -> None:
+        if self._mirror_n is not None:
+            self._draw_mirrored(pose, fbos)
+            return
         if pose != self._last_pose:
             vp = _view_proj(self._proj_coeffs, *pose)
             self._gl_pose.write(_PACK_MAT4(*vp[0::4], *vp[1::4], *vp[2::4], *vp[3::4]))
@@ -1007,6 +1296,218 @@ class Renderer:
             ctx.disable(self._blend_flag)
         elif self._cull_back:
             ctx.disable(self._cull_flag)
+
+    def _draw_mirrored(self, pose: tuple[float, float, float, float, float], fbos: tuple) -> None:
+        """`_draw` for a scene with mirrors: the opaque pass, then each mirror in view
+        (`_draw_mirrors`), then the glass pass, so that glass in front of a mirror blends
+        over its reflection."""
+        if pose != self._last_pose:
+            vp = _view_proj(self._proj_coeffs, *pose)
+            self._gl_pose.write(_PACK_MAT4(*vp[0::4], *vp[1::4], *vp[2::4], *vp[3::4]))
+            self._cull(vp, pose[:3])
+            self._cull_mirrors(vp, pose[:3])
+            self._last_pose = pose
+        ctx = self._ctx
+        shared = self._gl_shared
+        if shared.pose_owner is not self:
+            self._gl_pose.bind_to_uniform_block(0)
+            shared.pose_owner = self
+        fbo, fbo_glass, sensor = fbos
+        fbo.use()
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        if self._cull_back:
+            ctx.enable(self._cull_flag)
+        items = self._draw_list
+        n_opaque = sum(1 for g, _, _ in items if not g.glass)
+        main = (self._gl_vaos, self._gl_u_alpha, self._alpha, self._gl_u_sensor, self._sensor)
+        self._run_groups(items[:n_opaque], self._gl_indirect, main, sensor)
+        if self._mirror_list:
+            self._draw_mirrors(fbo, sensor)
+            fbo_glass.use()
+        if n_opaque < len(items):
+            if fbo_glass is not fbo:
+                fbo_glass.use()
+            ctx.enable(self._blend_flag)
+            if self._cull_back:
+                ctx.disable(self._cull_flag)
+            self._run_groups(items[n_opaque:], self._gl_indirect, main, sensor)
+            ctx.disable(self._blend_flag)
+        elif self._cull_back:
+            ctx.disable(self._cull_flag)
+
+    def _run_groups(self, items: list, indirect, state: tuple, sensor: bool) -> None:
+        """Draw `items` ((group, first command, count), as `_cull` lists them) with the
+        programs of `state` (vertex arrays by texturedness, and their uniform caches; the
+        reflected pass's programs have no u_sensor: None)."""
+        vaos, u_alpha, alphas, u_sensor, sensors = state
+        for g, first, count in items:
+            textured = g.texture >= 0
+            alpha = GLASS_OPACITY if g.glass else 1.0
+            if alphas[textured] != alpha:
+                u_alpha[textured].value = alpha
+                alphas[textured] = alpha
+            if u_sensor is not None and sensors[textured] is not sensor:
+                u_sensor[textured].value = sensor
+                sensors[textured] = sensor
+            if textured:
+                self._gl_textures[g.texture].use(0)
+            vaos[textured].render_indirect(indirect, count=count, first=first)
+
+    def _cull_mirrors(self, vp: list[float], eye: tuple[float, float, float]) -> None:
+        """The mirror planes to reflect in this frame, with what their passes draw.
+
+        A plane is drawn when the camera is on its mirror side, the box of its mirror faces
+        meets the view frustum (`_cull`'s planes) and the faces' projection meets the
+        image: a frame without a mirror in view costs this test and nothing else. For each
+        such plane: the pixel rectangle of the faces' projection (the passes' scissor; the
+        whole image where a corner lies behind the camera), and the chunks that can be seen
+        in the mirror: those meeting the frustum of that rectangle seen through the
+        reflection (view-projection x reflection) on the mirror's side of the plane, nearest
+        the reflected eye first, written as indirect commands after each other. At most
+        255 planes a frame (the mask's codes); more would show their frames' colour."""
+        self._mirror_list = []
+        kernels = _kernels()
+        if kernels is not None:  # the boxes in the frustum, by the chunks' compiled test
+            near = kernels.cull_chunks(
+                self._cull_planes, self._mirror_box, self._mirror_center, self._mirror_half,
+                self._mirror_one, self._mirror_zero, *eye,
+            ).tolist()  # fmt: skip
+        else:
+            near = np.flatnonzero((self._mirror_box @ self._cull_planes).min(axis=1) >= 0.0)
+            near = near.tolist()
+        ex, ey, ez = eye
+        nd = self._mirror_nd
+        # the eye on the mirror's side
+        todo = [
+            k
+            for k in near
+            if nd[k][0] * ex + nd[k][1] * ey + nd[k][2] * ez > nd[k][3] + _MIRROR_CLIP
+        ]
+        if not todo:
+            return
+        w, h = self.camera.width, self.camera.height
+        clip = np.array(vp).reshape(4, 4)
+        corners = self._mirror_corners @ clip.T
+        starts = self._mirror_corner_starts
+        front = (np.minimum.reduceat(corners[:, 3], starts) > 1e-6).tolist()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ndc = corners[:, :2] / corners[:, 3:]
+        lo = np.minimum.reduceat(ndc, starts).tolist()
+        hi = np.maximum.reduceat(ndc, starts).tolist()
+        cmds, blocks = [], []
+        base = 0
+        m = self._mirror_cull_planes
+        sel = self._mirror_select
+        for k in sorted(todo)[:255]:
+            rect = (0, 0, w, h)
+            if front[k]:  # pixels, one more each way
+                x0 = max(math.floor((lo[k][0] + 1) / 2 * w) - 1, 0)
+                x1 = min(math.ceil((hi[k][0] + 1) / 2 * w) + 1, w)
+                y0 = max(math.floor((lo[k][1] + 1) / 2 * h) - 1, 0)
+                y1 = min(math.ceil((hi[k][1] + 1) / 2 * h) + 1, h)
+                if x0 >= x1 or y0 >= y1:
+                    continue
+                rect = (x0, y0, x1 - x0, y1 - y0)
+            c = clip @ self._mirror_refl[k]
+            # the rectangle's frustum through the reflection: x >= x0 w, x <= x1 w, y likewise,
+            # z <= w (far), and the mirror's side of its plane in place of the near plane
+            sel[3, :4] = (1 - 2 * rect[0] / w, 2 * (rect[0] + rect[2]) / w - 1,
+                          1 - 2 * rect[1] / h, 2 * (rect[1] + rect[3]) / h - 1)  # fmt: skip
+            m[:4, :5] = c.T @ sel
+            m[:4, 5] = self._mirror_plane[k]
+            np.abs(m[:3], out=m[4:])
+            ex, ey, ez = (self._mirror_refl[k] @ (*eye, 1.0))[:3].tolist()  # the reflected eye
+            if kernels is not None:
+                visible = kernels.cull_chunks(
+                    m, self._chunk_box, self._chunk_center, self._chunk_half,
+                    self._chunk_sign, self._chunk_sort_base, ex, ey, ez,
+                )  # fmt: skip
+            else:
+                visible = np.flatnonzero((self._chunk_box @ m).min(axis=1) >= 0.0)
+                gap = np.abs(self._chunk_center[visible] - (ex, ey, ez))
+                gap -= self._chunk_half[visible]
+                np.maximum(gap, 0.0, out=gap)
+                key = np.einsum("ij,ij->i", gap, gap)
+                key *= self._chunk_sign[visible]
+                key += self._chunk_sort_base[visible]
+                visible = visible[np.argsort(key, kind="stable")]
+            cmds.append(self._chunk_cmds[visible])
+            ends = np.searchsorted(self._chunk_rank[visible], self._ranks, side="right").tolist()
+            items = [
+                (self._group_in_rank[g], base + a, b - a)
+                for g, (a, b) in enumerate(zip([0, *ends[:-1]], ends, strict=True))
+                if b > a
+            ]
+            base += len(visible)
+            n_opaque = sum(1 for g, _, _ in items if not g.glass)
+            code = len(blocks) + 1  # the plane's value in the mask
+            blocks.append(_PACK_BLOCK(*c.T.ravel().tolist(), *self._mirror_plane[k].tolist(),
+                                      code, 0.0, 0.0, 0.0))  # fmt: skip
+            self._mirror_list.append((len(self._mirror_list) * _MIRROR_BLOCK, rect,
+                                      items[:n_opaque], items[n_opaque:],
+                                      self._mirror_first[k], self._mirror_count[k]))  # fmt: skip
+        if self._mirror_list:
+            self._gl_mirror_indirect.write(np.concatenate(cmds).tobytes())
+            self._gl_mirror_block.write(b"".join(b.ljust(_MIRROR_BLOCK, b"\0") for b in blocks))
+
+    def _draw_mirrors(self, fbo, sensor: bool) -> None:
+        """Each mirror of `_cull_mirrors`' list, after the opaque pass into `fbo`: its mask
+        pass, then the reflected scene (opaque, then glass) into the pixels of the mask,
+        with a depth buffer of its own. The ids target is not written: the mirror's pixels
+        keep its own class and material. Counts the reflected passes in
+        `mirror_passes`."""
+        ctx = self._ctx
+        mask_fbo, refl, clear = self._gl_mirror_fbos.get(fbo) or self._mirror_framebuffers(fbo)
+        state = (self._gl_mirror_vaos, self._gl_mu_alpha, self._malpha, None, None)
+        self._target("mirror_mask").use(1)
+        ctx.enable_direct(_GL_CLIP_DISTANCE0)
+        mask_vao = self._gl_vaos["mask"]
+        # one clear for all planes: each plane's reflection writes only its own pixels
+        clear.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        for offset, rect, opaque, glass, first, count in self._mirror_list:
+            self._gl_mirror_block.bind_to_uniform_block(1, offset=offset, size=_MIRROR_BLOCK)
+            ctx.depth_func = "<="
+            mask_fbo.scissor = rect
+            mask_fbo.use()
+            mask_vao.render(vertices=count, first=first)
+            ctx.depth_func = "<"
+            refl.scissor = rect
+            refl.use()
+            if self._cull_back:  # a reflection turns the winding over
+                ctx.front_face = "ccw"
+            self._run_groups(opaque, self._gl_mirror_indirect, state, sensor)
+            if self._cull_back:
+                ctx.front_face = "cw"
+            if glass:
+                ctx.enable(self._blend_flag)
+                # the colour blends; its alpha (what "sensor" reads) stays the opaque one
+                ctx.blend_func = self._blend_keep_alpha
+                if self._cull_back:
+                    ctx.disable(self._cull_flag)
+                self._run_groups(glass, self._gl_mirror_indirect, state, sensor)
+                ctx.blend_func = self._blend_alpha
+                ctx.disable(self._blend_flag)
+                if self._cull_back:
+                    ctx.enable(self._cull_flag)
+            self.mirror_passes += 1
+        ctx.disable_direct(_GL_CLIP_DISTANCE0)
+
+    def _mirror_framebuffers(self, fbo) -> tuple:
+        """The mirror passes' framebuffers for the opaque pass's `fbo`: the mask pass
+        (colour, depth target, mask; the opaque pass's depth buffer), the reflected pass
+        (colour and depth target; a depth buffer of its own) and the clear of the mask and
+        that depth buffer. Where the outputs need no depth target, the reflected pass writes
+        one that is never read."""
+        ctx = self._ctx
+        color = self._target("color")
+        depth = fbo.color_attachments[1] if len(fbo.color_attachments) > 1 else None
+        depth = depth if depth is not None else self._target("depth")
+        mask, zbuf = self._target("mirror_mask"), self._target("zbuf_mirror")
+        mask_fbo = ctx.framebuffer([color, depth, mask], self._target("zbuf"))
+        refl = ctx.framebuffer([color, depth], zbuf)
+        clear = ctx.framebuffer([mask], zbuf)
+        fbos = self._gl_mirror_fbos[fbo] = (mask_fbo, refl, clear)
+        return fbos
 
     def _cull(self, vp: list[float], eye: tuple[float, float, float]) -> None:
         """Chunks whose boxes meet the frustum, per group nearest first (glass: farthest
