@@ -15,10 +15,13 @@ from hybridnav.cli import main
 from hybridnav.eval.attribution import (
     MEMORY,
     PREVIOUS,
+    SHARE_GROUPS,
     SwitchInputs,
     input_groups,
     integrated_gradients,
+    shares_at_changes,
     switch_attribution,
+    write_attribution,
 )
 from hybridnav.eval.runner import evaluate, read_records
 from hybridnav.planners.hybrid import switch_model_from
@@ -203,3 +206,67 @@ def test_the_command_writes_its_table_and_refuses_other_agents(runs, tmp_path, c
     with pytest.raises(ValueError, match="no episode of 1000 steps"):
         switch_attribution(runs["hybrid"], min_steps=1000, progress=False)
     assert main(["analyze", str(runs["hybrid"]), "--attribution", "--spl"]) != 0
+
+
+@pytest.fixture(scope="module")
+def flipping(tmp_path_factory):
+    """A hybrid whose switch changes its mind both ways: π^n cannot STOP away from the goal
+    (`stop_within`), so an episode goes on after a hand-over, and the untrained switch's
+    head is left near-uniform (no slope), so it hands back and forth."""
+    root = tmp_path_factory.mktemp("flipping")
+    dataset, scenes = write_apartment_task(root, 2, seed=7)
+    cam = CameraSpec.preset("locobot")
+    meta = {"camera": {"height": cam.height, "width": cam.width, "hfov_deg": cam.hfov_deg},
+            "env": {"max_depth": 10.0}}  # fmt: skip
+    torch.manual_seed(1)
+    plain = dataclasses.replace(_SWITCH, proposals=False, clock=False, stop_within=0.3)
+    neural = ActorCritic(plain, (cam.height, cam.width))
+    weights = save_weights(neural, root / "neural.pt", **meta)
+    switch = switch_model_from(neural, _SWITCH)
+    switch_path = save_weights(switch, root / "switch.pt", **meta)
+    out = root / "hybrid"
+    evaluate("hybrid", EnvConfig(max_steps=30), dataset=dataset, scenes=scenes, out_dir=out,
+             progress=False, n_boot=20,
+             agent_options={"weights": str(weights), "switch_weights": str(switch_path),
+                            "seed": 0})  # fmt: skip
+    return out
+
+
+def test_shares_at_decision_changes_are_group_means_over_both_directions(flipping, tmp_path):
+    """Every step where the decision changed, to π^n or back, is explained; the shares of
+    the inputs of a group add up (rgb + depth is the image), their mean |value| is taken
+    and normalised over the groups the switch has."""
+    res = switch_attribution(flipping, every=7, steps=16, progress=False)
+    by_id = {r["episode_id"]: r for r in read_records(flipping / "episodes.jsonl")}
+    changes, ways = [], set()
+    for ep in res["per_episode"]:
+        dec = by_id[ep["episode_id"]]["decisions"]
+        want = {t for t in range(1, len(dec)) if dec[t] != dec[t - 1]}
+        ways |= {dec[t - 1] + dec[t] for t in want}
+        rows = [r for r in (*ep["rows"], *ep["back_rows"]) if r["change"]]
+        assert sorted(r["step"] for r in rows) == sorted(want)
+        # only steps that change back to classical off the every-7 grid are extra rows
+        assert all(r["decision"] == 0 and r["step"] % 7 for r in ep["back_rows"])
+        changes += rows
+    assert ways == {"01", "10"}  # the untrained switch changes its mind both ways
+    assert res["decision_changes"] == len(changes)
+    assert res["handovers"]["n"] == sum(r["handover"] for r in changes)  # as before: to π^n
+    groups = {"image": ("rgb", "depth"), "goal": ("goal distance", "goal direction"),
+              "proposals": ("proposals",), "clock": ("clock",),
+              "previous_decision": (PREVIOUS,), "memory": (MEMORY,)}  # fmt: skip
+    mean = {g: sum(abs(sum(r["shares"][k] for k in ks)) for r in changes) / len(changes)
+            for g, ks in groups.items()}  # fmt: skip
+    got = res["shares_at_handovers"]
+    assert list(got) == list(groups)
+    assert got == pytest.approx({g: v / sum(mean.values()) for g, v in mean.items()})
+    assert sum(got.values()) == pytest.approx(1.0)
+    assert all(SHARE_GROUPS[k] == g for g, ks in groups.items() for k in ks)
+    # a sum of the inputs of a group, not a sum of their sizes: shares of opposite signs
+    # cancel within the image
+    row = {"shares": {"rgb": 1.0, "depth": -1.0, "clock": 0.5, PREVIOUS: 0.0, MEMORY: -0.5}}
+    assert shares_at_changes([row]) == {"image": 0.0, "clock": 0.5, "previous_decision": 0.0,
+                                        "memory": 0.5}  # fmt: skip
+    assert shares_at_changes([]) == {}
+    paths = write_attribution(res, tmp_path / "a")
+    assert "where the decision changed" in paths["md"].read_text()
+    assert json.loads(paths["json"].read_text())["shares_at_handovers"] == pytest.approx(got)

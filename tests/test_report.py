@@ -61,6 +61,15 @@ def test_tables_hold_each_runs_summary(runs, tmp_path):
     md = paths["md"].read_text()
     assert "Table I" in md and "| classical |" in md
     assert paths["table1"].read_text().splitlines()[0].startswith("agent,")
+    # the empty room records no failure sites: no mode is known near any path, so the
+    # failure-mode table is its header alone (and a note), not rows of "not near"
+    from hybridnav.eval.report import FAILURE_COLUMNS
+
+    assert all(r["failure_sites"] == 0 for d in dirs.values()
+               for r in read_records(d / "episodes.jsonl"))  # fmt: skip
+    assert rep["failure_modes"] == []
+    assert paths["failure_modes"].read_text().splitlines() == [",".join(FAILURE_COLUMNS)]
+    assert "no run records which failure modes lay on its path" in md
 
 
 def main_report_md(tmp_path, dirs) -> str:

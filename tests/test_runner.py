@@ -214,6 +214,40 @@ def test_records_of_other_code_are_not_resumed_onto(tiny, tmp_path):
     assert json.loads(cfg_path.read_text())["code_digest"] == code_digest()
 
 
+def test_records_without_the_failure_keys_resume_and_the_new_ones_carry_them(tiny, tmp_path):
+    """The resume check compares the run's config, not the records' keys: records that lack
+    the failure-mode keys (as an older version wrote them) are resumed onto as they are,
+    keep lacking them, and change no number; the episodes run now carry them, consistent
+    with the scene's recorded sites."""
+    from hybridnav.eval.runner import FAILURE_KEYS
+    from hybridnav.scenes.failure_modes import MODES, sites_of
+    from hybridnav.scenes.loaders import load_scene
+
+    out = tmp_path / "run"
+    run(tiny, out, episodes=3, config=NOISY)
+    path = out / "episodes.jsonl"
+    old = [json.loads(line) for line in path.read_text().splitlines()]
+    for r in old:
+        assert set(FAILURE_KEYS) <= set(r)
+        for k in FAILURE_KEYS:
+            del r[k]
+    path.write_text("".join(json.dumps(r) + "\n" for r in old))
+    res = run(tiny, out, episodes=5, config=NOISY)
+    assert res["resumed"] == 3 and res["ran"] == 2
+    records = read_records(path)
+    assert [set(FAILURE_KEYS) <= set(r) for r in records] == [False] * 3 + [True] * 2
+    assert metric_means(res) == metric_means(run(tiny, tmp_path / "fresh", episodes=5,
+                                                 config=NOISY))  # fmt: skip
+    scenes = {}
+    for r in records[3:]:
+        if r["scene_id"] not in scenes:
+            scenes[r["scene_id"]] = sites_of(load_scene(tiny[1] / r["scene_id"]))
+        assert r["failure_sites"] == len(scenes[r["scene_id"]])
+        assert len(r["collision_modes"]) == r["collisions"]
+        assert set(r["failure_modes_near_path"]) <= set(MODES)
+        assert set(r["collision_modes"]) <= {*r["failure_modes_near_path"], None}
+
+
 def test_bad_input_is_a_clear_error(tiny, tmp_path):
     dataset, scenes = tiny
     with pytest.raises(ValueError, match=r"unknown agent 'nosuch'; known agents: .*\boracle\b"):

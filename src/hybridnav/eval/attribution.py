@@ -18,7 +18,9 @@ merely echoes the clock shows as memory, since the network reads both.)
 
 `switch_attribution` replays a hybrid evaluation's episodes (the same seeds: the same
 trajectories, checked against the records) with the switch instrumented, and averages the
-shares by window of steps and at the steps where the switch hands over to π^n;
+shares by window of steps and at the steps where the switch hands over to π^n, and, per
+input group (`SHARE_GROUPS`: image, goal, ...), the mean |share| at every step where the
+decision changes, either way (``shares_at_handovers``);
 `write_attribution` writes them as JSON, a Markdown table and two pictures (the shares by
 window, and the longest episode step by step).
 """
@@ -38,11 +40,13 @@ import torch
 from hybridnav.planners.neural.policy import CLOCK_KEY, ActorCritic
 
 __all__ = [
+    "SHARE_GROUPS",
     "SwitchInputs",
     "attribution_picture",
     "episode_attribution_picture",
     "input_groups",
     "integrated_gradients",
+    "shares_at_changes",
     "switch_attribution",
     "write_attribution",
 ]
@@ -50,6 +54,15 @@ __all__ = [
 MEMORY = "memory"  # the recurrent state r_{t-1}
 PREVIOUS = "previous decision"
 WINDOW = 50  # steps per window of the summary (the report's hand-over windows)
+# The input group of each share, for `shares_at_handovers`: what a reader asks about (is
+# it what the camera sees, the goal, the time, ...), not how the network lays its inputs
+# out. Odometry is no goal and stays a group of its own; the memory ring is memory.
+SHARE_GROUPS = {
+    "rgb": "image", "depth": "image", "Egomap*": "image",
+    "goal distance": "goal", "goal direction": "goal",
+    PREVIOUS: "previous_decision", "clock": "clock", "proposals": "proposals",
+    MEMORY: "memory", "memory ring": "memory", "odometry": "odometry",
+}  # fmt: skip
 
 
 @dataclass
@@ -167,6 +180,9 @@ class _Recorder:
         self.planner, self.model = planner, planner.model
         self.every, self.steps = int(every), int(steps)
         self.rows: list[dict[str, Any]] = []
+        # steps explained only because the decision went back to classical: kept apart, so
+        # that `rows` (and the windows) sample the steps they always did
+        self.back_rows: list[dict[str, Any]] = []
         self.worst_check = 0.0
         self._first: SwitchInputs | None = None
         self._last_decision: int | None = None
@@ -192,12 +208,15 @@ class _Recorder:
         probs = np.clip(self.planner.last_probs, 1e-12, 1.0)
         acted = math.log(probs[1] / probs[0]) * self.planner.temperature
         handover = self._last_decision == 0 and d == 1
-        if step % self.every == 0 or handover or step == 0:
+        change = self._last_decision is not None and d != self._last_decision
+        sampled = step % self.every == 0 or handover or step == 0
+        if sampled or change:
             res = integrated_gradients(self.model, x, self._first, self.steps)
             if abs(probs[1] - probs[0]) < 1 - 1e-6:  # log-odds readable from the probs
                 self.worst_check = max(self.worst_check, abs(res["log_odds"] - acted))
-            self.rows.append({"step": step, "decision": d, "handover": handover,
-                              "p_neural": float(probs[1]), **res})  # fmt: skip
+            row = {"step": step, "decision": d, "handover": handover, "change": change,
+                   "p_neural": float(probs[1]), **res}  # fmt: skip
+            (self.rows if sampled else self.back_rows).append(row)
         self._last_decision = d
         return d
 
@@ -214,6 +233,27 @@ def _mean_shares(rows: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[s
     }
 
 
+def shares_at_changes(rows: Sequence[dict[str, Any]]) -> dict[str, float]:
+    """Per input group (`SHARE_GROUPS`), the mean over `rows` of |the group's share| (the
+    sum of its inputs' shares: integrated gradients add up), normalised to sum to 1 over
+    the groups the switch has. The absolute value because a share that pushes towards π^n
+    at one change and away at the next still mattered at both; the normalisation because
+    the changes' sizes differ from switch to switch and the question is which inputs
+    carry them. Empty without rows; all 0 where no input moved the log-odds."""
+    if not rows:
+        return {}
+    groups = list(dict.fromkeys(SHARE_GROUPS.get(k, k) for k in rows[0]["shares"]))
+    mean = dict.fromkeys(groups, 0.0)
+    for r in rows:
+        per: dict[str, float] = dict.fromkeys(groups, 0.0)
+        for k, v in r["shares"].items():
+            per[SHARE_GROUPS.get(k, k)] += float(v)
+        for g in groups:
+            mean[g] += abs(per[g]) / len(rows)
+    total = sum(mean.values())
+    return {g: (v / total if total > 0 else 0.0) for g, v in mean.items()}
+
+
 def switch_attribution(
     run_dir: str | Path,
     data_dir: str | Path | None = None,
@@ -227,7 +267,10 @@ def switch_attribution(
     `min_steps` steps: the hand-overs happen in long ones) and explain its switch every
     `every` steps and at every hand-over to π^n (integrated gradients with `steps` points
     from the episode's first step). Returns the rows per episode and their means by window
-    of `WINDOW` steps and at hand-overs."""
+    of `WINDOW` steps and at hand-overs, and ``shares_at_handovers`` (`shares_at_changes`
+    over every step where the decision changed, to π^n or back; the steps explained only
+    for a change back lie in each episode's ``back_rows``, not in its ``rows``) with
+    ``decision_changes``, the number of those steps."""
     from tqdm import tqdm
 
     from hybridnav.eval.view import load_replayable, replay
@@ -255,8 +298,11 @@ def switch_attribution(
         names = [g for g, _, _ in input_groups(r.model)] + [PREVIOUS, MEMORY]
         episodes.append({"index": int(rec["index"]), "episode_id": rec["episode_id"],
                          "success": bool(rec["success"]), "steps": int(rec["steps"]),
-                         "decisions": str(rec.get("decisions", "")), "rows": r.rows})  # fmt: skip
+                         "decisions": str(rec.get("decisions", "")), "rows": r.rows,
+                         "back_rows": r.back_rows})  # fmt: skip
     rows = [row for ep in episodes for row in ep["rows"]]
+    changes = [row for ep in episodes for row in (*ep["rows"], *ep["back_rows"])
+               if row["change"]]  # fmt: skip
     top = max(row["step"] for row in rows)
     windows = {}
     for lo in range(0, top + 1, WINDOW):
@@ -275,6 +321,8 @@ def switch_attribution(
         "max_abs_check": worst,  # rebuilt inputs against the switch's own log-odds
         "windows": windows,
         "handovers": _mean_shares([r for r in rows if r["handover"]], names),
+        "shares_at_handovers": shares_at_changes(changes),
+        "decision_changes": len(changes),
         "per_episode": episodes,
     }
 
@@ -411,6 +459,12 @@ def write_attribution(result: dict[str, Any], out: str | Path) -> dict[str, Path
         "",
         *_table(result),
     ]
+    groups = result.get("shares_at_handovers") or {}
+    if groups:
+        md += ["", f"At the {result['decision_changes']} steps where the decision changed "
+               "(either way), each input group's mean |share|, normalised to sum to 1:", "",
+               "| " + " | ".join(groups) + " |", "|" + "---|" * len(groups),
+               "| " + " | ".join(f"{v:.2f}" for v in groups.values()) + " |"]  # fmt: skip
     paths["md"].write_text("\n".join(md) + "\n")
     save_png(attribution_picture(result), paths["png"])
     longest = max(result["per_episode"], key=lambda ep: ep["steps"])

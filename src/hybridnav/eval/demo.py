@@ -123,12 +123,15 @@ def run_demo(
     failures: int = 3,
     actuation: str = "none",
     random_seeds: int = 1,
+    world: int = 1,
 ) -> dict[str, Any]:
     """Evaluate `agents` (`episodes` None: all of them), write the report and pictures in
     `out` (`pictures` trajectory pictures; for the hybrid a rollout figure and its first
     `failures` failures); returns the report. The random switch runs with `random_seeds`
     seeds from `seed` on (the paper reports it as mean ± std over 5), so that with
-    ``episodes=None, random_seeds=5`` this is the whole of Table II in one setting."""
+    ``episodes=None, random_seeds=5`` this is the whole of Table II in one setting.
+    `world` is the split's world: the shipped pair's by default (world 1, until a pair
+    trained in world 2 ships)."""
     if random_seeds < 1:
         raise ValueError(f"random_seeds must be at least 1, got {random_seeds}")
     out = Path(out)
@@ -150,7 +153,8 @@ def run_demo(
         res = evaluate(agent, config, split=None if dataset else split, dataset=dataset,
                        scenes=scenes, out_dir=d, episodes=episodes, spread=episodes is not None,
                        seed=agent_seed, workers=workers, progress=progress,
-                       agent_options=options, restart_on_mismatch=True)  # fmt: skip
+                       agent_options=options, restart_on_mismatch=True,
+                       world=world)  # fmt: skip
         if progress:
             print(f"\n{name}:\n" + format_table(res["metrics"], ["success", "spl", "spl_succ"]))
         run_dirs[name] = d

@@ -32,7 +32,11 @@ intervals. The report groups the runs:
   over the best single planner of that type, with a 95 % bootstrap interval paired over
   episodes. Procedural scenes have no type beyond their layout, so a type is the number of
   rooms (from the scene's sidecar metadata; "rooms: ?" for scans without it), and each
-  scene is a row of its own too.
+  scene is a row of its own too;
+* who fails where — per setting, agent and failure mode (`failure_mode_table`): Success,
+  SPL and collisions per episode over the episodes whose path passed a site of the mode
+  and over the others, the collisions at the mode's sites, and each planner and switch
+  against the planners on the episodes where the mode lay on the way.
 
 Written as Markdown (``report.md``), CSV (one file per table) and JSON (``report.json``).
 Runs that do not fit a table are listed, never silently dropped.
@@ -43,17 +47,18 @@ from __future__ import annotations
 import csv
 import json
 import statistics
-from collections.abc import Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hybridnav.scenes.failure_modes import MODES
 from hybridnav.sim.actuation import format_multiplier
 
-__all__ = ["Run", "build_report", "load_runs", "paired_differences", "scene_rooms",
-           "scene_type_gains", "write_report"]  # fmt: skip
+__all__ = ["FAILURE_COLUMNS", "Run", "build_report", "failure_mode_table", "load_runs",
+           "paired_differences", "scene_rooms", "scene_type_gains", "write_report"]  # fmt: skip
 
 LOW_LEVEL = ("oracle", "classical", "neural")
 TABLE2_ORDER = ("classical", "neural", "random-switch", "fallback-switch", "hybrid",
@@ -250,6 +255,7 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
     handover, handover_numbers, handover_used = _handover_table(runs, settings)
     used |= handover_used
     by_variant, by_variant_numbers = _variants_paired(runs, settings)
+    failures, failure_numbers = failure_mode_table(runs, settings)
     return {
         "table1": t1,
         "table2": t2,
@@ -263,6 +269,8 @@ def build_report(runs: list[Run]) -> dict[str, Any]:
         "variants_paired_numbers": by_variant_numbers,
         "scene_types": scenes,
         "scene_types_numbers": scene_numbers,
+        "failure_modes": failures,
+        "failure_modes_numbers": failure_numbers,
         "runs": [{"path": str(r.path), "agent": r.agent, "noise": r.noise, "camera": r.camera,
                   "seed": r.seed, "n": r.n, "partial": bool(r.summary.get("partial"))}
                  for r in runs],  # fmt: skip
@@ -462,21 +470,38 @@ def scene_type_gains(
 
 
 def paired_differences(
-    switch: Sequence[Run], planner: Run | Sequence[Run], n_boot: int = 1000, seed: int = 0
+    switch: Sequence[Run],
+    planner: Run | Sequence[Run],
+    n_boot: int = 1000,
+    seed: int = 0,
+    episodes: Collection[str] | None = None,
 ) -> dict[str, Any] | None:
     """`switch` (one run, or the seeds of one) minus `planner` (one run, or the seeds of
-    one: the random switch) over the episodes all of them hold: per metric (success, spl)
-    the mean per-episode difference, its paired percentile-bootstrap interval, and the
-    episodes better / worse; None if none shared. Seeds are averaged per episode first, so
-    an episode's value is the agent's expected score there."""
+    one: the random switch) over the episodes all of them hold (and, given `episodes`,
+    only those episode ids): per metric (success, spl) the mean per-episode difference,
+    its paired percentile-bootstrap interval, and the episodes better / worse; None if
+    none shared. Seeds are averaged per episode first, so an episode's value is the
+    agent's expected score there."""
+    refs = [_records(r) for r in ([planner] if isinstance(planner, Run) else planner)]
+    return _paired([_records(r) for r in switch], refs, n_boot, seed, episodes)
+
+
+def _paired(
+    seeds: Sequence[Mapping[str, dict[str, Any]]],
+    refs: Sequence[Mapping[str, dict[str, Any]]],
+    n_boot: int,
+    seed: int,
+    episodes: Collection[str] | None = None,
+) -> dict[str, Any] | None:
+    """`paired_differences` on records already read (episode id -> record, per run)."""
     from hybridnav.eval.metrics import bootstrap_ci
 
-    refs = [_records(r) for r in ([planner] if isinstance(planner, Run) else planner)]
-    seeds = [_records(r) for r in switch]
     if not refs:
         return None
     common = sorted(set(refs[0]).intersection(*refs[1:], *seeds),
                     key=lambda e: int(refs[0][e]["index"]))  # fmt: skip
+    if episodes is not None:
+        common = [e for e in common if e in episodes]
     if not common:
         return None
     out: dict[str, Any] = {"n": len(common)}
@@ -658,6 +683,149 @@ def _scene_table(runs: list[Run], settings: list[str], pick: Any) -> tuple[list,
     return rows, numbers, used
 
 
+# -- who fails where -------------------------------------------------------------------------
+
+FAILURE_KEY = "failure_modes_near_path"  # a record key of evaluations that track the modes
+# The planners each agent is paired against on the episodes where a mode lay on the way:
+# π^n against the classical planner, every switch against both.
+_FAILURE_REFS = ("classical", "neural")
+FAILURE_COLUMNS = (
+    "noise", "agent", "mode", "episodes near", "episodes not near", "Success near",
+    "Success not near", "SPL near", "SPL not near", "collisions/ep near",
+    "collisions/ep not near", "collisions at mode",
+    *(f"{c} vs {ref}" for ref in _FAILURE_REFS
+      for c in ("n paired", "ΔSuccess", "Success", "ΔSPL", "SPL")),
+)  # fmt: skip
+
+
+def _knows_modes(rec: Mapping[str, Any]) -> bool:
+    """Whether a record says which failure modes lay near its path: one of a version that
+    records them (older records lack the key), on a scene that records its sites (a scan
+    has none, and its empty lists mean "not known", not "none on the way")."""
+    return FAILURE_KEY in rec and int(rec.get("failure_sites", 1)) > 0
+
+
+def _split_stats(recs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    if not recs:
+        return {"n": 0, "success": None, "spl": None, "collisions": None}
+    return {"n": len(recs),
+            "success": float(np.mean([float(bool(r["success"])) for r in recs])),
+            "spl": float(np.mean([float(r["spl"]) for r in recs])),
+            "collisions": float(np.mean([float(r["collisions"]) for r in recs]))}  # fmt: skip
+
+
+def _pct(v: float | None) -> str:
+    return "—" if v is None else f"{100 * v:.1f}"
+
+
+def failure_mode_table(
+    runs: Sequence[Run], settings: Sequence[str], n_boot: int = 1000, seed: int = 0
+) -> tuple[list[dict[str, str]], list[dict[str, Any]]]:
+    """(rows of strings with `FAILURE_COLUMNS`, the numbers): a row per setting, agent
+    variant (seeds pooled: a record per seed and episode) and failure mode that lay near
+    the path of at least one episode of the setting.
+
+    Per agent, "near" is decided on the agent's own path (its record's
+    ``failure_modes_near_path``): the episodes near and not near the mode, Success, SPL and
+    collisions per episode on each side, and the collisions attributed to the mode (the
+    nearest site within a metre of the collision is one of its). Paired cells — π^n minus
+    the classical planner, every switch minus each planner — compare two agents on the
+    same episodes, whose paths differ: there the mode counts as near an episode if it lay
+    near the path of *either* agent (of any of the runs paired), so that both sides are
+    judged on one set of episodes. They are `paired_differences` on those episodes (same
+    bootstrap seed and size as Table II, paired), with its verdict (above / below where
+    the interval excludes 0, else level).
+
+    Records that do not know their modes (`_knows_modes`: older runs, scans) are left out
+    of every cell, and a pair with such a record on either side is not counted; runs none
+    of whose records know them give no rows, so the table is empty for old results."""
+    rows: list[dict[str, str]] = []
+    numbers: list[dict[str, Any]] = []
+    for s in settings:
+        groups = []
+        for agent in dict.fromkeys((*LOW_LEVEL, *TABLE2_ORDER)):
+            for label, rs in variants([r for r in runs if r.agent == agent and r.noise == s]):
+                recs = [_records(r) for r in rs]
+                if any(_knows_modes(x) for rec in recs for x in rec.values()):
+                    name = label + (f" ({len(rs)} seeds)" if len(rs) > 1 else "")
+                    groups.append((name, rs, recs))
+        if not groups:
+            continue
+        seen = {m for _, _, recs in groups for rec in recs for x in rec.values()
+                if _knows_modes(x) for m in x[FAILURE_KEY]}  # fmt: skip
+        planners = {a: sorted((r for r in runs if r.agent == a and r.noise == s),
+                              key=lambda r: r.seed) for a in _FAILURE_REFS}  # fmt: skip
+        read: dict[Path, dict[str, dict[str, Any]]] = {}  # each planner's records, read once
+        for mode in (m for m in MODES if m in seen):
+            for name, rs, recs in groups:
+                known = [x for rec in recs for x in rec.values() if _knows_modes(x)]
+                near = [x for x in known if mode in x[FAILURE_KEY]]
+                far = [x for x in known if mode not in x[FAILURE_KEY]]
+                here = sum(list(x.get("collision_modes") or ()).count(mode) for x in known)
+                num: dict[str, Any] = {"noise": s, "agent": name, "mode": mode,
+                                       "near": _split_stats(near), "not_near": _split_stats(far),
+                                       "collisions_at_mode": here, "paired": {}}  # fmt: skip
+                row = {"noise": s, "agent": name, "mode": mode,
+                       "episodes near": str(len(near)), "episodes not near": str(len(far))}
+                for side, st in (("near", num["near"]), ("not near", num["not_near"])):
+                    row[f"Success {side}"] = _pct(st["success"])
+                    row[f"SPL {side}"] = _pct(st["spl"])
+                    row[f"collisions/ep {side}"] = (
+                        "—" if st["collisions"] is None else f"{st['collisions']:.2f}")
+                row["collisions at mode"] = str(here)
+                row.update({c: "" for c in FAILURE_COLUMNS if " vs " in c})
+                refs = ("classical",) if rs[0].agent == "neural" else (
+                    _FAILURE_REFS if rs[0].agent in SWITCHES else ())
+                digests = {r.summary.get("episodes_digest") for r in rs}
+                for ref_agent in refs:
+                    ref = next((r for r in planners[ref_agent]
+                                if {r.summary.get("episodes_digest")} == digests), None)
+                    if ref is None:
+                        continue
+                    if ref.path not in read:
+                        read[ref.path] = _records(ref)
+                    ref_recs = read[ref.path]
+                    both = [*recs, ref_recs]
+                    common = set(ref_recs).intersection(*recs)
+                    union = {e for e in common if all(_knows_modes(rec[e]) for rec in both)
+                             and any(mode in rec[e][FAILURE_KEY] for rec in both)}
+                    res = _paired(recs, [ref_recs], n_boot, seed, union) if union else None
+                    num["paired"][ref_agent] = res
+                    row[f"n paired vs {ref_agent}"] = str(0 if res is None else res["n"])
+                    for m in ("success", "spl"):
+                        if res is None:
+                            row[f"Δ{LABELS[m]} vs {ref_agent}"] = "—"
+                            row[f"{LABELS[m]} vs {ref_agent}"] = "—"
+                            continue
+                        d = res[m]
+                        row[f"Δ{LABELS[m]} vs {ref_agent}"] = (
+                            f"{100 * d['mean']:+.1f} [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}]")
+                        row[f"{LABELS[m]} vs {ref_agent}"] = _verdict(d)
+                numbers.append(num)
+                rows.append(row)
+    return rows, numbers
+
+
+def _failure_markdown(rows: list[dict[str, str]]) -> str:
+    """The "who fails where" table, compact: near / not near side by side, the paired
+    verdicts (the CSV keeps every column apart)."""
+    if not rows:
+        return ("_no run records which failure modes lay on its path (runs of an older "
+                "version, or scenes without recorded sites such as scans)_\n")
+    compact = []
+    for r in rows:
+        c = {"noise": r["noise"], "agent": r["agent"], "mode": r["mode"],
+             "episodes near / not": f"{r['episodes near']} / {r['episodes not near']}"}
+        for k in ("Success", "SPL", "collisions/ep"):
+            c[f"{k} near / not"] = f"{r[f'{k} near']} / {r[f'{k} not near']}"
+        c["collisions at mode"] = r["collisions at mode"]
+        for ref in _FAILURE_REFS:
+            for m in ("Success", "SPL"):
+                c[f"{m} vs {ref} (near)"] = r[f"{m} vs {ref}"]
+        compact.append(c)
+    return _markdown(compact)
+
+
 def _markdown(rows: list[dict[str, str]]) -> str:
     if not rows:
         return "_no runs for this table_\n"
@@ -669,7 +837,8 @@ def _markdown(rows: list[dict[str, str]]) -> str:
 
 def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
     """report.md, report.json, verdicts.csv, table{1,2,2_paired,3}.csv, handover.csv,
-    variants_paired.csv and scene_types.csv in `out`; returns their paths."""
+    variants_paired.csv, scene_types.csv and failure_modes.csv (its header alone where no
+    run records its failure modes) in `out`; returns their paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rep = build_report(runs)
@@ -692,10 +861,16 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
                            "points, 95 % CI paired over episodes)",
         "scene_types": "Success by scene type — the hybrid's gain over the best single "
                        "planner of each type (%, 95 % CI paired over episodes)",
+        "failure_modes": "Who fails where — per failure mode, the episodes whose path "
+                         "passed within 1 m of one of its sites (near) and the others (%; "
+                         "collisions per episode; collisions within 1 m of its sites); "
+                         "paired verdicts on the episodes where it was near either agent's "
+                         "path (95 % CI paired over episodes)",
     }  # fmt: skip
     md = ["# hybridnav report", ""]
     for key, title in titles.items():
-        md += [f"## {title}", "", _markdown(rep[key])]
+        table = _failure_markdown(rep[key]) if key == "failure_modes" else _markdown(rep[key])
+        md += [f"## {title}", "", table]
     md += ["## Runs", ""]
     md += [f"- `{r['path']}`: {r['agent']}, {r['noise']}, camera {r['camera']}, seed "
            f"{r['seed']}, {r['n']} episodes"
@@ -719,10 +894,12 @@ def write_report(runs: list[Run], out: str | Path) -> dict[str, Path]:
     paths["md"].write_text("\n".join(md) + "\n")
     paths["json"].write_text(json.dumps(rep, indent=1, ensure_ascii=False) + "\n")
     for key in ("verdicts", "table1", "table2", "table2_paired", "handover", "table3",
-                "variants_paired", "scene_types"):
+                "variants_paired", "scene_types", "failure_modes"):
         p = out / f"{key}.csv"
         rows = rep[key]
         cols = list(dict.fromkeys(k for r in rows for k in r))
+        if key == "failure_modes":  # its header even when empty: no run knows its modes
+            cols = list(FAILURE_COLUMNS)
         with p.open("w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=cols)
             w.writeheader()

@@ -8,6 +8,8 @@ Habitat PointNav dataset with its scenes root, and leaves in `out_dir`:
 * ``episodes.jsonl``: one record per finished episode (the env's final `info` plus the
   episode's index, seed and actions), appended, flushed and fsynced line by line as
   episodes end (the seed and actions let `hybridnav view` replay an episode exactly);
+  each record also says which failure modes of the scene lay on the agent's way
+  (`failure_keys`: ``failure_modes_near_path``, ``collision_modes``, ``failure_sites``);
 * ``summary.json``: the metrics with 95 % bootstrap intervals, written atomically at the end.
 
 A killed evaluation resumes where it stopped: episodes already in ``episodes.jsonl`` are
@@ -19,6 +21,12 @@ any number of worker processes, which only change who runs an episode.
 Agents are plain factories from a `PointNavEnv` to a `Planner`, listed in `AGENTS` with the
 sensors they need (the oracle reads the simulator's state and needs no image, so nothing is
 rendered for it).
+
+Records written by an older version lack the failure-mode keys. They are never resumed
+onto by this code: the resume check compares the run's config, whose ``code_digest``
+covers this file, not the records' keys, so one run's records all come from one version.
+Everything that reads records (the report, the analyses) takes a missing key as "not
+known", never as "no failure mode".
 """
 
 from __future__ import annotations
@@ -55,6 +63,7 @@ from hybridnav.planners.base import Planner, run_episode
 from hybridnav.planners.classical import CLASSICAL_SENSORS, ClassicalPlanner
 from hybridnav.planners.neural import NEURAL_SENSORS
 from hybridnav.planners.oracle import OraclePlanner
+from hybridnav.scenes.failure_modes import FailureSite, modes_near_path, nearest_site, sites_of
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 from hybridnav.sim.episodes import SPLIT_EPISODES, Episode, ensure_split, read_dataset
 
@@ -63,6 +72,7 @@ __all__ = [
     "AgentEntry",
     "episode_seed",
     "evaluate",
+    "failure_keys",
     "read_records",
     "select_episode_ids",
     "select_episodes",
@@ -170,8 +180,11 @@ def _source(
     scenes: str | Path | None,
     data_dir: str | Path | None,
     progress: bool,
+    world: int | None = None,
 ) -> tuple[list[Episode], Path, dict[str, Any]]:
-    """(episodes in file order, scenes root, a description for config/summary)."""
+    """(episodes in file order, scenes root, a description for config/summary). A split's
+    description names its world unless it is world 1, whose runs were made before worlds
+    had names (a saved source without "world" is world 1)."""
     if dataset is not None:
         if split is not None:
             raise ValueError("give either a split or a dataset (with its scenes), not both")
@@ -194,10 +207,14 @@ def _source(
     )
     if SPLIT_EPISODES.get(split) == 0:  # checked first: building train's scenes takes long
         raise no_dataset
-    data = ensure_split(split, data_dir, 0, progress=progress)  # ValueError naming the splits
+    from hybridnav.scenes.procedural import DEFAULT_WORLD
+
+    world = DEFAULT_WORLD if world is None else int(world)
+    data = ensure_split(split, data_dir, 0, progress=progress, world=world)  # names the splits
     if data.dataset_path is None:
         raise no_dataset
-    return read_dataset(data.dataset_path), data.scenes_dir, {"split": split}
+    desc: dict[str, Any] = {"split": split} if world == 1 else {"split": split, "world": world}
+    return read_dataset(data.dataset_path), data.scenes_dir, desc
 
 
 # -- the records file ---------------------------------------------------------------------------
@@ -349,6 +366,63 @@ def _record(index: int, seed: int, info: dict[str, Any], seconds: float) -> dict
     return rec
 
 
+# The record keys `failure_keys` adds; a record without them was made by an older version.
+FAILURE_KEYS = ("failure_modes_near_path", "collision_modes", "failure_sites")
+
+
+def failure_keys(
+    sites: Sequence[FailureSite], path_xz: Any, collisions_xz: Any
+) -> dict[str, Any]:
+    """A record's failure-mode keys from the scene's sites and the agent's true top-down
+    positions (x, z): ``failure_modes_near_path``, the modes with a site within
+    `NEAR_PATH` of any position of the path, start included, in `MODES` order;
+    ``collision_modes``, per collision in order, the mode of the site nearest to where the
+    agent stood after it (its centre: what it touched is within its radius, well inside
+    `NEAR_PATH`), or None where no site is that near; ``failure_sites``, how many sites the
+    scene records. A scene without sites (a scan) gives empty lists and 0 sites: readers
+    must take that as "not known", not as "no failure mode on the way"."""
+    path = np.asarray(path_xz, np.float64).reshape(-1, 2)
+    modes = []
+    for x, z in np.asarray(collisions_xz, np.float64).reshape(-1, 2):
+        site = nearest_site(sites, float(x), float(z))
+        modes.append(None if site is None else site.mode)
+    return {"failure_modes_near_path": modes_near_path(sites, path), "collision_modes": modes,
+            "failure_sites": len(sites)}  # fmt: skip
+
+
+class _Tracked:
+    """The env as `run_episode` sees it, noting the agent's true top-down position at the
+    start and after every step, and where the steps that collided left it: what the
+    record's failure-mode keys are computed from. The planner gets the env itself, so this
+    can change nothing it sees."""
+
+    def __init__(self, env: PointNavEnv) -> None:
+        self.env = env
+        self.path: list[tuple[float, float]] = []
+        self.collisions: list[tuple[float, float]] = []
+
+    @property
+    def episode(self) -> Episode | None:
+        return self.env.episode
+
+    def _xz(self) -> tuple[float, float]:
+        p = self.env.agent.pose.position
+        return float(p[0]), float(p[2])
+
+    def reset(self, **kwargs: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self.path, self.collisions = [self._xz()], []
+        return obs, info
+
+    def step(self, action: int) -> tuple[Any, ...]:
+        out = self.env.step(action)
+        xz = self._xz()
+        self.path.append(xz)
+        if out[4]["collided"]:
+            self.collisions.append(xz)
+        return out
+
+
 class _Recording:
     """A planner that notes the actions it passes on (one digit each in the record)."""
 
@@ -383,15 +457,20 @@ class _Runner:
         self.planner = _agent(agent).make(self.env, **(options or {}))
         self.episodes = episodes
         self.seed = seed
+        self._sites: dict[str, list[FailureSite]] = {}  # per scene id, read once
 
     def run(self, index: int) -> dict[str, Any]:
         ep = self.episodes[index]
         s = episode_seed(self.seed, ep.episode_id)
         t0 = time.perf_counter()
         actions: list[int] = []
-        info = run_episode(self.env, _Recording(self.planner, actions), episode=ep, seed=s)
+        tracked = _Tracked(self.env)
+        info = run_episode(tracked, _Recording(self.planner, actions), episode=ep, seed=s)
         rec = _record(index, s, info, time.perf_counter() - t0)
         rec["actions"] = "".join(str(a) for a in actions)  # lets `view` check its replay
+        if ep.scene_id not in self._sites:
+            self._sites[ep.scene_id] = sites_of(self.env.scene)
+        rec.update(failure_keys(self._sites[ep.scene_id], tracked.path, tracked.collisions))
         stats = getattr(self.planner, "episode_stats", None)
         if stats is not None:  # the hybrid's share of steps per planner, switches, decisions
             rec.update(stats())
@@ -501,9 +580,11 @@ def evaluate(
     agent_options: dict[str, Any] | None = None,
     restart_on_mismatch: bool = False,
     episode_ids: Sequence[str] | None = None,
+    world: int | None = None,
 ) -> dict[str, Any]:
-    """Evaluate `agent` on a split (`split`, built and cached under `data_dir` on first use)
-    or on a Habitat PointNav `dataset` with its `scenes` root; returns the summary.
+    """Evaluate `agent` on a split (`split` of `world`, None: the default world; built and
+    cached under `data_dir` on first use) or on a Habitat PointNav `dataset` with its
+    `scenes` root; returns the summary.
 
     `env_config` is the task and its noise (default ``EnvConfig()``; the sensors are the
     agent's). `episodes` takes the first N episodes of the dataset (all if None), or with
@@ -534,7 +615,7 @@ def evaluate(
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     t_start = time.perf_counter()
-    all_eps, scenes_root, source = _source(split, dataset, scenes, data_dir, progress)
+    all_eps, scenes_root, source = _source(split, dataset, scenes, data_dir, progress, world)
     ids = [ep.episode_id for ep in all_eps]
     if len(set(ids)) != len(ids):
         dup = next(i for i in ids if ids.count(i) > 1)
@@ -577,6 +658,9 @@ def evaluate(
             old = json.loads(config_path.read_text())
         except (OSError, ValueError):
             old = None
+        if isinstance(old, dict) and isinstance(old.get("env_config"), dict):
+            # keys added since the run was made, as that run had them (EnvConfig.from_saved)
+            old["env_config"] = EnvConfig.saved_defaults(old["env_config"])
         if old != run_config:
             if not isinstance(old, dict):
                 what = "no readable config.json"

@@ -135,7 +135,8 @@ def load_run(run_dir: str | Path, data_dir: str | Path | None = None) -> Run:
         raise ValueError(f"{cfg_path} is not a hybridnav evaluation config")
     source = config["source"]
     episodes, root, _desc = runner._source(
-        source.get("split"), source.get("dataset"), source.get("scenes"), data_dir, False
+        source.get("split"), source.get("dataset"), source.get("scenes"), data_dir, False,
+        source.get("world", 1),
     )
     if runner._episodes_digest(episodes) != config.get("episodes_digest"):
         raise ValueError(
@@ -144,7 +145,7 @@ def load_run(run_dir: str | Path, data_dir: str | Path | None = None) -> Run:
             "look at its episodes"
         )
     records = {int(r["index"]): r for r in runner.read_records(path / runner.RECORDS_FILE)}
-    env_config = EnvConfig.from_dict(config["env_config"])
+    env_config = EnvConfig.from_saved(config["env_config"])  # as the run was made
     return Run(path, config, records, episodes, root, env_config)
 
 
