@@ -20,7 +20,7 @@ def test_generate_then_show(tmp_path, capsys):
     assert main(["scenes", "generate", "--split", "val", "--count", "2", "--seed", "0",
                  "--out", str(out), "--quiet"]) == 0
     glbs = sorted(out.glob("*.glb"))
-    assert [p.name for p in glbs] == ["val_0_000.glb", "val_0_001.glb"]
+    assert [p.name for p in glbs] == ["w2_val_0_000.glb", "w2_val_0_001.glb"]
     assert all(p.with_suffix(".scene.json").exists() for p in glbs)
     scene = load_scene(glbs[0])
     assert scene.meta.split == "val" and scene.meta.seed is not None
@@ -30,7 +30,7 @@ def test_generate_then_show(tmp_path, capsys):
     assert main(["scenes", "show", str(glbs[0]), "--out", str(top), "--frames", "2",
                  "--camera", "locobot"]) == 0
     info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert info["scene"] == "val_0_000" and info["navigable_m2"] > 10
+    assert info["scene"] == "w2_val_0_000" and info["navigable_m2"] > 10
     img = np.asarray(Image.open(top))
     assert img.ndim == 3 and img.shape[0] > 100
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 5  # classes coloured, not blank

@@ -425,13 +425,18 @@ def test_split_counts_are_exact():
 def test_ensure_split_builds_once_then_reuses(tmp_path, monkeypatch):
     kw = {"scene_count": 2, "episodes_per_scene": 5, "progress": False}
     # what a killed build leaves behind: a half-filled temporary folder, never trusted
-    stale = tmp_path / "d1" / "splits" / ".val-seed0-2x5.build-dead"
+    stale = tmp_path / "d1" / "splits" / ".val-w2-seed0-2x5.build-dead"  # world 2: the default
     (stale / "scenes").mkdir(parents=True)
     (stale / "manifest.json").write_text("{}")
     data = ensure_split("val", data_dir=tmp_path / "d1", **kw)
     assert not stale.exists()
-    assert [p.name for p in data.scene_paths] == ["val_0_000.glb", "val_0_001.glb"]
+    assert [p.name for p in data.scene_paths] == ["w2_val_0_000.glb", "w2_val_0_001.glb"]
     assert data.dataset_path is not None and data.dataset_path.name == "val.json.gz"
+    w1 = ensure_split("val", data_dir=tmp_path / "d1", world=1, **kw)  # world 1 as it was
+    assert w1.scenes_dir.parent.name == "val-seed0-2x5"
+    assert [p.name for p in w1.scene_paths] == ["val_0_000.glb", "val_0_001.glb"]
+    assert json.loads((w1.scenes_dir.parent / "manifest.json").read_text())["agent"][
+        "max_step"] == 0.1  # fmt: skip
     eps = read_dataset(data.dataset_path)
     assert len(eps) == 10 and len({e.episode_id for e in eps}) == 10
     grids = {}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,17 +16,21 @@ from hybridnav.scenes.procedural import (
     generate_scene,
     generate_split,
     scene_seed,
+    world_config,
 )
 from hybridnav.scenes.scene import Material, Scene, SemanticClass
 
 C = SemanticClass
+# World 1's generator: what these tests claim is its content (tests/test_world2.py checks
+# world 2's failure modes on top of the same code).
+W1 = world_config(1)
 # Six flats covering the room-count range, drawn from the training stream.
 SAMPLE = [("train", i, n) for i, n in enumerate([2, 3, 4, 5, 6, 8])]
 
 
 @pytest.fixture(scope="module")
 def scenes() -> list[Scene]:
-    return [generate_scene(split, i, n_rooms=n) for split, i, n in SAMPLE]
+    return [generate_scene(split, i, config=W1, n_rooms=n) for split, i, n in SAMPLE]
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +55,7 @@ def _arrays(s: Scene) -> list[np.ndarray]:
 
 
 def test_same_inputs_give_bit_identical_scenes(scenes: list[Scene]):
-    again = generate_scene(*SAMPLE[2][:2], n_rooms=SAMPLE[2][2])
+    again = generate_scene(*SAMPLE[2][:2], config=W1, n_rooms=SAMPLE[2][2])
     first = scenes[2]
     assert len(_arrays(first)) == len(_arrays(again))
     for a, b in zip(_arrays(first), _arrays(again), strict=True):
@@ -60,9 +65,9 @@ def test_same_inputs_give_bit_identical_scenes(scenes: list[Scene]):
 
 
 def test_different_index_or_seed_gives_a_different_scene():
-    a = generate_scene("val", 0)
-    b = generate_scene("val", 1)
-    c = generate_scene("val", 0, seed=1)
+    a = generate_scene("val", 0, config=W1)
+    b = generate_scene("val", 1, config=W1)
+    c = generate_scene("val", 0, seed=1, config=W1)
     assert a.meta.name == "val_0_000" and b.meta.name == "val_0_001" and c.meta.name == "val_1_000"
     for other in (b, c):
         assert a.vertices.shape != other.vertices.shape or not np.array_equal(
@@ -89,7 +94,7 @@ def test_split_seed_streams_are_disjoint():
 
 
 def test_generate_split_yields_the_indexed_scenes():
-    cfg = GeneratorConfig(nav_check=False)
+    cfg = replace(W1, nav_check=False)
     got = list(generate_split("custom", count=2, config=cfg))
     assert [s.meta.name for s in got] == ["custom_0_000", "custom_0_001"]
     ref = generate_scene("custom", 1, config=cfg)
@@ -101,8 +106,10 @@ def test_generate_split_yields_the_indexed_scenes():
 
 def test_every_class_and_special_material_appears(scenes: list[Scene]):
     classes = set().union(*(np.unique(s.face_class).tolist() for s in scenes))
-    missing = {c.name for c in SemanticClass if c != C.UNKNOWN and c not in classes}
+    world2 = {C.MIRROR, C.RAILING, C.ARTIFACT, C.LOW_OBSTACLE, C.POLE}  # its failure modes
+    missing = {c.name for c in SemanticClass if c != C.UNKNOWN and c not in classes | world2}
     assert not missing
+    assert not classes & world2
     mats = set().union(*(np.unique(s.face_material).tolist() for s in scenes))
     assert {Material.GLASS, Material.DARK, Material.TEXTURED_FLOOR} <= mats
     for s in scenes:  # glass is on windows and partitions only; every flat has textures
@@ -242,7 +249,7 @@ def test_strict_check_removes_the_furniture_that_cuts_off_floor():
     the navigable area is a single island, and says how many it dropped."""
     strict = GeneratorConfig(max_stray_area=0.0, min_nav_fraction=1.0)
     s = generate_scene("train", 0, config=strict)
-    assert build_navgrid(s, AgentSpec()).n_islands == 1
+    assert build_navgrid(s).n_islands == 1  # with the scene's own robot
     assert s.meta.extra["nav"]["fraction"] == 1.0
     raw = generate_scene("train", 0, config=GeneratorConfig(nav_check=False))
     assert raw.meta.extra["nav"] == {"checked": False, "removed_pieces": 0}

@@ -109,6 +109,8 @@ def test_world2_is_seeded_and_records_every_site(world2_scenes):
             assert lo[0] - 0.2 <= x0 <= x1 <= hi[0] + 0.2 and lo[2] - 0.2 <= z0 <= z1 <= hi[2] + 0.2
     missing = [m for m in MODES if total[m] == 0]
     assert not missing, f"no site of {missing} in six val scenes"
+    classes = set().union(*(np.unique(s.face_class).tolist() for s in world2_scenes))
+    assert {C.MIRROR, C.RAILING, C.ARTIFACT, C.LOW_OBSTACLE, C.POLE} <= classes
 
 
 def test_world2_sites_match_the_materials_in_the_mesh(world2_scenes):
@@ -382,3 +384,42 @@ def test_a_tight_door_leaves_the_planner_a_slit_where_the_body_fits():
         cells = {tuple(em.world_to_cell(np.array([p[0], p[2]]))) for p in line}
         gaps[width] = sum(not dil[c] for c in cells) * em.cell
     assert 0 < gaps[0.7] <= 0.3 and gaps[1.0] >= gaps[0.7] + 0.25, gaps
+
+
+# -- mirrors and polished floors --------------------------------------------------------------
+
+
+def test_mirror_shows_free_space_behind_its_wall_in_the_map():
+    """A full-length mirror on the wall 2.5 m ahead: the depth camera reports the optical
+    path, so the Egomap holds explored floor and obstacles behind the wall, and no wall
+    where the mirror hangs; the body meets the wall."""
+    inner = (0.0, 0.0, 4.0, 3.0)
+    mirror = H.mirror_piece(np.random.default_rng(0), inner, 3, 1.5, 0.8, 0.05, 1.9)
+    box = Piece("clutter", [BoxOp((0.6, 0.0, 2.2), (1.0, 0.6, 2.6), C.CLUTTER, Material.MATTE,
+                                  (200, 40, 40))])  # behind the agent, seen in the mirror
+    scene = _room(mirror, box, size=(4.0, 3.0))
+    depth, em, pose = _sense(scene, (1.5, 0.0, 1.5), camera="sim-eval")
+    assert _centre_column(depth)[100:156].min() > 3.0  # the mirror is 2.5 m ahead
+    explored = _map_points(em, pose, "explored")
+    assert (explored[:, 0] > 4.3).sum() >= 20  # free space behind the wall at x = 4
+    assert not _in(_map_points(em, pose), (3.9, 1.2, 4.1, 1.8)).any()  # no wall there
+    assert _blocked(scene, (3.95, 1.45, 4.0, 1.55))
+
+
+def test_polished_floor_loses_its_far_returns_and_the_map_its_far_floor():
+    """A polished floor returns no IR at grazing incidence: far floor pixels drop out, so
+    the Egomap gets no floor points there (its explored layer still has the ceiling above;
+    unknown is free to the planner, so this fools π^n's eyes more than the classical map)."""
+    from hybridnav.planners.classical import backproject_depth
+
+    far_floor = {}
+    for mat in (Material.MATTE, Material.GLOSSY):
+        b = box_room((8.0, 3.0))
+        b.add_box((0.0, -0.06, 0.0), (8.0, 0.0005, 3.0), C.FLOOR, mat, (180, 170, 160))
+        scene = b.build(SceneMeta(f"floor{int(mat)}"))
+        depth, em, _ = _sense(scene, (0.6, 0.0, 1.5), camera="sim-eval")
+        pts, _ = backproject_depth(depth, em.camera)
+        far_floor[mat] = int(((np.abs(pts[:, 1]) < 0.05) & (pts[:, 2] < -3.5)).sum())
+        assert (depth[230:, 100:156] > 0).all()  # floor 1 m ahead (~50 degrees): kept
+    assert far_floor[Material.MATTE] >= 500
+    assert far_floor[Material.GLOSSY] < 0.35 * far_floor[Material.MATTE], far_floor

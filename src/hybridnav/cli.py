@@ -27,17 +27,18 @@ def _cmd_scenes_generate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from hybridnav.scenes.loaders import save_scene
-    from hybridnav.scenes.procedural import SPLITS, generate_scene, scene_seed
+    from hybridnav.scenes.procedural import SPLITS, generate_scene, scene_seed, world_config
 
     count = args.count if args.count is not None else SPLITS[args.split]
     if count < 1:
         raise ValueError(f"--count must be at least 1, got {count}")
     scene_seed(args.split, 0, args.seed)  # validates the split name before any work
+    gen_config = world_config(args.world)
     out = Path(args.out if args.out else f"data/scenes/{args.split}")
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for i in tqdm(range(count), desc=f"scenes {args.split}", unit="scene", disable=args.quiet):
-        scene = generate_scene(args.split, i, seed=args.seed)
+        scene = generate_scene(args.split, i, seed=args.seed, config=gen_config)
         path = save_scene(scene, out / f"{scene.meta.name}.glb")
         written.append(path)
     if not args.quiet:
@@ -174,7 +175,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                        workers=args.workers,
                        neural_weights=args.weights,
                        switch_weights=args.switch_weights, seed=args.seed,
-                       actuation=args.actuation, random_seeds=args.random_seeds)  # fmt: skip
+                       actuation=args.actuation, random_seeds=args.random_seeds,
+                       world=args.world)  # fmt: skip
         table = res["report"]["table2"]
         cols = ["agent", "Success", "SPL", "SPL^succ", "π^n share"]
         print("\n" + " | ".join(cols))
@@ -249,8 +251,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         resume=args.resume,
         progress=not args.quiet,
         agent_options=options,
+        world=args.world,
     )
-    source = f"split {split}" if args.dataset is None else f"dataset {args.dataset}"
+    source = (
+        f"split {split} (world {args.world})" if args.dataset is None else f"dataset {args.dataset}"
+    )
     print(
         f"agent {args.agent} · {source} · noise {args.noise} · actuation "
         f"{_actuation_label(args.actuation, config.actuation_noise_multiplier)} · "
@@ -634,7 +639,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
         paths["md"].write_text(paths["md"].read_text() + section)
     print(f"{len(runs)} runs: Table I {len(rep['table1'])} rows, Table II {len(rep['table2'])}, "
           f"hand-over {len(rep['handover'])}, Table III {len(rep['table3'])}, variants paired "
-          f"{len(rep['variants_paired'])}, scene types {len(rep['scene_types'])}; wrote "
+          f"{len(rep['variants_paired'])}, scene types {len(rep['scene_types'])}, failure modes "
+          f"{len(rep['failure_modes'])}; wrote "
           f"{paths['md']} (+ .json, *.csv, {n_pics} pictures)")
     for v in rep["verdicts"]:  # the paired table in words: is each switch above its baselines?
         print(f"  {v['switch']} ({v['noise']}): "
@@ -656,6 +662,8 @@ def build_parser() -> argparse.ArgumentParser:
     g = ssub.add_parser("generate", help="write procedural scenes (.glb + .json sidecar)")
     g.add_argument("--split", default="val", help="train, custom or val (disjoint seed streams)")
     g.add_argument("--count", type=int, default=None, help="number of scenes (default: split size)")
+    g.add_argument("--world", type=int, default=2, choices=(1, 2),
+                   help="2: the failure modes real robots meet (default); 1: the first world")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--out", default=None, help="output folder (default data/scenes/SPLIT)")
     g.add_argument("--quiet", action="store_true")
@@ -701,6 +709,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--agent", required=True, help="agent, e.g. oracle (a wrong name lists all)")
     v.add_argument("--split", default=None, help="default split: val or custom (default val)")
     v.add_argument("--dataset", default=None, help="a Habitat PointNav .json.gz instead of a split")
+    v.add_argument("--world", type=int, default=2, choices=(1, 2),
+                   help="the split's world: 2 (default, docs/failure_modes.md) or 1 (the first)")
     v.add_argument("--scenes", default=None, help="the scenes root of --dataset")
     v.add_argument("--episodes", type=int, default=None, help="the first N episodes (default all)")
     v.add_argument("--spread", action="store_true",
@@ -880,6 +890,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="camera (default: the one π^n's weights were trained with; tour: "
                         "sim-eval)")  # fmt: skip
     d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--world", type=int, default=1, choices=(1, 2),
+                   help="the val split's world (default 1: the shipped pair's; the tour "
+                        "shows world 2)")  # fmt: skip
     d.set_defaults(func=_cmd_demo)
     return p
 

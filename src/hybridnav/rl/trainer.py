@@ -42,7 +42,7 @@ from hybridnav.rl.ppo import ppo_update, replay_update
 from hybridnav.rl.replay import SequenceReplay
 from hybridnav.rl.rollouts import RolloutStorage
 from hybridnav.rl.teacher import TeacherInfo
-from hybridnav.sim.env import PointNavEnv
+from hybridnav.sim.env import EnvConfig, PointNavEnv
 from hybridnav.sim.episodes import ensure_split, read_dataset
 from hybridnav.sim.vector import VectorEnv
 
@@ -437,7 +437,10 @@ class NeuralTrainer:
         obj = torch.load(path, map_location=self.device, weights_only=True)
         # Through TrainConfig and back: fields added since the checkpoint (with their
         # defaults) are no difference.
-        saved = TrainConfig.from_dict(obj.get("config", {})).to_dict()
+        raw = dict(obj.get("config") or {})
+        raw["env"] = EnvConfig.saved_defaults(raw.get("env") or {})  # e.g. redwood_fit: v1
+        raw.setdefault("world", 1)  # a checkpoint from before worlds trained on world 1
+        saved = TrainConfig.from_dict(raw).to_dict()
         now = self.config.to_dict()
         keep = ("total_steps", "out_dir", "workers", "parent_steps", "device", "torch_threads",
                 "update_threads", "data_dir", "resize_in_envs")  # fmt: skip
