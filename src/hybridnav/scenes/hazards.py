@@ -166,12 +166,12 @@ def railing(rng: np.random.Generator, style: Style) -> Piece:
 def coat_rack(rng: np.random.Generator, style: Style) -> Piece:
     h, r = _u(rng, 1.6, 1.8), _u(rng, 0.012, 0.018)
     col = F.jitter(rng, style.wood2 if rng.random() < 0.5 else style.metal)
-    ops: list = [CylOp(0.0, 0.0, 0.0, h, r, C.CLUTTER, M.MATTE, col, 6)]
+    ops: list = [CylOp(0.0, 0.0, 0.0, h, r, C.POLE, M.MATTE, col, 6)]
     for k in range(3):
         a = k * 2 * math.pi / 3
         cx, cz = 0.12 * math.cos(a), 0.12 * math.sin(a)
-        ops.append(CylOp(cx, cz, 0.0, 0.04, 0.015, C.CLUTTER, M.MATTE, col, 6))
-    ops.append(CylOp(0.0, 0.0, h - 0.3, h - 0.05, 0.12, C.CLUTTER, M.MATTE,
+        ops.append(CylOp(cx, cz, 0.0, 0.04, 0.015, C.POLE, M.MATTE, col, 6))
+    ops.append(CylOp(0.0, 0.0, h - 0.3, h - 0.05, 0.12, C.POLE, M.MATTE,
                      F.jitter(rng, style.fabrics[1], 40), 8))  # fmt: skip
     return _piece("coat_rack", ops)
 
@@ -180,9 +180,9 @@ def floor_lamp(rng: np.random.Generator, style: Style) -> Piece:
     h = _u(rng, 1.4, 1.7)
     metal = F.jitter(rng, style.metal, 30)
     ops: list = [
-        CylOp(0.0, 0.0, 0.0, 0.015, _u(rng, 0.1, 0.14), C.CLUTTER, M.MATTE, metal, 10),
-        CylOp(0.0, 0.0, 0.015, h - 0.25, _u(rng, 0.008, 0.013), C.CLUTTER, M.MATTE, metal, 6),
-        CylOp(0.0, 0.0, h - 0.25, h, _u(rng, 0.16, 0.22), C.CLUTTER, M.MATTE,
+        CylOp(0.0, 0.0, 0.0, 0.015, _u(rng, 0.1, 0.14), C.POLE, M.MATTE, metal, 10),
+        CylOp(0.0, 0.0, 0.015, h - 0.25, _u(rng, 0.008, 0.013), C.POLE, M.MATTE, metal, 6),
+        CylOp(0.0, 0.0, h - 0.25, h, _u(rng, 0.16, 0.22), C.POLE, M.MATTE,
               F.jitter(rng, (235, 225, 200), 15), 10),
     ]  # fmt: skip
     return _piece("floor_lamp", ops)

@@ -38,6 +38,7 @@ class SemanticClass(IntEnum):
     RAILING = 18
     ARTIFACT = 19  # a scan's floating fragment or surface noise
     LOW_OBSTACLE = 20  # shoes, bowls, cables, thresholds: below a depth map's height band
+    POLE = 21  # floor lamps, coat racks: one thin pole to head height
 
 
 class Material(IntEnum):
@@ -89,6 +90,7 @@ CLASS_COLORS: dict[SemanticClass, tuple[int, int, int]] = {
     SemanticClass.RAILING: (90, 90, 90),
     SemanticClass.ARTIFACT: (255, 0, 255),
     SemanticClass.LOW_OBSTACLE: (255, 150, 0),
+    SemanticClass.POLE: (120, 120, 200),
 }
 
 
