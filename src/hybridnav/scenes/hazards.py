@@ -399,6 +399,25 @@ def transform_furniture(rng: np.random.Generator, cfg: GeneratorConfig, pieces: 
 # -- the stage -------------------------------------------------------------------------------
 
 
+@dataclass
+class _Room:
+    """One room while its hazards are placed: what is taken in it (and in the flat)."""
+
+    index: int
+    type: str
+    inner: Rect
+    zones: list[Rect]  # door zones and lanes (where people walk)
+    taken: list[Rect]
+    flat_taken: list[Rect]
+    hz: Hazards
+
+    def add(self, p: Piece | None) -> None:
+        if p is not None:
+            self.hz.pieces.append(p)
+            self.taken.append(p.rect)
+            self.flat_taken.append(p.rect)
+
+
 def place_hazards(
     rng: np.random.Generator,
     lay: Layout,
@@ -412,6 +431,23 @@ def place_hazards(
     hz = Hazards()
     furniture = transform_furniture(rng, cfg, pieces)
     taken_all = [p.rect for p in furniture]
+    _door_hazards(rng, lay, cfg, hz, taken_all)
+    for ri, room in enumerate(lay.rooms):
+        zones, _ = reserved_zones(lay, ri, 0, cfg.lane_width, cfg.door_zone_depth)
+        taken = [r for r in taken_all if overlaps(r, room.inner)]
+        r = _Room(ri, room.type, room.inner, zones, taken, taken_all, hz)
+        w, d = room.inner[2] - room.inner[0], room.inner[3] - room.inner[1]
+        if room.type == "corridor" and min(w, d) < TIGHT_CORRIDOR:
+            hz.sites.append(FailureSite("tight_passage", "narrow_corridor", r.inner, (0.0, 2.0)))
+        _reflective(rng, lay, cfg, r)
+        _obstacles(rng, lay, cfg, style, r)
+        _scan_artifacts(rng, lay, cfg, style, r)
+    return furniture + hz.pieces, hz
+
+
+def _door_hazards(rng: np.random.Generator, lay: Layout, cfg: GeneratorConfig, hz: Hazards,
+                  taken_all: list[Rect]) -> None:  # fmt: skip
+    """Tight doors (sites), thresholds across doors that close a loop, glass door leaves."""
     loops = _loop_doors(lay)
     for di, door in enumerate(lay.doors):
         if door["width"] < TIGHT_DOOR:
@@ -430,83 +466,81 @@ def place_hazards(
             if not any(overlaps(leaf.rect, t, 0.02) for t in taken_all):
                 hz.pieces.append(leaf)
                 taken_all.append(leaf.rect)
-    for ri, room in enumerate(lay.rooms):
-        inner = room.inner
-        zones, _ = reserved_zones(lay, ri, 0, cfg.lane_width, cfg.door_zone_depth)
-        taken = [r for r in taken_all if overlaps(r, inner)]
-        w, d = inner[2] - inner[0], inner[3] - inner[1]
-        if room.type == "corridor" and min(w, d) < TIGHT_CORRIDOR:
-            hz.sites.append(FailureSite("tight_passage", "narrow_corridor", inner, (0.0, 2.0)))
 
-        def add(p: Piece | None, taken: list[Rect] = taken) -> None:
-            if p is not None:
-                hz.pieces.append(p)
-                taken.append(p.rect)
-                taken_all.append(p.rect)
 
-        # mirrors, on walls; full length ones reach into the map's height band
-        n_mirrors = _count(rng, cfg.mirrors_per_room * _MIRROR_WEIGHT.get(room.type, 1.0))
-        has_mirror = False
-        for _ in range(min(n_mirrors, 2)):
-            full = rng.random() < 0.6
-            width = _u(rng, 0.4, 0.8) if full else _u(rng, 0.5, 1.2)
-            y0 = _u(rng, 0.03, 0.2) if full else _u(rng, 0.5, 0.9)
-            y1 = min(_u(rng, 1.6, 2.0), lay.height - 0.1) if full else y0 + _u(rng, 0.6, 1.0)
-            spot = _wall_spot(rng, lay, inner, width, 0.03, taken)
-            if spot is None:
-                continue
-            side, u, _ = spot
-            add(mirror_piece(rng, inner, side, u, width, y0, y1))
-            has_mirror = True
-        wet = room.type in ("kitchen", "bathroom", "corridor")
-        glossy_p = cfg.glossy_floor_prob * (1.0 if has_mirror else 0.5 if wet else 0.0)
-        if glossy_p > 0 and rng.random() < glossy_p:
-            hz.glossy_rooms.add(ri)
-            hz.sites.append(FailureSite("glossy_floor", "polished_floor", inner, (0.0, 0.0)))
-        # glass partitions standing out from a wall
-        for _ in range(_count(rng, cfg.glass_partitions_per_room)):
-            g = F.glass_divider(rng, style)
-            spot = _wall_spot(rng, lay, inner, 0.1, g[0].rect[3] + 0.05, taken + zones)
-            if spot is not None:
-                add(_at_wall(g[0], inner, spot[0], spot[1]))
-        # low obstacles: half of them where people walk (lanes and door zones)
-        for k in range(_count(rng, cfg.low_obstacles_per_room)):
-            fn = LOW_OBSTACLES[int(rng.integers(len(LOW_OBSTACLES)))]
-            add(_free_spot(rng, fn(rng, style), inner, taken, [] if k % 2 else zones))
-        for _ in range(_count(rng, cfg.overhangs_per_room)):
-            fn = OVERHANGS[int(rng.integers(len(OVERHANGS)))]
-            p = fn(rng, style)
-            spot = _wall_spot(rng, lay, inner, p.rect[2] - p.rect[0], p.rect[3], taken + zones)
-            if spot is not None:
-                add(_at_wall(p, inner, spot[0], spot[1]))
-        for _ in range(_count(rng, cfg.thin_per_room)):
-            fn = THIN[int(rng.integers(len(THIN)))]
-            add(_free_spot(rng, fn(rng, style), inner, taken, zones, margin=0.3))
-        for _ in range(_count(rng, cfg.fragments_per_room)):  # anywhere, doorways included
-            add(_free_spot(rng, fragment(rng, style), inner, [], []))
-        for _ in range(_count(rng, cfg.wall_bumps_per_room)):
-            wd, dp = _u(rng, 0.2, 0.6), _u(rng, 0.03, 0.12)
-            spot = _wall_spot(rng, lay, inner, wd, dp, taken)
-            if spot is not None:
-                y = _u(rng, 0.1, 0.9)
-                r = spot[2]
-                op = BoxOp((r[0], y, r[1]), (r[2], y + _u(rng, 0.1, 0.4), r[3]), C.ARTIFACT,
-                           M.PHANTOM, F.jitter(rng, (200, 200, 200), 30), skip=())  # fmt: skip
-                hz.pieces.append(Piece("wall_bump", [op]))
-        for _ in range(_count(rng, cfg.floor_holes_per_room)):
-            hw, hd = _u(rng, 0.3, 0.8), _u(rng, 0.3, 0.8)
-            if w < hw + 0.4 or d < hd + 0.4:
-                continue
-            cx, cz = (
-                _u(rng, inner[0] + 0.2 + hw / 2, inner[2] - 0.2 - hw / 2),
-                _u(rng, inner[1] + 0.2 + hd / 2, inner[3] - 0.2 - hd / 2),
-            )
-            hole = (cx - hw / 2, cz - hd / 2, cx + hw / 2, cz + hd / 2)
-            hz.floor_holes.setdefault(ri, []).append(hole)
-            hz.sites.append(FailureSite("scan_artifact", "floor_hole", hole, (-0.05, 0.0)))
-        for _ in range(_count(rng, cfg.wall_holes_per_room)):
-            _wall_hole(rng, lay, inner, hz)
-    return furniture + hz.pieces, hz
+def _reflective(rng: np.random.Generator, lay: Layout, cfg: GeneratorConfig, r: _Room) -> None:
+    """Mirrors on the walls (full-length ones reach into the map's height band) and a
+    polished floor, likelier where a mirror hangs."""
+    n_mirrors = _count(rng, cfg.mirrors_per_room * _MIRROR_WEIGHT.get(r.type, 1.0))
+    has_mirror = False
+    for _ in range(min(n_mirrors, 2)):
+        full = rng.random() < 0.6
+        width = _u(rng, 0.4, 0.8) if full else _u(rng, 0.5, 1.2)
+        y0 = _u(rng, 0.03, 0.2) if full else _u(rng, 0.5, 0.9)
+        y1 = min(_u(rng, 1.6, 2.0), lay.height - 0.1) if full else y0 + _u(rng, 0.6, 1.0)
+        spot = _wall_spot(rng, lay, r.inner, width, 0.03, r.taken)
+        if spot is None:
+            continue
+        side, u, _ = spot
+        r.add(mirror_piece(rng, r.inner, side, u, width, y0, y1))
+        has_mirror = True
+    wet = r.type in ("kitchen", "bathroom", "corridor")
+    glossy_p = cfg.glossy_floor_prob * (1.0 if has_mirror else 0.5 if wet else 0.0)
+    if glossy_p > 0 and rng.random() < glossy_p:
+        r.hz.glossy_rooms.add(r.index)
+        r.hz.sites.append(FailureSite("glossy_floor", "polished_floor", r.inner, (0.0, 0.0)))
+
+
+def _obstacles(rng: np.random.Generator, lay: Layout, cfg: GeneratorConfig, style: Style,
+               r: _Room) -> None:  # fmt: skip
+    """Glass partitions, low obstacles (half of them where people walk), overhangs on the
+    walls and thin structures standing free."""
+    for _ in range(_count(rng, cfg.glass_partitions_per_room)):
+        g = F.glass_divider(rng, style)
+        spot = _wall_spot(rng, lay, r.inner, 0.1, g[0].rect[3] + 0.05, r.taken + r.zones)
+        if spot is not None:
+            r.add(_at_wall(g[0], r.inner, spot[0], spot[1]))
+    for k in range(_count(rng, cfg.low_obstacles_per_room)):
+        fn = LOW_OBSTACLES[int(rng.integers(len(LOW_OBSTACLES)))]
+        r.add(_free_spot(rng, fn(rng, style), r.inner, r.taken, [] if k % 2 else r.zones))
+    for _ in range(_count(rng, cfg.overhangs_per_room)):
+        fn = OVERHANGS[int(rng.integers(len(OVERHANGS)))]
+        p = fn(rng, style)
+        spot = _wall_spot(rng, lay, r.inner, p.rect[2] - p.rect[0], p.rect[3], r.taken + r.zones)
+        if spot is not None:
+            r.add(_at_wall(p, r.inner, spot[0], spot[1]))
+    for _ in range(_count(rng, cfg.thin_per_room)):
+        fn = THIN[int(rng.integers(len(THIN)))]
+        r.add(_free_spot(rng, fn(rng, style), r.inner, r.taken, r.zones, margin=0.3))
+
+
+def _scan_artifacts(rng: np.random.Generator, lay: Layout, cfg: GeneratorConfig, style: Style,
+                    r: _Room) -> None:  # fmt: skip
+    """Floating fragments (anywhere, doorways included), noisy wall patches, floor and wall
+    holes."""
+    for _ in range(_count(rng, cfg.fragments_per_room)):
+        r.add(_free_spot(rng, fragment(rng, style), r.inner, [], []))
+    for _ in range(_count(rng, cfg.wall_bumps_per_room)):
+        wd, dp = _u(rng, 0.2, 0.6), _u(rng, 0.03, 0.12)
+        spot = _wall_spot(rng, lay, r.inner, wd, dp, r.taken)
+        if spot is not None:
+            y = _u(rng, 0.1, 0.9)
+            b = spot[2]
+            op = BoxOp((b[0], y, b[1]), (b[2], y + _u(rng, 0.1, 0.4), b[3]), C.ARTIFACT,
+                       M.PHANTOM, F.jitter(rng, (200, 200, 200), 30), skip=())  # fmt: skip
+            r.hz.pieces.append(Piece("wall_bump", [op]))
+    x0, z0, x1, z1 = r.inner
+    for _ in range(_count(rng, cfg.floor_holes_per_room)):
+        hw, hd = _u(rng, 0.3, 0.8), _u(rng, 0.3, 0.8)
+        if x1 - x0 < hw + 0.4 or z1 - z0 < hd + 0.4:
+            continue
+        cx = _u(rng, x0 + 0.2 + hw / 2, x1 - 0.2 - hw / 2)
+        cz = _u(rng, z0 + 0.2 + hd / 2, z1 - 0.2 - hd / 2)
+        hole = (cx - hw / 2, cz - hd / 2, cx + hw / 2, cz + hd / 2)
+        r.hz.floor_holes.setdefault(r.index, []).append(hole)
+        r.hz.sites.append(FailureSite("scan_artifact", "floor_hole", hole, (-0.05, 0.0)))
+    for _ in range(_count(rng, cfg.wall_holes_per_room)):
+        _wall_hole(rng, lay, r.inner, r.hz)
 
 
 def _door_rect(door: dict, pad: float) -> Rect:
