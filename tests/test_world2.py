@@ -423,3 +423,20 @@ def test_polished_floor_loses_its_far_returns_and_the_map_its_far_floor():
         assert (depth[230:, 100:156] > 0).all()  # floor 1 m ahead (~50 degrees): kept
     assert far_floor[Material.MATTE] >= 500
     assert far_floor[Material.GLOSSY] < 0.35 * far_floor[Material.MATTE], far_floor
+
+
+def test_a_bad_agent_record_or_world_is_a_clear_error():
+    scene = _room()
+    scene.meta.extra["agent"] = {"radius": "wide", "max_step": 0.02}
+    with pytest.raises(ValueError, match="not an agent spec"):
+        agent_for(scene)
+    scene.meta.extra["agent"] = {"radius": 0.18, "height": 0.88, "max_step": 2.0}
+    with pytest.raises(ValueError, match="max_step"):
+        agent_for(scene)
+    from hybridnav.rl.config import TrainConfig
+    from hybridnav.sim.episodes import ensure_split
+
+    with pytest.raises(ValueError, match="world"):
+        TrainConfig(world=3)
+    with pytest.raises(ValueError, match="unknown world"):
+        ensure_split("val", world=5)
