@@ -355,9 +355,11 @@ def _env_config(args: argparse.Namespace) -> EnvConfig:
     if str(args.actuation).strip().lower() == "none" and mult != 1.0:
         raise ValueError(f"--actuation-multiplier {mult:g} scales the actuation noise, so it "
                          "needs --actuation locobot (or another noise model), not none")
+    fit = getattr(args, "redwood_fit", None)
     return EnvConfig(camera=args.camera, depth_noise=args.noise, actuation_noise=args.actuation,
                      actuation_noise_multiplier=mult,
-                     cull_back_faces=bool(getattr(args, "cull_back_faces", False)))  # fmt: skip
+                     cull_back_faces=bool(getattr(args, "cull_back_faces", False)),
+                     **({"redwood_fit": fit} if fit else {}))  # fmt: skip
 
 
 def _actuation_label(actuation: str, multiplier: float) -> str:
@@ -721,6 +723,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "per line (e.g. the failures of another run on the same dataset); "
                         "each has the noise it has in a full run")  # fmt: skip
     v.add_argument("--noise", default="none", help="depth noise: none, redwood or redwood+")
+    v.add_argument("--redwood-fit", default=None, choices=("fit-v1", "fit-v2"),
+                   help="the built-in Redwood table fit (default fit-v2; fit-v1: what runs "
+                        "made before it used)")  # fmt: skip
     v.add_argument("--actuation", default="none", help="actuation noise: none or locobot")
     v.add_argument("--actuation-multiplier", type=float, default=1.0, metavar="X",
                    help="scales the actuation noise (1: PyRobot's LoCoBot noise; Habitat "
