@@ -299,3 +299,19 @@ def test_the_docs_name_only_options_the_commands_have():
             assert flag in known, f"docs: {line!r}: `{' '.join(words[:used])}` has no {flag}"
         checked += 1
     assert checked > 20  # the Commands block and the examples around it
+
+
+def test_evaluate_flags_choose_the_world_and_the_redwood_fit():
+    from hybridnav.cli import _env_config, build_parser
+
+    flags = ["--world", "1", "--noise", "redwood+", "--redwood-fit", "fit-v1"]
+    args = build_parser().parse_args(["evaluate", "--agent", "classical", *flags])
+    assert args.world == 1 and _env_config(args).redwood_fit == "fit-v1"
+    args = build_parser().parse_args(["evaluate", "--agent", "classical"])
+    assert args.world == 2 and _env_config(args).redwood_fit == "fit-v2"
+    try:
+        build_parser().parse_args(["evaluate", "--agent", "classical", "--world", "3"])
+    except SystemExit as e:  # argparse's usage error
+        assert e.code == 2
+    else:
+        raise AssertionError("--world 3 was accepted")
