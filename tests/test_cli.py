@@ -305,9 +305,10 @@ def test_evaluate_flags_choose_the_world_and_the_redwood_fit():
     from hybridnav.cli import _env_config, build_parser
 
     flags = ["--world", "1", "--noise", "redwood+", "--redwood-fit", "fit-v1"]
+    flags += ["--camera", "sim-eval"]
     args = build_parser().parse_args(["evaluate", "--agent", "classical", *flags])
     assert args.world == 1 and _env_config(args).redwood_fit == "fit-v1"
-    args = build_parser().parse_args(["evaluate", "--agent", "classical"])
+    args = build_parser().parse_args(["evaluate", "--agent", "classical", "--camera", "locobot"])
     assert args.world == 2 and _env_config(args).redwood_fit == "fit-v2"
     try:
         build_parser().parse_args(["evaluate", "--agent", "classical", "--world", "3"])
