@@ -440,3 +440,16 @@ def test_a_bad_agent_record_or_world_is_a_clear_error():
         TrainConfig(world=3)
     with pytest.raises(ValueError, match="unknown world"):
         ensure_split("val", world=5)
+
+
+def test_the_top_down_map_outlines_each_site_in_its_modes_colour(world2_scenes):
+    from hybridnav.eval.viz import MODE_COLORS, topdown_map
+
+    s = world2_scenes[0]
+    grid = build_navgrid(s)
+    sites = sites_of(s)
+    plain = np.asarray(topdown_map(s, grid, scale=2, legend=False))
+    marked = np.asarray(topdown_map(s, grid, scale=2, legend=False, sites=sites))
+    assert plain.shape == marked.shape and (plain != marked).any(axis=-1).sum() > 100
+    for mode in {site.mode for site in sites}:
+        assert (marked == MODE_COLORS[mode]).all(axis=-1).any(), mode

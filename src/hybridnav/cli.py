@@ -54,7 +54,10 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene, up=args.up)
     grid = build_navgrid(scene)
     out = Path(args.out) if args.out else Path(args.scene).with_suffix(".top.png")
-    save_png(topdown_map(scene, grid, scale=args.scale), out)
+    from hybridnav.scenes.failure_modes import sites_of
+
+    sites = [] if args.no_sites else sites_of(scene)
+    save_png(topdown_map(scene, grid, scale=args.scale, sites=sites), out)
     if args.frames:
         frames_out = out.with_name(out.stem + ".frames.png")
         _render_frames(scene, grid, args.frames, args.camera, args.seed, frames_out)
@@ -68,6 +71,7 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
                 "bounds_m": np.round(scene.bounds, 2).tolist(),
                 "navigable_m2": round(float(grid.navigable.sum()) * grid.cell**2, 2),
                 "largest_island_m2": round(grid.island_area(island), 2) if island else 0.0,
+                "failure_sites": len(sites_of(scene)),
                 "picture": str(out),
             }
         )
@@ -679,6 +683,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--frames", type=int, default=0, help="also render N views to OUT.frames.png")
     s.add_argument("--camera", default="sim-eval", help="camera preset: locobot or sim-eval")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--no-sites", action="store_true",
+                   help="do not outline the failure-mode sites the scene records")
     s.set_defaults(func=_cmd_scenes_show)
 
     episodes = sub.add_parser("episodes", help="sample PointNav episode datasets")

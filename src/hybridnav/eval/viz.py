@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from hybridnav.scenes.failure_modes import MODES, FailureSite
 from hybridnav.scenes.navmesh import NavGrid
 from hybridnav.scenes.sampling import sample_triangles
 from hybridnav.scenes.scene import CLASS_COLORS, Scene, SemanticClass
@@ -68,6 +69,13 @@ def topdown_classes(scene: Scene, grid: NavGrid, ceiling_clearance: float = 2.2)
     return out.reshape(nz, nx)
 
 
+# One outline colour per failure mode (`topdown_map(sites=...)`), in MODES order.
+MODE_COLORS: dict[str, tuple[int, int, int]] = dict(zip(MODES, (
+    (0, 90, 255), (120, 200, 255), (0, 200, 200), (40, 40, 40), (255, 120, 0),
+    (160, 60, 20), (200, 0, 200), (255, 0, 80), (230, 200, 0),
+), strict=True))  # fmt: skip
+
+
 def topdown_map(
     scene: Scene,
     grid: NavGrid,
@@ -75,11 +83,14 @@ def topdown_map(
     path: Sequence[np.ndarray] | None = None,
     legend: bool = True,
     classes: np.ndarray | None = None,
+    sites: Sequence[FailureSite] | None = None,
 ) -> Image.Image:
     """Top-down picture: classes coloured, navigable area shaded green, north (-z) up.
 
     `path`: optional world points drawn as a line (an agent's trajectory). `classes`: the
     scene's `topdown_classes` if already computed (they take seconds on an apartment).
+    `sites`: failure-mode sites (`sites_of(scene)`) outlined in their mode's colour, so
+    that one sees where the world tries to fool a planner.
     """
     classes = topdown_classes(scene, grid) if classes is None else classes
     rgb = semantic_to_rgb(classes).astype(np.float64)
@@ -94,17 +105,25 @@ def topdown_map(
         rc = grid.world_to_cell(np.asarray(path, dtype=float))
         xy = [((c + 0.5) * scale, (r + 0.5) * scale) for r, c in rc]
         draw.line(xy, fill=(20, 20, 220), width=max(1, scale // 2))
+    for site in sites or ():
+        x0, z0, x1, z1 = site.rect
+        (r0, c0), (r1, c1) = grid.world_to_cell(np.array([[x0, z0], [x1, z1]]))
+        draw.rectangle([c0 * scale, r0 * scale, (c1 + 1) * scale - 1, (r1 + 1) * scale - 1],
+                       outline=MODE_COLORS[site.mode], width=max(1, scale // 2))  # fmt: skip
     if legend:
         present = sorted(set(np.unique(classes).tolist()) - {0})
-        img = _add_legend(img, [SemanticClass(c) for c in present])
+        modes = [m for m in MODES if any(s.mode == m for s in sites or ())]
+        img = _add_legend(img, [SemanticClass(c) for c in present], modes)
     return img
 
 
-def _add_legend(img: Image.Image, classes: list[SemanticClass]) -> Image.Image:
+def _add_legend(img: Image.Image, classes: list[SemanticClass], modes: Sequence[str] = ()
+                ) -> Image.Image:  # fmt: skip
     font = ImageFont.load_default()
     row = 14
     width = 130
-    out = Image.new("RGB", (img.width + width, max(img.height, row * (len(classes) + 2))), "white")
+    rows = len(classes) + len(modes) + 2 + (1 if modes else 0)
+    out = Image.new("RGB", (img.width + width, max(img.height, row * rows)), "white")
     out.paste(img, (0, 0))
     d = ImageDraw.Draw(out)
     x0 = img.width + 8
@@ -114,6 +133,10 @@ def _add_legend(img: Image.Image, classes: list[SemanticClass]) -> Image.Image:
         y = 4 + k * row
         d.rectangle([x0, y, x0 + 10, y + 10], fill=CLASS_COLORS[c])
         d.text((x0 + 14, y - 1), c.name.lower().replace("_", " "), fill="black", font=font)
+    for k, m in enumerate(modes, start=len(classes) + 2):
+        y = 4 + k * row
+        d.rectangle([x0, y, x0 + 10, y + 10], outline=MODE_COLORS[m], width=2)
+        d.text((x0 + 14, y - 1), m.replace("_", " "), fill="black", font=font)
     return out
 
 
