@@ -1,0 +1,108 @@
+seed: 0
+total_steps: 3000000
+num_envs: 16
+workers: 2
+parent_steps: false
+split: train
+world: 2
+dataset: null
+scenes: null
+data_dir: null
+out_dir: runs/neural_world2
+checkpoint_every: 20
+snapshot_every: 100
+device: cpu
+torch_threads: 1
+update_threads: 2
+half_weights: true
+neural_weights: null
+init_weights: weights/candidates/neural_cpu_fast.pt
+resize_in_envs: true
+env:
+  camera: locobot
+  sensors:
+  - rgb
+  - depth
+  - pointgoal_with_gps_compass
+  - depth_metres
+  - odometry
+  min_depth: 0.0
+  max_depth: 10.0
+  depth_noise: redwood+
+  depth_noise_multiplier: 1.0
+  redwood_table: null
+  redwood_fit: fit-v2
+  actuation_noise: none
+  actuation_noise_multiplier: 1.0
+  dark_dropout: 0.5
+  glass_dropout: 0.0
+  glossy_dropout: 0.9
+  max_steps: 500
+  success_radius: 0.2
+  success_reward: 2.5
+  slack_reward: -0.01
+  sliding: false
+  forward_step: 0.25
+  turn_angle: 10.0
+  odometry: 'true'
+  render_threads: 0
+  cull_back_faces: true
+  scene_cache: 4
+  episodes_per_goal: 4
+policy:
+  rgb: true
+  depth: true
+  egomap: false
+  input_size:
+  - 30
+  - 40
+  base_width: 4
+  blocks:
+  - 2
+  - 2
+  - 2
+  - 2
+  compressed_size: 768
+  visual_size: 256
+  hidden_size: 256
+  num_layers: 2
+  embed_size: 32
+  head_hidden: 128
+  goal_in_rnn: false
+  proposals: false
+  depth_scan: 16
+  odometry: true
+  memory_ring: 16
+  stop_within: 0.2
+  clock: false
+ppo:
+  rollout_steps: 64
+  epochs: 1
+  num_minibatches: 2
+  lr: 0.00025
+  eps: 1.0e-05
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip: 0.2
+  value_coef: 0.5
+  entropy_coef: 0.01
+  max_grad_norm: 0.5
+  clip_value_loss: true
+  normalize_advantages: true
+  linear_lr_decay: true
+imitation:
+  steps: 0
+  teacher: classical
+  beta_start: 1.0
+  beta_end: 0.0
+  lr: 0.001
+  bc_coef: 1.0
+  epochs: 2
+  hide_prev_action: true
+  replay_steps: 65536
+  replay_batches: 8
+  switch_margin: 0.0
+  switch_sticky: false
+  fallback_after: 250
+  fallback_beyond: 0.0
+  clock_start_max: 0
