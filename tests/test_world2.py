@@ -8,12 +8,14 @@ that world 2 is seeded, records every site, and leaves world 1 as it was."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from hybridnav.geometry import Pose2D, yaw_to_quat
 from hybridnav.planners.classical import Egomap
+from hybridnav.scenes import furniture as F
 from hybridnav.scenes import hazards as H
 from hybridnav.scenes.failure_modes import MODES, count_by_mode, modes_near_path, sites_of
 from hybridnav.scenes.furniture import BoxOp, Piece, emit, make_style, move_piece
@@ -271,9 +273,9 @@ def test_glass_door_is_seen_through_and_blocks_the_body():
 
 
 def test_dark_sofa_drops_out_of_depth_and_thins_the_map():
-    sofa = move_piece(H.F.sofa(np.random.default_rng(2), STYLE, 1.8)[0], 3, 6.0, 1.5)
-    dark = Piece("sofa", [H.replace(op, material=Material.DARK) for op in sofa.ops])
-    matte = Piece("sofa", [H.replace(op, material=Material.MATTE) for op in sofa.ops])
+    sofa = move_piece(F.sofa(np.random.default_rng(2), STYLE, 1.8)[0], 3, 6.0, 1.5)
+    dark = Piece("sofa", [replace(op, material=Material.DARK) for op in sofa.ops])
+    matte = Piece("sofa", [replace(op, material=Material.MATTE) for op in sofa.ops])
     marks = {}
     for name, p in (("dark", dark), ("matte", matte)):
         depth, em, pose = _sense(_room(p), (2.5, 0.0, 1.5), camera="sim-eval", dark_dropout=0.9)
@@ -292,7 +294,7 @@ def test_floating_fragment_is_mapped_but_not_solid():
     frag = Piece(
         "fragment",
         [
-            H.replace(op, lo=(op.lo[0], 0.4, op.lo[2]), hi=(op.hi[0], 0.7, op.hi[2]))
+            replace(op, lo=(op.lo[0], 0.4, op.lo[2]), hi=(op.hi[0], 0.7, op.hi[2]))
             for op in frag.ops
         ],
     )
@@ -305,11 +307,11 @@ def test_floating_fragment_is_mapped_but_not_solid():
 
 
 def test_hidden_legs_are_not_seen_but_block_the_body():
-    table = H.F.table(np.random.default_rng(0), STYLE, 0.8, 0.6)
+    table = F.table(np.random.default_rng(0), STYLE, 0.8, 0.6)
     table = Piece(
         "table",
         [
-            H.replace(op, lo=(op.lo[0], 0.9, op.lo[2]), hi=(op.hi[0], 0.95, op.hi[2]))
+            replace(op, lo=(op.lo[0], 0.9, op.lo[2]), hi=(op.hi[0], 0.95, op.hi[2]))
             if not H._is_leg(op)
             else op
             for op in table.ops
