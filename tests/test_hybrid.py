@@ -391,6 +391,8 @@ def test_switch_with_egomap_star_trains_and_evaluates(trivial, neural_weights, t
     _, info = load_weights(tmp_path / "h" / "weights.pt")
     assert switch_input(info["policy"]) == ("depth+egomap*" if cfg.policy.depth else "egomap*")
     assert switch_input({"rgb": True, "depth": True}) == "rgb-d"
+    assert switch_input({"rgb": True, "depth": True, "proposals": True,
+                         "clock": True}) == "rgb-d+proposals+clock"  # fmt: skip
     agent = load_hybrid(env, neural_weights, "learned", tmp_path / "h" / "weights.pt")
     info = run_episode(env, agent, episode=env.episodes[2], seed=0)
     assert info["steps"] == len(agent.decisions) > 0

@@ -165,16 +165,25 @@ def test_readme_table2_is_what_the_committed_runs_say(folder: str):
     assert checked, "no row of Table II has its runs in results/"
 
 
-def test_the_val_split_is_still_the_one_the_results_ran_on(tmp_path):
-    """The committed runs pair with a new run only on the same episodes: the default val
-    split, built afresh by today's code, must be the dataset they ran on (a changed scene
-    generator or episode sampler makes every result here stale: re-run them)."""
+def _world(run: Path) -> int:
+    """The world a run's split came from (runs made before world 2 record none: world 1)."""
+    source = json.loads((run / "config.json").read_text())["source"]
+    assert source.get("split") == "val", f"{run}: results/ holds val runs only"
+    return int(source.get("world", 1))
+
+
+@pytest.mark.parametrize("world", sorted({_world(r) for r in RUNS}))
+def test_the_val_split_is_still_the_one_the_results_ran_on(world: int, tmp_path):
+    """The committed runs pair with a new run only on the same episodes: each world's val
+    split, built afresh by today's code, must be the dataset its runs ran on (a changed scene
+    generator or episode sampler makes every result of that world stale: re-run them)."""
     from hybridnav.eval.runner import _episodes_digest
     from hybridnav.sim.episodes import load_split_episodes
 
-    digests = {json.loads((r / "config.json").read_text())["episodes_digest"] for r in RUNS}
-    assert len(digests) == 1
-    episodes = load_split_episodes("val", data_dir=tmp_path, world=1)
+    digests = {json.loads((r / "config.json").read_text())["episodes_digest"]
+               for r in RUNS if _world(r) == world}  # fmt: skip
+    assert len(digests) == 1, f"world {world}'s runs ran on {len(digests)} datasets"
+    episodes = load_split_episodes("val", data_dir=tmp_path, world=world)
     assert len(episodes) == 994
     assert _episodes_digest(episodes) == digests.pop()
 

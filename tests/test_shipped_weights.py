@@ -36,8 +36,11 @@ def test_manifest_describes_the_file(pt):
         assert f"weights/{pt.name}" in ev["command"]
 
 
-def test_the_shipped_switch_is_paired_with_the_shipped_neural_planner():
-    switch, neural = WEIGHTS / "hybrid_cpu.pt", WEIGHTS / "neural_cpu.pt"
+@pytest.mark.parametrize("switch, neural", [("hybrid_cpu.pt", "neural_cpu.pt"),
+                                            ("hybrid_world2_paper.pt", "neural_world2.pt")])
+def test_the_shipped_switch_is_paired_with_the_shipped_neural_planner(switch, neural):
+    """World 1's pair and world 2's (the defaults of `evaluate` and `demo`)."""
+    switch, neural = WEIGHTS / switch, WEIGHTS / neural
     m = _manifest(switch)
     assert m["neural_sha256"] == _manifest(neural)["sha256"]
     _, info = load_weights(switch)

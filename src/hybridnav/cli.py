@@ -170,6 +170,13 @@ def _cmd_episodes_hard(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     """The main job: classical / neural / hybrid on val with Redwood+ and the report, once
     the shipped weights exist; until then (or with --tour) a tour of the simulator."""
+    from hybridnav.eval import agents
+
+    world1 = args.world == 1
+    args.weights = args.weights or (agents.WORLD1_NEURAL_WEIGHTS if world1
+                                    else agents.DEFAULT_NEURAL_WEIGHTS)  # fmt: skip
+    args.switch_weights = args.switch_weights or (agents.WORLD1_SWITCH_WEIGHTS if world1
+                                                  else agents.DEFAULT_SWITCH_WEIGHTS)  # fmt: skip
     weights = [Path(args.weights), Path(args.switch_weights)]
     if not args.tour and all(w.is_file() for w in weights):
         from hybridnav.eval.demo import run_demo
@@ -375,7 +382,7 @@ def _actuation_label(actuation: str, multiplier: float) -> str:
 
 def _agent_options(args: argparse.Namespace) -> dict:
     """The evaluated agent's options from the flags (weights only where the agent has any)."""
-    from hybridnav.eval.agents import DEFAULT_NEURAL_WEIGHTS, DEFAULT_SWITCH_WEIGHTS
+    from hybridnav.eval import agents
 
     learned = ("neural", "hybrid", "random-switch", "oracle-switch", "fallback-switch")
     margin = getattr(args, "oracle_margin", None)
@@ -416,9 +423,13 @@ def _agent_options(args: argparse.Namespace) -> dict:
             raise ValueError(f"--weights / --switch-weights / --deterministic are for the "
                              f"{', '.join(learned)} agents, not {args.agent}")  # fmt: skip
         return classical
-    options: dict = {"weights": args.weights or DEFAULT_NEURAL_WEIGHTS, "seed": args.seed}
+    # a split of world 1 is evaluated with the pair trained there, anything else with world 2's
+    world1 = getattr(args, "world", 2) == 1 and getattr(args, "dataset", None) is None
+    neural = agents.WORLD1_NEURAL_WEIGHTS if world1 else agents.DEFAULT_NEURAL_WEIGHTS
+    switch = agents.WORLD1_SWITCH_WEIGHTS if world1 else agents.DEFAULT_SWITCH_WEIGHTS
+    options: dict = {"weights": args.weights or neural, "seed": args.seed}
     if args.agent == "hybrid":
-        options["switch_weights"] = args.switch_weights or DEFAULT_SWITCH_WEIGHTS
+        options["switch_weights"] = args.switch_weights or switch
     elif args.switch_weights:
         raise ValueError(f"--switch-weights is for the hybrid agent, not {args.agent}")
     if args.deterministic:
@@ -753,9 +764,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="skip episodes already in OUT/episodes.jsonl (default); --no-resume starts afresh",
     )  # fmt: skip
     v.add_argument("--weights", default=None,
-                   help="π^n weights for neural / hybrid agents (default weights/neural_cpu.pt)")
+                   help="π^n weights for neural / hybrid agents (default weights/neural_world2.pt; "
+                        "with --world 1: weights/neural_cpu.pt)")
     v.add_argument("--switch-weights", default=None,
-                   help="π^h weights for the hybrid agent (default weights/hybrid_cpu.pt)")
+                   help="π^h weights for the hybrid agent (default weights/hybrid_world2_paper.pt; "
+                        "with --world 1: weights/hybrid_cpu.pt)")
     v.add_argument("--deterministic", action="store_true",
                    help="neural agent: argmax actions instead of sampling; hybrid: the "
                         "switch's most likely decision (π^n still samples)")
@@ -892,8 +905,12 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--random-seeds", type=int, default=1,
                    help="seeds of the random switch (the paper's Table II: 5, mean ± std)")
     d.add_argument("--workers", type=int, default=2, help="worker processes")
-    d.add_argument("--weights", default="weights/neural_cpu.pt", help="π^n weights")
-    d.add_argument("--switch-weights", default="weights/hybrid_cpu.pt", help="π^h weights")
+    d.add_argument("--weights", default=None,
+                   help="π^n weights (default weights/neural_world2.pt; with --world 1: "
+                        "weights/neural_cpu.pt)")  # fmt: skip
+    d.add_argument("--switch-weights", default=None,
+                   help="π^h weights (default weights/hybrid_world2_paper.pt; with --world 1: "
+                        "weights/hybrid_cpu.pt)")  # fmt: skip
     d.add_argument("--tour", action="store_true", help="only the simulator tour")
     d.add_argument("--scenes", type=int, default=2, help="tour: number of val scenes")
     d.add_argument("--frames", type=int, default=4, help="tour: rendered views per scene")
@@ -901,9 +918,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="camera (default: the one π^n's weights were trained with; tour: "
                         "sim-eval)")  # fmt: skip
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--world", type=int, default=1, choices=(1, 2),
-                   help="the val split's world (default 1: the shipped pair's; the tour "
-                        "shows world 2)")  # fmt: skip
+    d.add_argument("--world", type=int, default=2, choices=(1, 2),
+                   help="the val split's world: 2 (default) or 1, each with the pair trained "
+                        "in it")  # fmt: skip
     d.set_defaults(func=_cmd_demo)
     return p
 

@@ -21,6 +21,8 @@ from hybridnav.sim.env import PointNavEnv
 __all__ = [
     "DEFAULT_NEURAL_WEIGHTS",
     "DEFAULT_SWITCH_WEIGHTS",
+    "WORLD1_NEURAL_WEIGHTS",
+    "WORLD1_SWITCH_WEIGHTS",
     "HYBRID_SENSORS",
     "make_fallback_switch",
     "make_hybrid",
@@ -30,8 +32,12 @@ __all__ = [
     "weights_digest",
 ]
 
-DEFAULT_NEURAL_WEIGHTS = "weights/neural_cpu.pt"
-DEFAULT_SWITCH_WEIGHTS = "weights/hybrid_cpu.pt"
+# the pair trained in world 2, the default world; world 1's pair ran the committed
+# results/val_* and stays the default where a split of world 1 is evaluated
+DEFAULT_NEURAL_WEIGHTS = "weights/neural_world2.pt"
+DEFAULT_SWITCH_WEIGHTS = "weights/hybrid_world2_paper.pt"
+WORLD1_NEURAL_WEIGHTS = "weights/neural_cpu.pt"
+WORLD1_SWITCH_WEIGHTS = "weights/hybrid_cpu.pt"
 HYBRID_SENSORS = tuple(dict.fromkeys(NEURAL_SENSORS + CLASSICAL_SENSORS))
 
 
@@ -102,12 +108,14 @@ def make_fallback_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS
 
 def switch_input(policy: dict[str, Any]) -> str:
     """The switch's input variant, as the ablation names it: rgb-d, rgb-d+egomap*, egomap*
-    (and "+proposals" where it also reads the planners' proposals, not in the paper)."""
+    (and "+proposals" where it also reads the planners' proposals, "+clock" where it reads
+    the steps taken: neither is in the paper)."""
     seen = "-".join(x for x, on in (("rgb", policy.get("rgb")), ("d", policy.get("depth"))) if on)
     seen = {"rgb-d": "rgb-d", "rgb": "rgb", "d": "depth"}.get(seen, seen)
     if policy.get("egomap"):
         seen = f"{seen}+egomap*" if seen else "egomap*"
-    return f"{seen}+proposals" if policy.get("proposals") else seen
+    seen = f"{seen}+proposals" if policy.get("proposals") else seen
+    return f"{seen}+clock" if policy.get("clock") else seen
 
 
 def describe_options(options: dict[str, Any]) -> dict[str, Any]:

@@ -114,7 +114,7 @@ def load_weights(path: str | Path, device: str | torch.device = "cpu") -> tuple[
     path = Path(path)
     if not path.is_file():
         raise WeightsError(f"weights file {path} not found; train one with `hybridnav train "
-                           "neural` or use the shipped weights/neural_cpu.pt")
+                           "neural` or use the shipped weights/neural_world2.pt")
     try:
         obj = torch.load(path, map_location=device, weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure means a bad file
