@@ -25,6 +25,8 @@ TABLES = {
                      "redwood+", "none"),
     "val_redwood+_locobot": ("### Table II under LoCoBot actuation noise (and Redwood+)",
                              "redwood+", "locobot"),
+    "world2_val_redwood+": ("### World 2, Table II: the switches and their baselines, Redwood+",
+                            "redwood+", "none"),
 }  # fmt: skip
 ROW_AGENTS = {"classical planner": "classical", "neural planner": "neural",
               "random switch": "random-switch", "hybrid": "hybrid",
@@ -80,10 +82,15 @@ def _readme_table(heading: str, first_column: str) -> list[list[str]]:
 
 
 def _table2_rows(heading: str) -> dict[str, list[str]]:
-    """A Table II of the README: {agent: its cells (Success, SPL, SPL^succ, π^n's share)}."""
+    """A Table II of the README: {agent: its cells (Success, SPL, SPL^succ, π^n's share)};
+    where a table has several switches, each hybrid row names its input in backticks
+    (e.g. `rgb-d`) and is keyed "hybrid:<input>"."""
     rows = {}
     for label, *cells in _readme_table(heading, "agent"):
         agent = next(a for k, a in ROW_AGENTS.items() if label.startswith(k))
+        named = re.search(r"`((?:rgb|depth|egomap)[^`]*)`", label)
+        if agent == "hybrid" and named:
+            agent = f"hybrid:{named.group(1)}"
         rows[agent] = [label, *cells]
     return rows
 
@@ -134,6 +141,14 @@ def test_readme_table2_is_what_the_committed_runs_say(folder: str):
             assert s["env_config"]["actuation_noise"] == actuation
     for agent in ("classical", "neural", "hybrid", "oracle-switch"):
         runs = _runs_of(folder, agent)
+        if agent == "hybrid" and (len(runs) > 1 or any(k.startswith("hybrid:") for k in rows)):
+            # several switches: a row per input
+            for s in runs:
+                key = f"hybrid:{_switch_input(s)}"
+                assert key in rows, f"{folder}: no README row names the switch {key}"
+                quotes_single_run(rows[key][1:], s["metrics"], True, key)
+                checked += 1
+            continue
         if not runs:
             continue
         (s,) = runs

@@ -37,7 +37,8 @@ def test_manifest_describes_the_file(pt):
 
 
 @pytest.mark.parametrize("switch, neural", [("hybrid_cpu.pt", "neural_cpu.pt"),
-                                            ("hybrid_world2_paper.pt", "neural_world2.pt")])
+                                            ("hybrid_world2_paper.pt", "neural_world2.pt"),
+                                            ("hybrid_world2_best.pt", "neural_world2.pt")])
 def test_the_shipped_switch_is_paired_with_the_shipped_neural_planner(switch, neural):
     """World 1's pair and world 2's (the defaults of `evaluate` and `demo`)."""
     switch, neural = WEIGHTS / switch, WEIGHTS / neural
