@@ -30,11 +30,12 @@ out_dir: runs/neural_cpu
 checkpoint_every: 20
 snapshot_every: 100
 device: cpu
-torch_threads: 1          # while env workers step: 2 threads fight them for the cores (8x slower measured)
-# While PPO updates the env workers are idle, so 2 threads there halve the update on an
+torch_threads: 1          # while env workers step, more threads fight them for the cores
+# While PPO updates the env workers are idle, so 2 threads there shorten the update on an
 # idle 2-core machine; where other jobs share the cores set 1 (`--set update_threads=1`):
-# OpenMP's spinning threads then made the update 10x slower. The thread count changes the
-# float sums, so a run and its resumes must use one value to end with the same weights.
+# OpenMP's spinning threads then stall the update (docs/benchmarks.md, "Training threads").
+# The thread count changes the float sums, so a run and its resumes must use one value to
+# end with the same weights.
 update_threads: 2
 env:
   camera: locobot

@@ -1,7 +1,7 @@
-# configs/neural_cpu.yaml as it was until 2026-12-23 (the same keys and values), kept
-# under this name for the commands of the shipped π^n (weights/neural_cpu.json) and of the
-# candidates in weights/candidates/, which ran with it as configs/neural_cpu.yaml; that name
-# is now the speed-sized preset.
+# configs/neural_cpu.yaml as it was before the speed-sized preset took that name (the same
+# keys and values), kept under this name for the commands of the shipped π^n
+# (weights/neural_cpu.json) and of the candidates in weights/candidates/, which ran with it
+# as configs/neural_cpu.yaml.
 # The neural planner sized to learn on 2 CPU cores in a few hours: the same ResNet18 + GRU
 # code, base width 8, images area-averaged from the 160x120 LoCoBot camera to 80x60, a GRU
 # of 256, and a DAgger warm start before PPO (the shipped checkpoint is trained with PPO
@@ -23,12 +23,12 @@ split: train
 out_dir: runs/neural_cpu
 checkpoint_every: 10
 device: cpu
-torch_threads: 1          # while env workers step: 2 threads fight them for the cores (8x slower measured)
-# While PPO updates the env workers are idle, so 2 threads there halve the update on an
-# idle 2-core machine (1.53 against 2.97 s per 512 steps, 2026-12-20); where other jobs share
-# the cores set 1 (`--set update_threads=1`): OpenMP's spinning threads then made the
-# update 10x slower (23.6 against 2.3 s). The thread count changes the float sums, so it is
-# fixed for a run: a run and its resumes must use one value to end with the same weights.
+torch_threads: 1          # while env workers step, more threads fight them for the cores
+# While PPO updates the env workers are idle, so 2 threads there shorten the update on an
+# idle 2-core machine; where other jobs share the cores set 1 (`--set update_threads=1`):
+# OpenMP's spinning threads then stall the update (docs/benchmarks.md, "Training threads").
+# The thread count changes the float sums, so a run and its resumes must use one value to
+# end with the same weights.
 update_threads: 2
 env:
   camera: locobot

@@ -1,6 +1,7 @@
-"""The committed evaluation records (results/) and the README's Tables I–III that quote them.
+"""The committed evaluation records (results/) and the Tables I–III that quote them
+(README.md's headline tables, docs/results.md's others).
 
-A table in the README is a claim; the records are the evidence. These tests fail if a
+A table in the docs is a claim; the records are the evidence. These tests fail if a
 summary was edited or is stale against its records, if a run was cut short, or if a README
 table says something its runs do not."""
 
@@ -21,7 +22,7 @@ RUNS = sorted(p.parent for p in RESULTS.glob("*/*/summary.json"))
 # each folder of results/ with a Table II: the README table that quotes it and the noise its
 # runs ran under
 TABLES = {
-    "val_redwood+": ("### Table II: the switch and its baselines, Redwood+ depth noise",
+    "val_redwood+": ("### World 1, Table II: the switch and its baselines, Redwood+ depth noise",
                      "redwood+", "none"),
     "val_redwood+_locobot": ("### Table II under LoCoBot actuation noise (and Redwood+)",
                              "redwood+", "locobot"),
@@ -66,11 +67,15 @@ def test_summary_is_what_its_records_give(run: Path):
         assert m.to_dict() == pytest.approx(summary["metrics"][name], rel=1e-9), name
 
 
+# where the tables live: README.md the headline ones, docs/results.md the rest
+TABLE_DOCS = (ROOT / "README.md", ROOT / "docs" / "results.md")
+
+
 def _readme_table(heading: str, first_column: str) -> list[list[str]]:
-    """The rows (label, cells…; bold marks dropped) of the first README table under
-    `heading` whose header starts with `first_column`."""
-    text = (ROOT / "README.md").read_text()
-    assert heading in text
+    """The rows (label, cells…; bold marks dropped) of the first table under `heading`
+    (in README.md or docs/results.md, exactly one of them) whose header starts with
+    `first_column`."""
+    (text,) = [t for t in (p.read_text() for p in TABLE_DOCS) if heading in t]
     lines = text.split(heading, 1)[1].splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first_column} |"))
     rows = []

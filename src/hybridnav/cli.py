@@ -780,7 +780,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "more than M metres on the true geodesic field (default 0)")  # fmt: skip
     v.add_argument("--classical-option", action="append", default=None, metavar="KEY=VALUE",
                    help="classical agent: a ClassicalConfig setting (repeatable), e.g. "
-                        "collision_marks=all (the marking before 2026-12-20)")  # fmt: skip
+                        "collision_marks=all (every blocked step marked, the earlier "
+                        "default)")  # fmt: skip
     v.add_argument("--oracle-sticky", action="store_true",
                    help="oracle-switch agent: the margin protects whichever planner drives "
                         "(hysteresis; the classical one first)")  # fmt: skip
