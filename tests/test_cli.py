@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from hybridnav.cli import main
@@ -310,9 +311,6 @@ def test_evaluate_flags_choose_the_world_and_the_redwood_fit():
     assert args.world == 1 and _env_config(args).redwood_fit == "fit-v1"
     args = build_parser().parse_args(["evaluate", "--agent", "classical", "--camera", "locobot"])
     assert args.world == 2 and _env_config(args).redwood_fit == "fit-v2"
-    try:
+    with pytest.raises(SystemExit) as e:  # argparse's usage error
         build_parser().parse_args(["evaluate", "--agent", "classical", "--world", "3"])
-    except SystemExit as e:  # argparse's usage error
-        assert e.code == 2
-    else:
-        raise AssertionError("--world 3 was accepted")
+    assert e.value.code == 2
