@@ -311,6 +311,14 @@ def test_evaluate_flags_choose_the_world_and_the_redwood_fit():
     assert args.world == 1 and _env_config(args).redwood_fit == "fit-v1"
     args = build_parser().parse_args(["evaluate", "--agent", "classical", "--camera", "locobot"])
     assert args.world == 2 and _env_config(args).redwood_fit == "fit-v2"
+    # each world's split is evaluated with the pair trained in it
+    from hybridnav.cli import _agent_options
+
+    for world, pair in (("1", ("neural_cpu.pt", "hybrid_cpu.pt")),
+                        ("2", ("neural_world2.pt", "hybrid_world2_paper.pt"))):  # fmt: skip
+        opts = _agent_options(build_parser().parse_args(["evaluate", "--agent", "hybrid",
+                                                         "--world", world]))  # fmt: skip
+        assert (opts["weights"], opts["switch_weights"]) == tuple(f"weights/{w}" for w in pair)
     with pytest.raises(SystemExit) as e:  # argparse's usage error
         build_parser().parse_args(["evaluate", "--agent", "classical", "--world", "3"])
     assert e.value.code == 2

@@ -172,11 +172,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     the shipped weights exist; until then (or with --tour) a tour of the simulator."""
     from hybridnav.eval import agents
 
-    world1 = args.world == 1
-    args.weights = args.weights or (agents.WORLD1_NEURAL_WEIGHTS if world1
-                                    else agents.DEFAULT_NEURAL_WEIGHTS)  # fmt: skip
-    args.switch_weights = args.switch_weights or (agents.WORLD1_SWITCH_WEIGHTS if world1
-                                                  else agents.DEFAULT_SWITCH_WEIGHTS)  # fmt: skip
+    neural, switch = agents.PAIRS[args.world]
+    args.weights = args.weights or neural
+    args.switch_weights = args.switch_weights or switch
     weights = [Path(args.weights), Path(args.switch_weights)]
     if not args.tour and all(w.is_file() for w in weights):
         from hybridnav.eval.demo import run_demo
@@ -423,10 +421,9 @@ def _agent_options(args: argparse.Namespace) -> dict:
             raise ValueError(f"--weights / --switch-weights / --deterministic are for the "
                              f"{', '.join(learned)} agents, not {args.agent}")  # fmt: skip
         return classical
-    # a split of world 1 is evaluated with the pair trained there, anything else with world 2's
-    world1 = getattr(args, "world", 2) == 1 and getattr(args, "dataset", None) is None
-    neural = agents.WORLD1_NEURAL_WEIGHTS if world1 else agents.DEFAULT_NEURAL_WEIGHTS
-    switch = agents.WORLD1_SWITCH_WEIGHTS if world1 else agents.DEFAULT_SWITCH_WEIGHTS
+    # a split is evaluated with the pair trained in its world, a --dataset with world 2's
+    world = 2 if getattr(args, "dataset", None) is not None else getattr(args, "world", 2)
+    neural, switch = agents.PAIRS[world]
     options: dict = {"weights": args.weights or neural, "seed": args.seed}
     if args.agent == "hybrid":
         options["switch_weights"] = args.switch_weights or switch

@@ -21,9 +21,8 @@ from hybridnav.sim.env import PointNavEnv
 __all__ = [
     "DEFAULT_NEURAL_WEIGHTS",
     "DEFAULT_SWITCH_WEIGHTS",
-    "WORLD1_NEURAL_WEIGHTS",
-    "WORLD1_SWITCH_WEIGHTS",
     "HYBRID_SENSORS",
+    "PAIRS",
     "make_fallback_switch",
     "make_hybrid",
     "make_neural",
@@ -32,12 +31,11 @@ __all__ = [
     "weights_digest",
 ]
 
-# the pair trained in world 2, the default world; world 1's pair ran the committed
-# results/val_* and stays the default where a split of world 1 is evaluated
-DEFAULT_NEURAL_WEIGHTS = "weights/neural_world2.pt"
-DEFAULT_SWITCH_WEIGHTS = "weights/hybrid_world2_paper.pt"
-WORLD1_NEURAL_WEIGHTS = "weights/neural_cpu.pt"
-WORLD1_SWITCH_WEIGHTS = "weights/hybrid_cpu.pt"
+# The (π^n, π^h) pair trained in each world: a split is evaluated with its own world's pair
+# (world 1's ran the committed results/val_*); world 2's is the default elsewhere.
+PAIRS = {1: ("weights/neural_cpu.pt", "weights/hybrid_cpu.pt"),
+         2: ("weights/neural_world2.pt", "weights/hybrid_world2_paper.pt")}  # fmt: skip
+DEFAULT_NEURAL_WEIGHTS, DEFAULT_SWITCH_WEIGHTS = PAIRS[2]
 HYBRID_SENSORS = tuple(dict.fromkeys(NEURAL_SENSORS + CLASSICAL_SENSORS))
 
 

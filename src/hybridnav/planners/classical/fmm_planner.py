@@ -94,7 +94,7 @@ class ClassicalConfig:
     "unexplained" (default) only those with no mapped obstacle within `explain_reach`
     metres of the agent's centre, i.e. where the map does not already hold what was hit,
     and those right after another blocked step;
-    "all" every one (as before 2026-12-20); "none" never. Under LoCoBot actuation noise a
+    "all" every one (the earlier default); "none" never. Under LoCoBot actuation noise a
     step drifts 0.15 m sideways (σ) and brushes walls the map already has; a bar marked
     ahead of the body then often lands in free space, a doorway say, and walls it off:
     the planner detours. Without actuation noise collisions come from what the camera
