@@ -40,6 +40,34 @@ def test_generate_then_show(tmp_path, capsys):
     assert frames[:, :160].std() > 5  # the RGB views show something
 
 
+def test_a_mesh_of_long_triangles_shows_gives_episodes_and_evaluates(tmp_path, capsys):
+    """A 60 x 60 m floor of two triangles and a 20 m wall of two: top-down products once
+    sampled every triangle by its longest edge and refused this (65 M+ points)."""
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    v = ["v -30 0 -30", "v 30 0 -30", "v 30 0 30", "v -30 0 30",
+         "v -10 0 0.37", "v 10 0 0.37", "v 10 2.5 0.37", "v -10 2.5 0.37"]  # fmt: skip
+    f = ["f 1 4 3", "f 1 3 2", "f 5 6 7", "f 5 7 8", "f 5 7 6", "f 5 8 7"]
+    (scenes / "hall.obj").write_text("\n".join(v + f) + "\n")
+    top = tmp_path / "top.png"
+    assert main(["scenes", "show", str(scenes / "hall.obj"), "--out", str(top),
+                 "--scale", "1"]) == 0  # fmt: skip
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert 3500 < info["navigable_m2"] < 3600  # 3,600 m² less the wall's band and the rim
+    img = np.asarray(Image.open(top))[:1200, :1200]
+    wall = np.flatnonzero((img[606] != img[300]).any(axis=1))  # z = 0.37 is row 607 of 1200
+    assert 395 <= wall.min() <= 400 and 800 <= wall.max() <= 805  # x from -10 to 10 m
+    with pytest.raises(SystemExit) as bad:
+        main(["scenes", "show", str(scenes / "hall.obj"), "--cell", "0"])
+    assert bad.value.code == 2 and "positive number of metres" in capsys.readouterr().err
+    data = tmp_path / "eps.json.gz"
+    assert main(["episodes", "generate", "--scenes", str(scenes), "--per-scene", "1",
+                 "--out", str(data), "--quiet"]) == 0  # fmt: skip
+    assert main(["evaluate", "--agent", "oracle", "--dataset", str(data), "--scenes",
+                 str(scenes), "--out", str(tmp_path / "run"), "--quiet"]) == 0  # fmt: skip
+    assert [r["success"] for r in read_records(tmp_path / "run" / "episodes.jsonl")] == [True]
+
+
 def test_bad_input_is_one_clear_line(tmp_path, capsys):
     missing = tmp_path / "nope.glb"
     assert main(["scenes", "show", str(missing)]) == 2

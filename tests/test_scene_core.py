@@ -1,10 +1,9 @@
-"""The Scene's own checks and the shared building blocks (mesh builder, point sampler)."""
+"""The Scene's own checks and the shared building blocks (the mesh builder)."""
 
 import numpy as np
 import pytest
 
 from hybridnav.scenes.primitives import MeshBuilder, box_room
-from hybridnav.scenes.sampling import sample_triangles
 from hybridnav.scenes.scene import Material, Scene, SceneMeta, SemanticClass
 
 
@@ -41,18 +40,3 @@ def test_scene_rejects_inconsistent_arrays():
               SceneMeta("short"))
     with pytest.raises(ValueError, match="box with non-positive size"):
         b.add_box((0, 0, 0), (1, 0, 1), SemanticClass.TABLE)
-
-
-def test_sampler_covers_a_vertical_face_at_the_requested_spacing():
-    # A 1 m x 1 m vertical square (two triangles): every point of it must lie within
-    # spacing of a sample, although it has zero area seen from above.
-    quad = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
-    tris = quad[[[0, 1, 2], [0, 2, 3]]]
-    pts, face = sample_triangles(tris, 0.05)
-    assert set(face.tolist()) == {0, 1}
-    probe = np.random.default_rng(1).uniform(0, 1, size=(500, 2))
-    probe = np.column_stack([probe, np.zeros(500)])
-    d = np.linalg.norm(probe[:, None, :] - pts[None, :, :], axis=2).min(axis=1)
-    assert d.max() <= 0.05
-    with pytest.raises(ValueError, match="spacing"):
-        sample_triangles(tris, 0.0)

@@ -52,7 +52,7 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
     from hybridnav.scenes.navmesh import build_navgrid
 
     scene = load_scene(args.scene, up=args.up)
-    grid = build_navgrid(scene)
+    grid = build_navgrid(scene, cell=args.cell)
     out = Path(args.out) if args.out else Path(args.scene).with_suffix(".top.png")
     from hybridnav.scenes.failure_modes import sites_of
 
@@ -313,6 +313,17 @@ def _episodes_or_all(text: str) -> int | None:
     if n < 1:
         raise argparse.ArgumentTypeError(f"{text!r}: give a positive number of episodes or 'all'")
     return n
+
+
+def _positive_float(text: str) -> float:
+    """argparse type of sizes in metres: a finite number above 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a positive number of metres")
+    return v
 
 
 def _default_camera(camera: str | None, weights: str | None) -> str | CameraSpec:
@@ -687,7 +698,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("scene", help="a .glb/.gltf/.obj/.ply file")
     s.add_argument("--out", default=None, help="PNG path (default SCENE.top.png)")
     s.add_argument("--up", default="y", choices=["y", "z"], help="the mesh's up axis")
-    s.add_argument("--scale", type=int, default=4, help="pixels per 5 cm cell")
+    s.add_argument("--scale", type=int, default=4, help="pixels per grid cell")
+    s.add_argument("--cell", type=_positive_float, default=0.05,
+                   help="grid cell in metres (default 0.05; coarser for very large meshes)")
     s.add_argument("--frames", type=int, default=0, help="also render N views to OUT.frames.png")
     s.add_argument("--camera", default="sim-eval", help="camera preset: locobot or sim-eval")
     s.add_argument("--seed", type=int, default=0)

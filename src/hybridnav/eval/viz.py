@@ -9,8 +9,8 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from hybridnav.scenes.failure_modes import MODES, FailureSite
+from hybridnav.scenes.footprints import highest_surface
 from hybridnav.scenes.navmesh import NavGrid
-from hybridnav.scenes.sampling import sample_triangles
 from hybridnav.scenes.scene import CLASS_COLORS, Scene, SemanticClass
 
 _CLASS_LUT = np.zeros((256, 3), np.uint8)
@@ -47,26 +47,14 @@ def topdown_classes(scene: Scene, grid: NavGrid, ceiling_clearance: float = 2.2)
     Heights above `ceiling_clearance` over the floor are ignored so that lintels and
     lamps do not hide what stands on the floor.
     """
-    keep = scene.face_class != SemanticClass.CEILING
+    keep = np.flatnonzero(scene.face_class != SemanticClass.CEILING)
     tri = scene.vertices[scene.faces[keep]]
-    face_ids = np.flatnonzero(keep)
-    pts, face = sample_triangles(tri, grid.cell * 0.5)
-    y = pts[:, 1] - grid.floor_y
-    ok = (y > -0.2) & (y < ceiling_clearance)
-    pts, face, y = pts[ok], face_ids[face[ok]], y[ok]
-    rc = grid.world_to_cell(pts)
-    nz, nx = grid.navigable.shape
-    inside = (rc[:, 0] >= 0) & (rc[:, 0] < nz) & (rc[:, 1] >= 0) & (rc[:, 1] < nx)
-    rc, face, y = rc[inside], face[inside], y[inside]
-    flat = rc[:, 0] * nx + rc[:, 1]
-    # Highest sample per cell: a scatter-max (millions of samples; a sort is ~30x slower),
-    # then the samples at their cell's top write their class (ties: the last sample wins).
-    top = np.full(nz * nx, -np.inf)
-    np.maximum.at(top, flat, y)
-    high = y >= top[flat]
-    out = np.zeros(nz * nx, np.uint8)
-    out[flat[high]] = scene.face_class[face[high]]
-    return out.reshape(nz, nx)
+    y0, y1 = grid.floor_y - 0.2, grid.floor_y + ceiling_clearance
+    _, owner = highest_surface(tri, grid.origin, grid.cell, grid.navigable.shape, y0, y1)
+    out = np.zeros(owner.shape, np.uint8)
+    hit = owner >= 0
+    out[hit] = scene.face_class[keep[owner[hit]]]
+    return out
 
 
 # One outline colour per failure mode (`topdown_map(sites=...)`), in MODES order.

@@ -32,6 +32,7 @@ import numpy as np
 import skfmm
 from scipy import ndimage
 
+from hybridnav.scenes.footprints import CHUNK, slab_footprints
 from hybridnav.scenes.scene import Material, Scene, SemanticClass
 
 UP_NORMAL_Y = 0.85  # faces with normal y above this are floor-like (about 32 deg of slope)
@@ -46,7 +47,6 @@ _GOAL_CIRCLE = 2.0  # cells: radius of the zero level set around the goal in FMM
 # Below the 1 m minimum of sampled episodes, so no episode's start distance changes.
 _SIGHT_RADIUS = 0.5
 _SIGHT_STEP = 0.125  # cells between the points of a sight line that are checked
-_CHUNK = 1_000_000  # candidate (polygon, cell) pairs evaluated per numpy batch
 
 
 @dataclass(frozen=True)
@@ -97,53 +97,6 @@ def _solid_faces(scene: Scene) -> np.ndarray | None:
 # -- geometry helpers -----------------------------------------------------------------------
 
 
-def _clip_halfspace(
-    poly: np.ndarray, count: np.ndarray, sign: float, level: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Sutherland-Hodgman clip of convex polygons (N, K, 3) with `count` valid vertices each
-    against sign * (y - level) >= 0, vectorised. Returns (N, K + 1, 3) polygons whose unused
-    slots repeat the first vertex (so they add only zero-length edges)."""
-    n, k, _ = poly.shape
-    idx = np.arange(k)
-    valid = idx[None, :] < count[:, None]
-    nxt = np.where(idx[None, :] + 1 < count[:, None], idx[None, :] + 1, 0)
-    f = sign * (poly[..., 1] - level)
-    f_next = np.take_along_axis(f, nxt, axis=1)
-    p_next = np.take_along_axis(poly, nxt[..., None], axis=1)
-    inside, inside_next = f >= 0, f_next >= 0
-    keep = valid & inside
-    cross = valid & (inside != inside_next)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(cross, f / (f - f_next), 0.0)
-    hit = poly + t[..., None] * (p_next - poly)
-    cand = np.stack([poly, hit], axis=2).reshape(n, 2 * k, 3)
-    ok = np.stack([keep, cross], axis=2).reshape(n, 2 * k)
-    order = np.argsort(~ok, axis=1, kind="stable")
-    out = np.take_along_axis(cand, order[..., None], axis=1)[:, : k + 1]
-    new_count = ok.sum(axis=1)
-    slot = np.arange(k + 1)[None, :] < new_count[:, None]
-    out = np.where(slot[..., None], out, out[:, :1])
-    return out, new_count
-
-
-def _slab_footprints(tri: np.ndarray, y0: float, y1: float) -> tuple[np.ndarray, np.ndarray]:
-    """Top-down (x, z) footprints of triangles (N, 3, 3) clipped to y0 <= y <= y1, as convex
-    polygons (M, 5, 2) (padded with their first vertex). Pieces that miss the slab are dropped."""
-    ymin, ymax = tri[..., 1].min(axis=1), tri[..., 1].max(axis=1)
-    tri = tri[(ymax >= y0) & (ymin <= y1)]
-    ymin, ymax = tri[..., 1].min(axis=1), tri[..., 1].max(axis=1)
-    inside = (ymin >= y0) & (ymax <= y1)  # most faces of a scan: no clipping needed
-    whole = tri[inside][:, [0, 1, 2, 0, 0]]
-    cut = tri[~inside]
-    count = np.full(len(cut), 3)
-    poly, count = _clip_halfspace(cut, count, 1.0, y0)
-    poly, count = _clip_halfspace(poly, count, -1.0, y1)
-    keep = count > 0
-    polys = np.concatenate([whole, poly[keep]])[..., [0, 2]]
-    counts = np.concatenate([np.full(len(whole), 3), count[keep]])
-    return polys, counts
-
-
 def _mark_near(
     polys: np.ndarray,
     origin: tuple[float, float],
@@ -174,7 +127,7 @@ def _mark_near(
     start = 0
     while start < len(live):
         base = csum[start - 1] if start else 0
-        stop = int(np.searchsorted(csum, base + _CHUNK, side="right"))
+        stop = int(np.searchsorted(csum, base + CHUNK, side="right"))
         stop = max(stop, start + 1)
         ids = live[start:stop]
         start = stop
@@ -767,7 +720,8 @@ def build_navgrid(
         raise ValueError(
             f"scene {name!r} spans {hi[0] - lo[0]:.1f} x {hi[2] - lo[2]:.1f} m, which at {cell} m "
             f"cells is {nx * nz:,} cells (limit {MAX_CELLS:,}); is the mesh in metres? "
-            "Otherwise pass a coarser cell"
+            "Otherwise pass a coarser cell (`hybridnav scenes show --cell`, "
+            "`build_navgrid(cell=...)`)"
         )
     origin, shape = (ox, oz), (nz, nx)
     solid = _solid_faces(scene)
@@ -777,7 +731,7 @@ def build_navgrid(
 
     # Floor: up-facing surface within max_step of the level under each cell centre.
     up = normals[:, 1] > UP_NORMAL_Y
-    fpoly, _ = _slab_footprints(tri[up], floor_y - agent.max_step, floor_y + agent.max_step)
+    fpoly, _, _ = slab_footprints(tri[up], floor_y - agent.max_step, floor_y + agent.max_step)
     (floor,) = _mark_near(fpoly, origin, cell, shape, (0.0,))
     floor = ndimage.binary_closing(floor, structure=np.ones((3, 3), bool))  # seams, scan pinholes
     disc = _disc(agent.radius / cell)
@@ -792,7 +746,7 @@ def build_navgrid(
     # Obstacles: everything in the height band (floor + max_step, floor + height).
     y0 = floor_y + agent.max_step + _BAND_EPS
     y1 = floor_y + agent.height - _BAND_EPS
-    opoly, _ = _slab_footprints(tri, y0, y1)
+    opoly, _, _ = slab_footprints(tri, y0, y1)
     half_diag = cell * math.sqrt(0.5) + 1e-9
     blocked, obstacle = _mark_near(opoly, origin, cell, shape, (agent.radius, half_diag))
 
