@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
+    from hybridnav.scenes.scene import Scene
     from hybridnav.sim.env import EnvConfig
     from hybridnav.sim.render import CameraSpec
 
@@ -48,10 +49,9 @@ def _cmd_scenes_generate(args: argparse.Namespace) -> int:
 
 def _cmd_scenes_show(args: argparse.Namespace) -> int:
     from hybridnav.eval.viz import save_png, topdown_map
-    from hybridnav.scenes.loaders import load_scene
     from hybridnav.scenes.navmesh import build_navgrid
 
-    scene = load_scene(args.scene, up=args.up)
+    scene = _load_with_up_check(args.scene, args.up, refuse=False)
     grid = build_navgrid(scene, cell=args.cell)
     out = Path(args.out) if args.out else Path(args.scene).with_suffix(".top.png")
     from hybridnav.scenes.failure_modes import sites_of
@@ -77,6 +77,20 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
         )
     )
     return 0
+
+
+def _load_with_up_check(path: str | Path, up: str | None, refuse: bool) -> Scene:
+    """Load a mesh; when no --up was given and the other axis fits it far better, warn
+    (`refuse` False) or refuse: a z-up scan read y-up is silently half a scene."""
+    from hybridnav.scenes.loaders import load_scene
+    from hybridnav.scenes.up_axis import other_axis_fits
+
+    scene = load_scene(path, up=up or "y")
+    if up is None and (why := other_axis_fits(scene, "y")) is not None:
+        if refuse:
+            raise ValueError(f"{path}: {why}")
+        print(f"hybridnav: warning: {path}: {why}", file=sys.stderr)
+    return scene
 
 
 def _render_frames(scene, grid, n: int, camera: str, seed: int, out: Path) -> Path:
@@ -117,7 +131,6 @@ def _dataset_out(path: str) -> Path:
 def _cmd_episodes_generate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from hybridnav.scenes.loaders import load_scene
     from hybridnav.sim.episodes import (
         generate_for_scenes,
         list_scene_files,
@@ -130,7 +143,7 @@ def _cmd_episodes_generate(args: argparse.Namespace) -> int:
     root = Path(args.scenes)
     files = list_scene_files(root)  # clear errors for a missing or empty folder
     scenes = (
-        (path.relative_to(root).as_posix(), load_scene(path, up=args.up))
+        (path.relative_to(root).as_posix(), _load_with_up_check(path, args.up, refuse=True))
         for path in tqdm(files, desc="episodes", unit="scene", disable=args.quiet)
     )
     episodes = generate_for_scenes(scenes, [args.per_scene] * len(files), args.seed)
@@ -697,7 +710,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = ssub.add_parser("show", help="draw a scene's top-down map (classes, navigable area)")
     s.add_argument("scene", help="a .glb/.gltf/.obj/.ply file")
     s.add_argument("--out", default=None, help="PNG path (default SCENE.top.png)")
-    s.add_argument("--up", default="y", choices=["y", "z"], help="the mesh's up axis")
+    s.add_argument("--up", default=None, choices=["y", "z"],
+                   help="the mesh's up axis (default y, with a warning when z fits far better)")
     s.add_argument("--scale", type=int, default=4, help="pixels per grid cell")
     s.add_argument("--cell", type=_positive_float, default=0.05,
                    help="grid cell in metres (default 0.05; coarser for very large meshes)")
@@ -715,7 +729,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--per-scene", type=int, required=True, help="episodes per scene")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--out", required=True, help="dataset path ending in .json.gz (Habitat format)")
-    e.add_argument("--up", default="y", choices=["y", "z"], help="the meshes' up axis")
+    e.add_argument("--up", default=None, choices=["y", "z"],
+                   help="the meshes' up axis (default y; a mesh that fits z far better is "
+                   "refused until --up is given)")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_cmd_episodes_generate)
     h = esub.add_parser(
