@@ -79,6 +79,45 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_scenes_import_map(args: argparse.Namespace) -> int:
+    from hybridnav.scenes.loaders import save_scene
+    from hybridnav.scenes.navmesh import build_navgrid
+    from hybridnav.scenes.occupancy_map import map_to_scene, read_map
+
+    if Path(args.out).suffix.lower() != ".glb":
+        raise ValueError(f"--out {args.out}: the scene is written as a .glb")
+    is_yaml = Path(args.map).suffix.lower() in (".yaml", ".yml")
+    if is_yaml and tuple(args.origin) != (0.0, 0.0, 0.0):
+        raise ValueError(f"{args.map}: a map YAML gives its own origin; drop --origin")
+    m = read_map(args.map, cell=args.cell, origin=tuple(args.origin))
+    scene = map_to_scene(
+        m, args.wall_height, unknown_is_wall=args.unknown == "wall", name=Path(args.out).stem,
+        seed=args.seed, source=str(args.map),
+    )  # fmt: skip
+    path = save_scene(scene, args.out)
+    grid = build_navgrid(scene)
+    island = grid.island_area(grid.largest_island())
+    print(json.dumps({
+        "scene": str(path), "map_cells": list(m.shape), "resolution": m.resolution,
+        "faces": scene.n_faces, "largest_island_m2": round(island, 2),
+        "navigable_m2": round(float(grid.navigable.sum()) * grid.cell**2, 2),
+    }))  # fmt: skip
+    return 0
+
+
+def _cmd_scenes_export_map(args: argparse.Namespace) -> int:
+    from hybridnav.scenes.occupancy_map import scene_to_map, write_map
+
+    scene = _load_with_up_check(args.scene, args.up, refuse=False)
+    m = scene_to_map(scene, cell=args.cell)
+    path = write_map(m, args.out)
+    print(json.dumps({"map": str(path), "image": str(path.with_suffix(".pgm")),
+                      "cells": list(m.shape), "resolution": m.resolution,
+                      "origin": list(m.origin), "free_m2": round(float(m.free.sum()) *
+                      m.resolution**2, 2)}))  # fmt: skip
+    return 0
+
+
 def _load_with_up_check(path: str | Path, up: str | None, refuse: bool) -> Scene:
     """Load a mesh; when no --up was given and the other axis fits it far better, warn
     (`refuse` False) or refuse: a z-up scan read y-up is silently half a scene."""
@@ -721,6 +760,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-sites", action="store_true",
                    help="do not outline the failure-mode sites the scene records")
     s.set_defaults(func=_cmd_scenes_show)
+
+    im = ssub.add_parser("import-map", help="a robot's map or a floor plan as a scene: a ROS "
+                         "map_server / Nav2 YAML, or a PNG/PGM/NPY grid with --cell")  # fmt: skip
+    im.add_argument("map", help="MAP.yaml (its image beside it), or a .png/.pgm/.npy grid")
+    im.add_argument("--out", required=True, help="the scene to write (.glb)")
+    im.add_argument("--cell", type=_positive_float, default=None,
+                    help="metres per pixel of a PNG/PGM/NPY grid (a YAML gives its own)")
+    im.add_argument("--origin", type=float, nargs=3, default=(0.0, 0.0, 0.0),
+                    metavar=("X", "Y", "YAW"), help="map-frame pose of a grid's lower-left "
+                    "corner (default 0 0 0; a YAML gives its own)")  # fmt: skip
+    im.add_argument("--wall-height", type=_positive_float, default=2.5,
+                    help="metres (default 2.5)")
+    im.add_argument("--unknown", choices=["wall", "free"], default="wall",
+                    help="what unknown cells (ROS 205, -1) become (default wall)")
+    im.add_argument("--seed", type=int, default=0, help="seeds the textures")
+    im.set_defaults(func=_cmd_scenes_import_map)
+    ex = ssub.add_parser("export-map", help="a scene's free space as a ROS map_server / "
+                         "Nav2 map (YAML + PGM) in the scene frame")  # fmt: skip
+    ex.add_argument("scene", help="a .glb/.gltf/.obj/.ply file")
+    ex.add_argument("--out", required=True, help="MAP.yaml (MAP.pgm is written beside it)")
+    ex.add_argument("--cell", type=_positive_float, default=0.05,
+                    help="map resolution in metres (default 0.05)")
+    ex.add_argument("--up", default=None, choices=["y", "z"],
+                    help="the mesh's up axis (default y, with a warning when z fits far better)")
+    ex.set_defaults(func=_cmd_scenes_export_map)
 
     episodes = sub.add_parser("episodes", help="sample PointNav episode datasets")
     esub = episodes.add_subparsers(dest="episodes_command", required=True)
