@@ -49,10 +49,12 @@ def _cmd_scenes_generate(args: argparse.Namespace) -> int:
 
 def _cmd_scenes_show(args: argparse.Namespace) -> int:
     from hybridnav.eval.viz import save_png, topdown_map
-    from hybridnav.scenes.navmesh import build_navgrid
+    from hybridnav.scenes.navmesh import NavLevels, build_navgrid
 
     scene = _load_with_up_check(args.scene, args.up, refuse=False)
-    grid = build_navgrid(scene, cell=args.cell)
+    levels = NavLevels(scene, cell=args.cell, default=build_navgrid(scene, cell=args.cell))
+    level = args.level if args.level is not None else levels.heights.index(levels.main)
+    grid = levels.grid(level)
     out = Path(args.out) if args.out else Path(args.scene).with_suffix(".top.png")
     from hybridnav.scenes.failure_modes import sites_of
 
@@ -69,6 +71,8 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
                 "scene": scene.meta.name,
                 "faces": scene.n_faces,
                 "bounds_m": np.round(scene.bounds, 2).tolist(),
+                "levels_y": [round(h, 3) for h in levels.heights],
+                "level": level,
                 "navigable_m2": round(float(grid.navigable.sum()) * grid.cell**2, 2),
                 "largest_island_m2": round(grid.island_area(island), 2) if island else 0.0,
                 "failure_sites": len(sites_of(scene)),
@@ -754,6 +758,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scale", type=int, default=4, help="pixels per grid cell")
     s.add_argument("--cell", type=_positive_float, default=0.05,
                    help="grid cell in metres (default 0.05; coarser for very large meshes)")
+    s.add_argument("--level", type=int, default=None,
+                   help="draw storey N of a multi-storey scan (0 the lowest; default: the "
+                   "main floor)")
     s.add_argument("--frames", type=int, default=0, help="also render N views to OUT.frames.png")
     s.add_argument("--camera", default="sim-eval", help="camera preset: locobot or sim-eval")
     s.add_argument("--seed", type=int, default=0)

@@ -227,6 +227,101 @@ def detect_floor_y(scene: Scene, max_step: float = 0.10, min_area: float = 0.1) 
     return float(hs[np.searchsorted(cum, 0.5 * cum[-1])])
 
 
+def detect_levels(
+    scene: Scene,
+    max_step: float = 0.10,
+    min_area: float = 0.1,
+    min_separation: float = 1.8,
+    min_share: float = 0.25,
+) -> list[float]:
+    """Floor heights of every storey, lowest first: `detect_floor_y`'s level plus each other
+    upward-facing level at least `min_separation` from the rest, with at least `min_share`
+    of the main level's area, a ceiling over it (downward-facing area 1-4 m above, as much
+    as a quarter of its own) and headroom (less than half as much facing down within 1 m).
+    The ceiling test tells an upper floor from the top of a closed mesh's roof slab, which
+    faces up with nothing over it; the headroom test, from the top of the slab between two
+    storeys, which has the next floor's underside just above it."""
+    main = detect_floor_y(scene, max_step, min_area)
+    areas, normals = scene.face_areas(), scene.face_normals()
+    solid = _solid_faces(scene)
+    ok = areas > 1e-12 if solid is None else (areas > 1e-12) & solid
+    up = ok & (normals[:, 1] > UP_NORMAL_Y)
+    labelled = up & np.isin(scene.face_class, [SemanticClass.FLOOR, SemanticClass.CARPET])
+    if areas[labelled].sum() >= min_area:
+        up = labelled
+    down = ok & (normals[:, 1] < -UP_NORMAL_Y)
+    centre_y = scene.vertices[scene.faces][:, :, 1].astype(np.float64).mean(axis=1)
+    order = np.argsort(centre_y[up], kind="stable")
+    hu, wu = centre_y[up][order], areas[up][order]
+    hd, wd = centre_y[down], areas[down]
+    cw = np.concatenate([[0.0], np.cumsum(wu)])
+    band = cw[np.searchsorted(hu, hu + max_step, "right")] - cw[np.searchsorted(hu, hu - max_step)]
+    main_area = float(band[np.argmin(np.abs(hu - main))]) if len(hu) else 0.0
+    levels = [main]
+    live = (band >= max(min_share * main_area, min_area)) & (np.abs(hu - main) >= min_separation)
+    for _ in range(64):  # each turn accepts a level or rules out one height band
+        if not live.any():
+            break
+        i = int(np.argmax(np.where(live, band, -1.0)))
+        h = float(hu[i])
+        near = np.abs(hu - h) <= max_step
+        roof = float(wd[(hd > h + 1.0) & (hd < h + 4.0)].sum())
+        low = float(wd[(hd > h + max_step) & (hd <= h + 1.0)].sum())  # a slab under a floor
+        if roof >= 0.25 * band[i] and low < 0.5 * band[i]:
+            cum = np.cumsum(wu[near])
+            levels.append(float(hu[near][np.searchsorted(cum, 0.5 * cum[-1])]))
+            live &= np.abs(hu - levels[-1]) >= min_separation
+        else:
+            live &= ~near
+    return sorted(levels)
+
+
+class NavLevels:
+    """A scene's storeys, each with its navigable grid built when first asked for: the
+    default level (`detect_floor_y`'s) is the one a single-level scene has."""
+
+    def __init__(self, scene: Scene, agent: AgentSpec | None = None, cell: float = 0.05,
+                 default: NavGrid | None = None) -> None:  # fmt: skip
+        self.scene, self.agent, self.cell = scene, agent, cell
+        self._grids: dict[int, NavGrid] = {}
+        self._default = default  # reused for its level, found lazily: most scenes have one
+
+    @functools.cached_property
+    def heights(self) -> list[float]:
+        spec = self.agent if self.agent is not None else agent_for(self.scene)
+        return detect_levels(self.scene, spec.max_step, min_area=math.pi * spec.radius**2)
+
+    @property
+    def main(self) -> float:
+        """The default level's floor height (`detect_floor_y`'s)."""
+        if self._default is not None:
+            return self._default.floor_y
+        spec = self.agent if self.agent is not None else agent_for(self.scene)
+        return detect_floor_y(self.scene, spec.max_step, min_area=math.pi * spec.radius**2)
+
+    def __len__(self) -> int:
+        return len(self.heights)
+
+    def grid(self, level: int) -> NavGrid:
+        """Level `level`'s grid, 0 the lowest."""
+        if not 0 <= level < len(self.heights):
+            raise ValueError(
+                f"scene {self.scene.meta.name!r} has {len(self.heights)} level(s) (floors at "
+                f"y = {', '.join(f'{h:.2f}' for h in self.heights)}); level {level} is not one"
+            )
+        if level not in self._grids:
+            h = self.heights[level]
+            d = self._default
+            self._grids[level] = d if d is not None and d.floor_y == h else build_navgrid(
+                self.scene, self.agent, self.cell, floor_y=h
+            )
+        return self._grids[level]
+
+    def nearest(self, y: float) -> NavGrid:
+        """The grid of the level whose floor is nearest to height `y` (a start position)."""
+        return self.grid(int(np.argmin([abs(y - h) for h in self.heights])))
+
+
 # -- the grid ---------------------------------------------------------------------------------
 
 

@@ -50,7 +50,7 @@ from gymnasium.utils import seeding
 
 from hybridnav.configs import check_keys
 from hybridnav.geometry import Pose2D, quat_to_yaw
-from hybridnav.scenes.navmesh import NavGrid, build_navgrid
+from hybridnav.scenes.navmesh import NavGrid, NavLevels, build_navgrid
 from hybridnav.scenes.scene import Material, Scene
 from hybridnav.sim.actuation import ACTUATION_NOISE_NAMES, actuation_noise
 from hybridnav.sim.agent import ODOMETRY_MODES, Action, Agent, AgentConfig, Odometry
@@ -247,9 +247,10 @@ class _Loaded:
     """A scene ready to run episodes in."""
 
     scene: Scene
-    grid: NavGrid
+    grid: NavGrid  # the default level's; an episode's own is `levels.nearest(start y)`
     needs_materials: bool  # the scene has glass, dark or glossy faces
     has_glass: bool
+    levels: NavLevels
 
 
 SceneSource = Scene | str | Path
@@ -366,6 +367,7 @@ class PointNavEnv(gym.Env):
         self._cache: OrderedDict[str, _Loaded] = OrderedDict()
         self._renderer: Renderer | None = None
         self._loaded: _Loaded | None = None
+        self._grid: NavGrid | None = None  # the current episode's level
         self.episode: Episode | None = None
         self.agent: Agent | None = None
         self.goal: np.ndarray | None = None
@@ -460,7 +462,7 @@ class PointNavEnv(gym.Env):
         mats = scene.face_material
         has_glass = bool(np.any(mats == Material.GLASS))
         special = np.isin(mats, (Material.GLASS, Material.DARK, Material.GLOSSY)).any()
-        loaded = _Loaded(scene, grid, bool(special), has_glass)
+        loaded = _Loaded(scene, grid, bool(special), has_glass, NavLevels(scene, default=grid))
         self._cache[key] = loaded
         while len(self._cache) > self.config.scene_cache:
             self._cache.popitem(last=False)
@@ -491,10 +493,12 @@ class PointNavEnv(gym.Env):
     def _place(self, ep: Episode, loaded: _Loaded) -> None:
         """Put the agent at the episode's start; ValueError naming the episode if the start
         is off the navigable area or the goal cannot be reached from it."""
-        grid = loaded.grid
         what = f"episode {ep.episode_id!r} of scene {ep.scene_id!r}"
         start = np.asarray(ep.start_position, dtype=float)
         goal = np.asarray(ep.goal_position, dtype=float)
+        grid = loaded.grid
+        if np.isfinite(start[1]) and abs(start[1] - grid.floor_y) > SAME_FLOOR_HEIGHT:
+            grid = loaded.levels.nearest(float(start[1]))  # a multi-storey scan's other floor
         for name, p in (("start", start), ("goal", goal)):
             if not np.all(np.isfinite(p)):
                 raise ValueError(f"{what}: {name} position {p.tolist()} is not finite")
@@ -528,6 +532,7 @@ class PointNavEnv(gym.Env):
         self.goal = goal
         self.episode = ep
         self._loaded = loaded
+        self._grid = grid
         self._start_distance = d0
         self._distance = d0
 
@@ -617,11 +622,13 @@ class PointNavEnv(gym.Env):
             self._renderer = None
         self._cache.clear()
         self._loaded = None
+        self._grid = None
 
     def __getstate__(self) -> dict:
         # Shipped to a worker: no GL context and no loaded scenes travel.
         state = self.__dict__.copy()
-        state.update(_renderer=None, _cache=OrderedDict(), _loaded=None, _last_frame_rgb=None)
+        state.update(_renderer=None, _cache=OrderedDict(), _loaded=None, _grid=None,
+                     _last_frame_rgb=None)  # fmt: skip
         state.update(agent=None, episode=None, goal=None, _done=True)
         return state
 
@@ -629,9 +636,9 @@ class PointNavEnv(gym.Env):
     @property
     def grid(self) -> NavGrid:
         """The current scene's navigable grid (after reset)."""
-        if self._loaded is None:
+        if self._grid is None:
             raise RuntimeError("no scene yet: call reset() first")
-        return self._loaded.grid
+        return self._grid
 
     @property
     def scene(self) -> Scene:
@@ -651,7 +658,7 @@ class PointNavEnv(gym.Env):
 
     # -- internals --------------------------------------------------------------------------
     def _geodesic(self, pose: Pose2D) -> float:
-        d = self._loaded.grid.geodesic_distance(pose.position, self.goal)
+        d = self._grid.geodesic_distance(pose.position, self.goal)
         if not math.isfinite(d):  # pragma: no cover - the agent never leaves its island
             raise RuntimeError(
                 f"episode {self.episode.episode_id!r}: the agent at {pose.xyz.tolist()} lost "

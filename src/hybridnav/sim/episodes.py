@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from hybridnav.geometry import yaw_to_quat
-from hybridnav.scenes.navmesh import AgentSpec, NavGrid, build_navgrid
+from hybridnav.scenes.navmesh import AgentSpec, NavGrid, NavLevels, build_navgrid
 from hybridnav.scenes.scene import Scene
 
 DATASET_SUFFIX = ".json.gz"
@@ -612,16 +612,29 @@ def generate_for_scenes(
     for (scene_id, scene), count in zip(scenes, counts, strict=True):
         if count == 0:
             continue
-        grid = build_navgrid(scene, agent)
-        episodes += sample_episodes(
-            scene_id,
-            grid,
-            int(count),
-            scene_rng(seed, scene_id),
-            first_id=len(episodes),
-            **sample_kw,
-        )
+        levels = NavLevels(scene, agent)
+        rng = scene_rng(seed, scene_id)
+        if len(levels) == 1:
+            grids, shares = [build_navgrid(scene, agent)], [int(count)]
+        else:  # a multi-storey scan: each level's share by its largest island's area
+            grids = [levels.grid(i) for i in range(len(levels))]
+            shares = _by_area([g.island_area(g.largest_island()) for g in grids], int(count))
+        for grid, n in zip(grids, shares, strict=True):
+            if n:
+                episodes += sample_episodes(
+                    scene_id, grid, n, rng, first_id=len(episodes), **sample_kw
+                )
     return episodes
+
+
+def _by_area(areas: Sequence[float], total: int) -> list[int]:
+    """`total` split in proportion to `areas`, largest remainders first; sums exactly."""
+    a = np.asarray(areas, np.float64)
+    raw = total * a / a.sum()
+    out = np.floor(raw).astype(int)
+    for i in np.argsort(-(raw - out), kind="stable")[: total - int(out.sum())]:
+        out[i] += 1
+    return out.tolist()
 
 
 # -- default splits --------------------------------------------------------------------------------
