@@ -416,3 +416,50 @@ def test_save_rejects_bad_targets(tmp_path):
     with pytest.raises(SceneFileError, match="JSON"):
         save_scene(scene, tmp_path / "s.glb")
     assert os.listdir(tmp_path) == []
+
+
+def _basisu_glb(path):
+    """A textured quad as HM3D ships it: its image KTX2 (KHR_texture_basisu), which no
+    decoder here reads. Built by exporting a PNG-textured quad and swapping the image."""
+    import json
+    import struct
+
+    img = (np.random.default_rng(0).random((8, 8, 3)) * 255).astype(np.uint8)
+    quad = trimesh.Trimesh(vertices=[[0, 0, 0], [2, 0, 0], [2, 0, 2], [0, 0, 2]],
+                           faces=[[0, 2, 1], [0, 3, 2]])  # fmt: skip
+    quad.visual = trimesh.visual.TextureVisuals(
+        uv=[[0, 0], [1, 0], [1, 1], [0, 1]], image=Image.fromarray(img)
+    )
+    data = quad.export(file_type="glb")
+    jlen = struct.unpack_from("<I", data, 12)[0]
+    gltf = json.loads(data[20 : 20 + jlen])
+    blen = struct.unpack_from("<I", data, 20 + jlen)[0]
+    binary = bytearray(data[28 + jlen : 28 + jlen + blen])
+    view = gltf["bufferViews"][gltf["images"][0]["bufferView"]]
+    o, n = view.get("byteOffset", 0), view["byteLength"]
+    binary[o : o + n] = (b"\xabKTX 20\xbb\r\n\x1a\n" + bytes(n))[:n]
+    gltf["images"][0]["mimeType"] = "image/ktx2"
+    for t in gltf["textures"]:
+        t["extensions"] = {"KHR_texture_basisu": {"source": t.pop("source")}}
+    gltf["extensionsUsed"] = [*gltf.get("extensionsUsed", []), "KHR_texture_basisu"]
+    js = json.dumps(gltf).encode()
+    js += b" " * (-len(js) % 4)
+    total = 12 + 8 + len(js) + 8 + len(binary)
+    head = struct.pack("<III", 0x46546C67, 2, total) + struct.pack("<II", len(js), 0x4E4F534A)
+    path.write_bytes(head + js + struct.pack("<II", len(binary), 0x004E4942) + binary)
+    return path
+
+
+def test_ktx2_textures_fall_back_to_colours_with_one_warning(tmp_path, capsys):
+    from hybridnav.cli import main
+    from hybridnav.scenes.loaders import SceneFileWarning
+
+    path = _basisu_glb(tmp_path / "hm3d_like.glb")
+    with pytest.warns(SceneFileWarning, match=r"hm3d_like\.glb: 1 of its textures are KTX2"):
+        scene = load_scene(path)
+    assert scene.n_faces == 2 and scene.textures == [] and scene.uv is None
+    assert len(np.unique(scene.vertex_colors, axis=0)) == 1  # one flat colour, no texture
+    assert main(["scenes", "show", str(path), "--out", str(tmp_path / "t.png")]) == 0
+    err = capsys.readouterr().err.splitlines()
+    warn = [e for e in err if e.startswith("hybridnav: warning:")]
+    assert len(warn) == 1 and "hm3d_like.glb" in warn[0] and "Traceback" not in "".join(err)

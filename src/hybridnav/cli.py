@@ -13,6 +13,7 @@ import math
 import os
 import re
 import sys
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -1023,11 +1024,24 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    """Our own warnings (a scene file half-read) as one line; others as Python shows them."""
+    from hybridnav.scenes.loaders import SceneFileWarning
+
+    out = file or sys.stderr
+    if issubclass(category, SceneFileWarning):
+        print(f"hybridnav: warning: {message}", file=out)
+    else:
+        out.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.argv = argv
     try:
-        return int(args.func(args))
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return int(args.func(args))
     except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as exc:
         if os.environ.get("HYBRIDNAV_DEBUG"):
             raise

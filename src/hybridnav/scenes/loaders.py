@@ -72,6 +72,42 @@ class SceneFileError(ValueError):
     """A scene file could not be read or written; the message names it and says what to do."""
 
 
+class SceneFileWarning(UserWarning):
+    """A scene file loaded, but not all of it as the file meant (textures left out)."""
+
+
+# Image formats a glTF may hold that PIL (and so trimesh) cannot decode: HM3D's textures
+# are KTX2 with Basis Universal compression (the KHR_texture_basisu extension).
+_UNDECODABLE_MIME = ("image/ktx2", "image/ktx", "image/basis")
+_UNDECODABLE_SUFFIX = (".ktx2", ".ktx", ".basis")
+
+
+def _undecodable_images(p: Path, ext: str) -> int:
+    """How many of a glTF's images are in a format this loader cannot decode (0 for other
+    formats, and for files too broken to tell: the loader reports those itself)."""
+    try:
+        if ext == ".glb":
+            gltf, _ = _read_glb(p)
+        elif ext == ".gltf":
+            gltf = json.loads(p.read_text(encoding="utf-8"))
+        else:
+            return 0
+    except (SceneFileError, OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return 0
+    images = gltf.get("images") if isinstance(gltf, dict) else None
+    if not isinstance(images, list):
+        return 0
+    bad = 0
+    for im in images:
+        if not isinstance(im, dict):
+            continue
+        mime = str(im.get("mimeType", "")).lower()
+        uri = str(im.get("uri", "")).lower()
+        if mime in _UNDECODABLE_MIME or uri.endswith(_UNDECODABLE_SUFFIX):
+            bad += 1
+    return bad
+
+
 def sidecar_path(glb_path: str | Path) -> Path:
     """The sidecar that labels ``glb_path``: ``foo.glb`` -> ``foo.scene.json``."""
     p = Path(glb_path)
@@ -693,6 +729,16 @@ def _load_scan(p: Path, ext: str, up: str) -> Scene:
             f"or truncated: re-export it from the source tool"
         ) from None
 
+    undecodable = _undecodable_images(p, ext)
+    if undecodable:
+        import warnings
+
+        warnings.warn(SceneFileWarning(
+            f"{p}: {undecodable} of its textures are KTX2/Basis (KHR_texture_basisu, as in "
+            "HM3D), which cannot be decoded here; those surfaces render in their vertex or "
+            "material colours (grey where they have none). Re-export with PNG/JPEG "
+            "textures (e.g. gltf-transform ktxdecompress) for RGB that looks like the scan"
+        ), stacklevel=3)  # fmt: skip
     verts, faces, cols, uvs, ftex = [], [], [], [], []
     textures: list[np.ndarray] = []
     tex_ids: dict[int, int] = {}
