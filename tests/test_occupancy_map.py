@@ -194,3 +194,29 @@ def test_bad_npy_and_empty_maps(tmp_path, capsys):
                  "--out", str(tmp_path / "s.glb")]) == 2  # fmt: skip
     err = capsys.readouterr().err
     assert "w.npy" in err and "Traceback" not in err
+
+
+def test_import_furnished_keeps_the_plan_connected_and_is_seeded(tmp_path, capsys):
+    import dataclasses
+
+    bare = dataclasses.replace(world_config(1), furniture_density=0.0, max_clutter_per_room=0)
+    plan = scene_to_map(generate_scene("val", 2, config=bare))
+    img = np.where(plan.free, 254, np.where(plan.unknown, 205, 0)).astype(np.uint8)
+    Image.fromarray(img).save(tmp_path / "plan.png")  # a floor plan with no furniture
+    args = ["scenes", "import-map", str(tmp_path / "plan.png"), "--cell", "0.05"]
+    assert main([*args, "--out", str(tmp_path / "bare.glb")]) == 0
+    assert main([*args, "--furnish", "--out", str(tmp_path / "a.glb")]) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert "living" in info["rooms_furnished"] and len(info["rooms_furnished"]) >= 2
+    a = load_scene(tmp_path / "a.glb")
+    assert {SemanticClass.SOFA, SemanticClass.TABLE} <= set(np.unique(a.face_class).tolist())
+    g0, g1 = build_navgrid(load_scene(tmp_path / "bare.glb")), build_navgrid(a)
+    island0 = g0.islands == g0.largest_island()
+    still = island0 & g1.navigable
+    assert (still & (g1.islands == g1.largest_island())).sum() >= 0.95 * still.sum()
+    assert 0.7 * island0.sum() < still.sum() < island0.sum()  # furniture takes some room
+    assert main([*args, "--furnish", "--out", str(tmp_path / "b.glb")]) == 0
+    b = load_scene(tmp_path / "b.glb")
+    np.testing.assert_array_equal(a.vertices, b.vertices)  # the same seed, the same flat
+    assert main([*args, "--furnish", "--seed", "1", "--out", str(tmp_path / "c.glb")]) == 0
+    assert load_scene(tmp_path / "c.glb").n_faces != a.n_faces

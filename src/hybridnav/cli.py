@@ -95,7 +95,10 @@ def _cmd_scenes_import_map(args: argparse.Namespace) -> int:
     if is_yaml and tuple(args.origin) != (0.0, 0.0, 0.0):
         raise ValueError(f"{args.map}: a map YAML gives its own origin; drop --origin")
     m = read_map(args.map, cell=args.cell, origin=tuple(args.origin))
-    scene = map_to_scene(
+    make = map_to_scene
+    if args.furnish:
+        from hybridnav.scenes.map_furnish import furnished_map_scene as make
+    scene = make(
         m, args.wall_height, unknown_is_wall=args.unknown == "wall", name=Path(args.out).stem,
         seed=args.seed, source=str(args.map),
     )  # fmt: skip
@@ -105,6 +108,7 @@ def _cmd_scenes_import_map(args: argparse.Namespace) -> int:
     print(json.dumps({
         "scene": str(path), "map_cells": list(m.shape), "resolution": m.resolution,
         "faces": scene.n_faces, "largest_island_m2": round(island, 2),
+        "rooms_furnished": [r["type"] for r in scene.meta.extra.get("rooms", []) if r["kept"]],
         "navigable_m2": round(float(grid.navigable.sum()) * grid.cell**2, 2),
     }))  # fmt: skip
     return 0
@@ -782,7 +786,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="metres (default 2.5)")
     im.add_argument("--unknown", choices=["wall", "free"], default="wall",
                     help="what unknown cells (ROS 205, -1) become (default wall)")
-    im.add_argument("--seed", type=int, default=0, help="seeds the textures")
+    im.add_argument("--furnish", action="store_true",
+                    help="furnish the rooms found in the free space as the procedural "
+                    "generator does (openings kept clear; never cuts the free space apart)")
+    im.add_argument("--seed", type=int, default=0, help="seeds the textures and furniture")
     im.set_defaults(func=_cmd_scenes_import_map)
     ex = ssub.add_parser("export-map", help="a scene's free space as a ROS map_server / "
                          "Nav2 map (YAML + PGM) in the scene frame")  # fmt: skip
