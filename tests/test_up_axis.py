@@ -6,6 +6,7 @@ import numpy as np
 import trimesh
 
 from hybridnav.cli import main
+from hybridnav.eval.runner import read_records
 from hybridnav.scenes.loaders import load_scene, save_scene
 from hybridnav.scenes.procedural import generate_scene, world_config
 from hybridnav.scenes.up_axis import other_axis_fits
@@ -42,6 +43,11 @@ def test_z_up_scan_read_as_y_up_is_warned_and_refused(tmp_path, capsys):
     assert "f.ply" in err and "--up z" in err and "Traceback" not in err
     assert not data.exists()
     assert main([*base, "--out", str(data), "--up", "z"]) == 0
+    # The dataset remembers the axis, so evaluation loads the scan the same way up.
+    assert main(["evaluate", "--agent", "oracle", "--dataset", str(data), "--scenes",
+                 str(z_dir), "--out", str(tmp_path / "run"), "--quiet"]) == 0  # fmt: skip
+    recs = read_records(tmp_path / "run" / "episodes.jsonl")
+    assert len(recs) == 2 and all(r["success"] for r in recs)
 
 
 def test_open_floor_plan_with_long_walls_is_not_flagged(tmp_path):

@@ -195,6 +195,9 @@ def _cmd_episodes_generate(args: argparse.Namespace) -> int:
         for path in tqdm(files, desc="episodes", unit="scene", disable=args.quiet)
     )
     episodes = generate_for_scenes(scenes, [args.per_scene] * len(files), args.seed)
+    if args.up == "z":  # so that evaluate and train load the scans the same way up
+        for e in episodes:
+            e.info["up"] = "z"
     out.parent.mkdir(parents=True, exist_ok=True)
     write_dataset(episodes, out)
     geo = np.array([e.geodesic_distance for e in episodes])

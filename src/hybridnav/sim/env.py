@@ -299,6 +299,7 @@ class PointNavEnv(gym.Env):
         self._shuffle = bool(shuffle)
         self._scenes_root = None if scenes_root is None else Path(scenes_root)
         self._sources: dict[str, SceneSource] = {}
+        self._up: dict[str, str] = {}  # scene id -> the up axis of its file, where not y
         for src in scenes or ():
             self._sources[self._source_id(src)] = src
         if episodes is not None:
@@ -310,6 +311,8 @@ class PointNavEnv(gym.Env):
                     raise ValueError(f"episodes[{i}] is a {type(ep).__name__}, not an Episode")
             for sid in dict.fromkeys(ep.scene_id for ep in episodes):
                 self._scene_key(sid)  # fails now, naming the scene id, rather than mid-run
+            # A z-up scan's episodes say so (`episodes generate --up z` writes info.up).
+            self._up = {ep.scene_id: str(ep.info["up"]) for ep in episodes if "up" in ep.info}
         elif not self._sources and self._scenes_root is not None:
             root = self._scenes_root  # sample over every scene file under the root
             for path in list_scene_files(root):
@@ -457,7 +460,7 @@ class PointNavEnv(gym.Env):
         else:
             from hybridnav.scenes.loaders import load_scene
 
-            scene = load_scene(src)
+            scene = load_scene(src, up=self._up.get(scene_id, "y"))
         grid = build_navgrid(scene)
         mats = scene.face_material
         has_glass = bool(np.any(mats == Material.GLASS))
