@@ -54,9 +54,15 @@ def test_a_mesh_of_long_triangles_shows_gives_episodes_and_evaluates(tmp_path, c
                  "--scale", "1"]) == 0  # fmt: skip
     info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert 3500 < info["navigable_m2"] < 3600  # 3,600 m² less the wall's band and the rim
-    img = np.asarray(Image.open(top))[:1200, :1200]
+    img = np.asarray(Image.open(top))[:1200, :1200]  # a 1,204-cell grid at scale 1
     wall = np.flatnonzero((img[606] != img[300]).any(axis=1))  # z = 0.37 is row 607 of 1200
     assert 395 <= wall.min() <= 400 and 800 <= wall.max() <= 805  # x from -10 to 10 m
+    sizes = []
+    for scale in ("6", "9"):  # 1,204 cells x 9 px would pass 8,192 px: lowered to 6
+        assert main(["scenes", "show", str(scenes / "hall.obj"), "--out", str(top),
+                     "--scale", scale]) == 0  # fmt: skip
+        sizes.append(Image.open(top).size)
+    assert sizes[0] == sizes[1]
     with pytest.raises(SystemExit) as bad:
         main(["scenes", "show", str(scenes / "hall.obj"), "--cell", "0"])
     assert bad.value.code == 2 and "positive number of metres" in capsys.readouterr().err

@@ -57,6 +57,8 @@ def topdown_classes(scene: Scene, grid: NavGrid, ceiling_clearance: float = 2.2)
     return out
 
 
+MAX_PICTURE_SIDE = 8192  # pixels: `topdown_map` lowers its scale to stay under it
+
 # One outline colour per failure mode (`topdown_map(sites=...)`), in MODES order.
 MODE_COLORS: dict[str, tuple[int, int, int]] = dict(zip(MODES, (
     (0, 90, 255), (120, 200, 255), (0, 200, 200), (40, 40, 40), (255, 120, 0),
@@ -78,9 +80,12 @@ def topdown_map(
     `path`: optional world points drawn as a line (an agent's trajectory). `classes`: the
     scene's `topdown_classes` if already computed (they take seconds on an apartment).
     `sites`: failure-mode sites (`sites_of(scene)`) outlined in their mode's colour, so
-    that one sees where the world tries to fool a planner.
+    that one sees where the world tries to fool a planner. `scale` (pixels per cell) is
+    lowered where the picture would pass MAX_PICTURE_SIDE pixels a side (never below 1).
     """
     classes = topdown_classes(scene, grid) if classes is None else classes
+    # A hall-sized mesh at 5 cm is thousands of cells a side: keep the picture viewable.
+    scale = max(1, min(int(scale), MAX_PICTURE_SIDE // max(grid.navigable.shape)))
     rgb = semantic_to_rgb(classes).astype(np.float64)
     rgb[classes == SemanticClass.UNKNOWN] = 255
     nav = grid.navigable
