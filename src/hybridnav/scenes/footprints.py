@@ -88,6 +88,27 @@ def _candidate_boxes(
     return r0, c0, np.maximum(r1 - r0 + 1, 0), np.maximum(c1 - c0 + 1, 0)
 
 
+def box_cells(
+    r0: np.ndarray, c0: np.ndarray, h: np.ndarray, w: np.ndarray
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Yield (box index, row, col) for every cell of the boxes (first row/col r0/c0, h rows,
+    w cols), in box order, about CHUNK cells a batch: bounded memory for any mesh."""
+    n_cand = h * w
+    live = np.flatnonzero(n_cand > 0)
+    csum = np.cumsum(n_cand[live])
+    start = 0
+    while start < len(live):
+        base = csum[start - 1] if start else 0
+        stop = max(int(np.searchsorted(csum, base + CHUNK, side="right")), start + 1)
+        ids = live[start:stop]
+        start = stop
+        per = n_cand[ids]
+        rep = np.repeat(np.arange(len(ids)), per)
+        k = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per)
+        pid = ids[rep]
+        yield pid, r0[pid] + k // w[pid], c0[pid] + k % w[pid]
+
+
 def covered_cells(
     polys: np.ndarray,
     origin: tuple[float, float],
@@ -119,21 +140,8 @@ def covered_cells(
     pmin, pmax = proj.min(axis=2), proj.max(axis=2)
     reach = 0.5 * cell * np.abs(normal).sum(axis=-1)  # half the square's extent per axis
     tol = 1e-9 * (1.0 + np.abs(normal).sum(axis=-1))
-    live = np.flatnonzero(n_cand > 0)
-    csum = np.cumsum(n_cand[live])
     ox, oz = origin
-    start = 0
-    while start < len(live):
-        base = csum[start - 1] if start else 0
-        stop = max(int(np.searchsorted(csum, base + CHUNK, side="right")), start + 1)
-        ids = live[start:stop]
-        start = stop
-        per = n_cand[ids]
-        rep = np.repeat(np.arange(len(ids)), per)
-        k = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per)
-        pid = ids[rep]
-        col = c0[pid] + k % w[pid]
-        row = r0[pid] + k // w[pid]
+    for pid, row, col in box_cells(r0, c0, h, w):
         cx = ox + (col + 0.5) * cell
         cz = oz + (row + 0.5) * cell
         centre = normal[pid, :, 0] * cx[:, None] + normal[pid, :, 1] * cz[:, None]

@@ -32,7 +32,7 @@ import numpy as np
 import skfmm
 from scipy import ndimage
 
-from hybridnav.scenes.footprints import CHUNK, slab_footprints
+from hybridnav.scenes.footprints import box_cells, slab_footprints
 from hybridnav.scenes.scene import Material, Scene, SemanticClass
 
 UP_NORMAL_Y = 0.85  # faces with normal y above this are floor-like (about 32 deg of slope)
@@ -121,22 +121,7 @@ def _mark_near(
     r1 = np.clip(np.floor((hi[:, 1] + reach - oz) / cell - 0.5), -1, nz - 1).astype(np.int64)
     w = np.maximum(c1 - c0 + 1, 0)
     h = np.maximum(r1 - r0 + 1, 0)
-    n_cand = w * h
-    live = np.flatnonzero(n_cand > 0)
-    csum = np.cumsum(n_cand[live])
-    start = 0
-    while start < len(live):
-        base = csum[start - 1] if start else 0
-        stop = int(np.searchsorted(csum, base + CHUNK, side="right"))
-        stop = max(stop, start + 1)
-        ids = live[start:stop]
-        start = stop
-        per = n_cand[ids]
-        rep = np.repeat(np.arange(len(ids)), per)
-        k = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per)
-        pid = ids[rep]
-        col = c0[pid] + k % w[pid]
-        row = r0[pid] + k // w[pid]
+    for pid, row, col in box_cells(r0, c0, h, w):
         px = ox + (col + 0.5) * cell
         pz = oz + (row + 0.5) * cell
         d = _point_polygon_distance(px, pz, polys[pid])
