@@ -201,6 +201,10 @@ def test_the_command_writes_its_table_and_refuses_other_agents(runs, tmp_path, c
         assert (out / f"attribution.{name}").stat().st_size > 0
     assert (out / "attribution_episode.png").stat().st_size > 0
     assert json.loads((out / "attribution.json").read_text())["episodes"] == 2
+    res = switch_attribution(runs["hybrid"], max_episodes=2, spread=True, progress=False)
+    recs = read_records(runs["hybrid"] / "episodes.jsonl")
+    assert [e["episode_id"] for e in res["per_episode"]] == [recs[0]["episode_id"],
+                                                             recs[-1]["episode_id"]]  # fmt: skip
     with pytest.raises(ValueError, match="learned switch"):
         switch_attribution(runs["classical"], progress=False)
     with pytest.raises(ValueError, match="no episode of 1000 steps"):

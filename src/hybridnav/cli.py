@@ -678,7 +678,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         from hybridnav.eval.attribution import switch_attribution, write_attribution
 
         res = switch_attribution(args.run, args.data_dir, max_episodes=args.episodes,
-                                 every=args.every, min_steps=args.min_steps)  # fmt: skip
+                                 every=args.every, min_steps=args.min_steps,
+                                 spread=args.spread)  # fmt: skip
         paths = write_attribution(res, args.out or Path(args.run) / "analysis")
         print(paths["md"].read_text().rstrip())
         print(f"{res['episodes']} episodes; wrote {paths['md']}, {paths['png']}, "
@@ -970,6 +971,9 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--min-fraction", type=float, default=0.02,
                     help="share of the image a class must cover to count as in view")
     an.add_argument("--episodes", type=int, default=None, help="the first N episodes only")
+    an.add_argument("--spread", action="store_true",
+                    help="with --attribution --episodes N: N episodes spread over the run, "
+                    "not the first N (a split's first episodes are all one scene's)")
     an.add_argument("--collisions", action="store_true",
                     help="instead: what the agent does after bumping into something (any "
                          "agent; per planner for a hybrid)")  # fmt: skip

@@ -262,9 +262,12 @@ def switch_attribution(
     steps: int = 32,
     min_steps: int = 0,
     progress: bool = True,
+    spread: bool = False,
 ) -> dict[str, Any]:
     """Replay a learned hybrid's evaluation (its first `max_episodes` episodes of at least
-    `min_steps` steps: the hand-overs happen in long ones) and explain its switch every
+    `min_steps` steps: the hand-overs happen in long ones; with `spread`, that many spread
+    evenly over the run instead, since a split's episodes come scene by scene and the
+    first ones are one scene's) and explain its switch every
     `every` steps and at every hand-over to π^n (integrated gradients with `steps` points
     from the episode's first step). Returns the rows per episode and their means by window
     of `WINDOW` steps and at hand-overs, and ``shares_at_handovers`` (`shares_at_changes`
@@ -281,7 +284,12 @@ def switch_attribution(
     if run.config.get("agent") != "hybrid":
         raise ValueError(f"{run_dir} is an evaluation of {run.config.get('agent')!r}; "
                          "attribution explains a learned switch: give a `--agent hybrid` run")
-    recs = [r for r in recs if int(r["steps"]) >= min_steps][:max_episodes]
+    recs = [r for r in recs if int(r["steps"]) >= min_steps]
+    if spread and max_episodes is not None and 0 < max_episodes < len(recs):
+        pick = np.unique(np.linspace(0, len(recs) - 1, max_episodes).round().astype(int))
+        recs = [recs[i] for i in pick]
+    else:
+        recs = recs[:max_episodes]
     if not recs:
         raise ValueError(f"{run_dir} has no episode of {min_steps} steps or more")
     episodes: list[dict[str, Any]] = []
