@@ -12,7 +12,7 @@ PACKAGE = Path(hybridnav.__file__).parent
 # (or stay inside its own package); rl and robot are side by side, neither sees the other
 RANK = {
     "__init__": 0, "configs": 0, "geometry": 0,
-    "scenes": 1, "sim": 2, "planners": 3, "rl": 4, "robot": 4, "eval": 5,
+    "scenes": 1, "sim": 2, "planners": 3, "rl": 4, "robot": 4, "eval": 5, "ros": 5,
     "cli": 6, "__main__": 7,
 }  # fmt: skip
 

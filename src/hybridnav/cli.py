@@ -127,6 +127,112 @@ def _cmd_scenes_export_map(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ros_episode(args: argparse.Namespace):  # noqa: ANN202 - (env, episode)
+    """The env and the episode `ros sim` plays, from --split/--world or --dataset/--scenes."""
+    from hybridnav.sim.env import PointNavEnv
+    from hybridnav.sim.episodes import ensure_split, read_dataset
+
+    if args.dataset is not None:
+        if args.scenes is None:
+            raise ValueError("--dataset goes with --scenes (the dataset's scenes root)")
+        episodes, root = read_dataset(args.dataset), Path(args.scenes)
+    else:
+        data = ensure_split(args.split, args.data_dir, world=args.world)
+        if data.dataset_path is None:
+            raise ValueError(f"split {args.split!r} has no fixed episodes; use val or custom")
+        episodes, root = read_dataset(data.dataset_path), data.scenes_dir
+    if args.episode_id is not None:
+        found = [e for e in episodes if e.episode_id == args.episode_id]
+        if not found:
+            first, last = episodes[0].episode_id, episodes[-1].episode_id
+            raise ValueError(f"no episode with id {args.episode_id!r} ({len(episodes)} "
+                             f"episodes, ids {first}..{last})")  # fmt: skip
+        episode = found[0]
+    else:
+        if not 0 <= args.episode < len(episodes):
+            raise ValueError(f"--episode {args.episode}: there are {len(episodes)} episodes "
+                             f"(0..{len(episodes) - 1})")  # fmt: skip
+        episode = episodes[args.episode]
+    args.camera = args.camera or "locobot"
+    config = _env_config(args)
+    import dataclasses
+
+    sensors = ("rgb", "depth_metres", "pointgoal_with_gps_compass")
+    config = dataclasses.replace(config, sensors=sensors)
+    return PointNavEnv(config, episodes=[episode], scenes_root=root), episode
+
+
+def _cmd_ros_sim(args: argparse.Namespace) -> int:
+    from hybridnav.ros import require_ros
+
+    require_ros()
+    from hybridnav.ros.sim_node import run_sim
+
+    env, episode = _ros_episode(args)
+    print(json.dumps({"episode_id": episode.episode_id, "scene_id": episode.scene_id,
+                      "geodesic_distance": episode.geodesic_distance}), flush=True)  # fmt: skip
+    out = run_sim(env, episode, seed=args.seed, timeout=args.timeout)
+    env.close()
+    if out is None:
+        print("hybridnav ros sim: the episode did not end (no agent drove it?)", file=sys.stderr)
+        return 2
+    print(json.dumps(out), flush=True)
+    return 0
+
+
+def _cmd_ros_agent(args: argparse.Namespace) -> int:
+    from hybridnav.ros import require_ros
+
+    require_ros()
+    import rclpy
+
+    from hybridnav.robot import RobotAgent
+    from hybridnav.ros.agent_node import AgentNode
+    from hybridnav.ros.params import AgentParams
+    from hybridnav.sim.render import CameraSpec
+
+    if args.classical:
+        cam = _camera_arg(args.camera or "locobot")
+        cam = cam if isinstance(cam, CameraSpec) else CameraSpec.preset(cam)
+        agent = RobotAgent.classical(cam)
+    else:
+        from hybridnav.eval.agents import PAIRS
+
+        neural, switch = PAIRS[2]
+        agent = RobotAgent.load(args.weights or neural,
+                                None if args.neural_only else (args.switch_weights or switch),
+                                seed=args.seed)  # fmt: skip
+    from hybridnav.ros.params import TOPICS
+
+    topics = {k: getattr(args, f"{k}_topic") for k in TOPICS if getattr(args, f"{k}_topic")}
+    params = AgentParams(mode=args.mode, name=args.name, max_age=args.max_age,
+                         hfov_deg=args.hfov, bumper=args.bumper or "", **topics)  # fmt: skip
+    import time
+
+    rclpy.init()
+    node = AgentNode(agent, params)
+    t0 = time.monotonic()
+    try:
+        while rclpy.ok():
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if args.exit_on_stop and node.done:
+                for _ in range(20):  # let the last messages go out
+                    rclpy.spin_once(node, timeout_sec=0.01)
+                break
+            if args.timeout is not None and time.monotonic() - t0 > args.timeout:
+                node.stop(f"timeout: {args.timeout:g} s")
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.stop("shutting down")
+        counters = node.counters
+        node.destroy_node()
+        rclpy.try_shutdown()
+    print(json.dumps({"done": node.done, **counters}), flush=True)
+    return 0
+
+
 def _load_with_up_check(path: str | Path, up: str | None, refuse: bool) -> Scene:
     """Load a mesh; when no --up was given and the other axis fits it far better, warn
     (`refuse` False) or refuse: a z-up scan read y-up is silently half a scene."""
@@ -804,6 +910,51 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--up", default=None, choices=["y", "z"],
                     help="the mesh's up axis (default y, with a warning when z fits far better)")
     ex.set_defaults(func=_cmd_scenes_export_map)
+
+    ros = sub.add_parser("ros", help="ROS 2: the agent as a node, the simulator as a robot "
+                         "(pip install -e '.[ros]')")  # fmt: skip
+    rsub = ros.add_subparsers(dest="ros_command", required=True)
+    rs = rsub.add_parser("sim", help="one episode as a ROS 2 robot: camera, depth, odometry, "
+                         "goal; executes actions from /hybridnav/action")  # fmt: skip
+    rs.add_argument("--split", default="val")
+    rs.add_argument("--world", type=int, default=2, choices=(1, 2))
+    rs.add_argument("--dataset", default=None)
+    rs.add_argument("--scenes", default=None)
+    rs.add_argument("--episode", type=int, default=0, help="the episode's index")
+    rs.add_argument("--episode-id", default=None, help="or its id")
+    rs.add_argument("--noise", default="none", help="depth noise: none, redwood or redwood+")
+    rs.add_argument("--actuation", default="none")
+    rs.add_argument("--actuation-multiplier", type=float, default=1.0)
+    rs.add_argument("--camera", default=None, help="preset or WxH@HFOV (default locobot)")
+    rs.add_argument("--cull-back-faces", action="store_true")
+    rs.add_argument("--seed", type=int, default=0, help="the evaluation's run seed")
+    rs.add_argument("--timeout", type=float, default=None, help="seconds before giving up")
+    rs.add_argument("--data-dir", default=None)
+    rs.set_defaults(func=_cmd_ros_sim)
+    ra = rsub.add_parser("agent", help="the trained agent as a ROS 2 node (docs/robot.md)")
+    ra.add_argument("--weights", default=None, help="π^n (default weights/neural_world2.pt)")
+    ra.add_argument("--switch-weights", default=None,
+                    help="π^h (default weights/hybrid_world2_paper.pt)")
+    ra.add_argument("--neural-only", action="store_true", help="π^n alone")
+    ra.add_argument("--classical", action="store_true", help="the classical planner alone")
+    ra.add_argument("--camera", default=None, help="with --classical: the depth camera")
+    ra.add_argument("--mode", default="cmd_vel", choices=("cmd_vel", "action"),
+                    help="twists on /cmd_vel (default), or the raw action on /hybridnav/action")
+    ra.add_argument("--max-age", type=_positive_float, default=1.0,
+                    help="seconds an input may be old (default 1)")
+    ra.add_argument("--hfov", type=float, default=None,
+                    help="the camera's horizontal FOV in degrees (default: from CameraInfo)")
+    ra.add_argument("--bumper", default=None, help="a std_msgs/Bool bumper topic")
+    ra.add_argument("--name", default="", help="keys the sampling (an episode id: repeatable)")
+    from hybridnav.ros.params import topic_defaults
+
+    for k, default in topic_defaults().items():
+        ra.add_argument(f"--{k.replace('_', '-')}-topic", default=None, metavar="TOPIC",
+                        help=f"default {default}")
+    ra.add_argument("--seed", type=int, default=0)
+    ra.add_argument("--exit-on-stop", action="store_true", help="exit when the agent stops")
+    ra.add_argument("--timeout", type=float, default=None)
+    ra.set_defaults(func=_cmd_ros_agent)
 
     episodes = sub.add_parser("episodes", help="sample PointNav episode datasets")
     esub = episodes.add_subparsers(dest="episodes_command", required=True)

@@ -242,10 +242,11 @@ class RobotAgent:
 
 
 def _shipped(path: str | Path) -> Path:
-    """`path`, or for the shipped defaults run from another folder than the checkout, the
-    file in the checkout's weights/ (where an editable install's package lives beside it)."""
+    """`path`, or for shipped weights (weights/...) run from another folder than the
+    checkout, the file in the checkout's weights/ (an editable install's package lives
+    beside it)."""
     p = Path(path)
-    if not p.is_file() and str(path) in (DEFAULT_NEURAL, DEFAULT_SWITCH):
+    if not p.is_file() and not p.is_absolute() and p.parts[:1] == ("weights",):
         repo = Path(__file__).resolve().parents[2] / path
         if repo.is_file():
             return repo

@@ -39,7 +39,6 @@ import json
 import os
 import tempfile
 import time
-import zlib
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -65,7 +64,13 @@ from hybridnav.planners.neural import NEURAL_SENSORS
 from hybridnav.planners.oracle import OraclePlanner
 from hybridnav.scenes.failure_modes import FailureSite, modes_near_path, nearest_site, sites_of
 from hybridnav.sim.env import EnvConfig, PointNavEnv
-from hybridnav.sim.episodes import SPLIT_EPISODES, Episode, ensure_split, read_dataset
+from hybridnav.sim.episodes import (
+    SPLIT_EPISODES,
+    Episode,
+    ensure_split,
+    episode_seed,
+    read_dataset,
+)
 
 __all__ = [
     "AGENTS",
@@ -161,14 +166,6 @@ def select_episode_ids(episodes: Sequence[Episode], ids: Sequence[str], source: 
             "the dataset's episodes (as in a run's episodes.jsonl on the same dataset)"
         )
     return positions
-
-
-def episode_seed(seed: int, episode_id: str) -> int:
-    """The env seed of one episode: from the run's seed and the episode id only, so an
-    episode's noise is the same whatever ran before it (resume, workers, --episodes)."""
-    key = zlib.crc32(str(episode_id).encode("utf-8"))
-    ss = np.random.SeedSequence(entropy=int(seed), spawn_key=(key,))
-    return int(ss.generate_state(1, np.uint32)[0])
 
 
 # -- the episodes' source ---------------------------------------------------------------------

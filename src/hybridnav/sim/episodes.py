@@ -580,6 +580,15 @@ def validate_episode(ep: Episode, grid: NavGrid, rel_tol: float = 0.05) -> float
 # -- seeds ---------------------------------------------------------------------------------------
 
 
+def episode_seed(seed: int, episode_id: str) -> int:
+    """The env seed of one episode in an evaluation: from the run's seed and the episode id
+    only, so an episode's noise is the same whatever ran before it (resume, workers,
+    --episodes), and a simulated robot (`hybridnav ros sim`) replays it exactly."""
+    key = zlib.crc32(str(episode_id).encode("utf-8"))
+    ss = np.random.SeedSequence(entropy=int(seed), spawn_key=(key,))
+    return int(ss.generate_state(1, np.uint32)[0])
+
+
 def scene_rng(seed: int, scene_id: str) -> np.random.Generator:
     """The generator for one scene's episodes: keyed by the scene id, so adding, removing or
     reordering other scenes never changes this scene's episodes."""
