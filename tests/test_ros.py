@@ -67,6 +67,33 @@ def test_sim_and_agent_processes_replay_the_evaluated_episode(tmp_path):
     assert counters["malformed"] == {}
 
 
+def test_cmd_vel_execution_reaches_the_goal_within_the_stated_spl(tmp_path):
+    """The same episode with the agent's twists on /cmd_vel, closed-loop on odometry, and
+    the simulated base integrating them through its collision model: success, and an SPL
+    within 0.15 of the discrete run's (motions end within 5 mm and 0.5 degrees of the
+    commanded ones, and each image is a new draw of the depth noise, so the path differs)."""
+    recs = [json.loads(line) for line in (RUN / "episodes.jsonl").read_text().splitlines()]
+    rec = next(r for r in recs if r["episode_id"] == "12")
+    env = {**os.environ, "ROS_DOMAIN_ID": str(_domain(2))}
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "hybridnav", "ros", "sim", "--split", "val", "--world", "2",
+         "--episode-id", "12", "--noise", "redwood+", "--camera", "locobot",
+         "--cull-back-faces", "--mode", "cmd_vel", "--timeout", "240"],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    subprocess.run(
+        [sys.executable, "-m", "hybridnav", "ros", "agent", "--mode", "cmd_vel", "--name", "12",
+         "--linear-speed", "0.5", "--angular-speed", "2.0", "--exit-on-stop",
+         "--timeout", "240"],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    out, err = sim.communicate(timeout=300)
+    assert sim.returncode == 0, err[-2000:]
+    outcome = json.loads(out.strip().splitlines()[-1])
+    assert outcome["mode"] == "cmd_vel" and outcome["success"]
+    assert outcome["spl"] >= rec["spl"] - 0.15
+
+
 class _Rig:
     """An agent node and a test node in one process, on a domain of their own."""
 
@@ -185,6 +212,11 @@ def test_goal_in_another_frame_and_empty_depth_stop_with_a_reason(rig):
     r.send_set(1.0, depth=np.full((120, 160), np.nan, np.float32))
     assert r.spin_until(lambda: "no valid pixel" in (r.agent.stopped_for or ""))
     assert r.agent.counters["decisions"] == 0
+
+
+def test_stamps_round_trip_across_whole_seconds():
+    for t in (0.0, 0.1 * 10, sum([0.1] * 10), 2.9999999999, 123.456):
+        assert abs(C.stamp_seconds(C.stamp_of(t)) - t) < 1e-9
 
 
 def test_millimetre_depth_is_converted_and_nan_is_no_reading():

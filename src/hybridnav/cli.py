@@ -171,7 +171,7 @@ def _cmd_ros_sim(args: argparse.Namespace) -> int:
     env, episode = _ros_episode(args)
     print(json.dumps({"episode_id": episode.episode_id, "scene_id": episode.scene_id,
                       "geodesic_distance": episode.geodesic_distance}), flush=True)  # fmt: skip
-    out = run_sim(env, episode, seed=args.seed, timeout=args.timeout)
+    out = run_sim(env, episode, seed=args.seed, mode=args.mode, timeout=args.timeout)
     env.close()
     if out is None:
         print("hybridnav ros sim: the episode did not end (no agent drove it?)", file=sys.stderr)
@@ -206,7 +206,9 @@ def _cmd_ros_agent(args: argparse.Namespace) -> int:
 
     topics = {k: getattr(args, f"{k}_topic") for k in TOPICS if getattr(args, f"{k}_topic")}
     params = AgentParams(mode=args.mode, name=args.name, max_age=args.max_age,
-                         hfov_deg=args.hfov, bumper=args.bumper or "", **topics)  # fmt: skip
+                         hfov_deg=args.hfov, bumper=args.bumper or "",
+                         linear_speed=args.linear_speed, angular_speed=args.angular_speed,
+                         **topics)  # fmt: skip
     import time
 
     rclpy.init()
@@ -928,6 +930,9 @@ def build_parser() -> argparse.ArgumentParser:
     rs.add_argument("--camera", default=None, help="preset or WxH@HFOV (default locobot)")
     rs.add_argument("--cull-back-faces", action="store_true")
     rs.add_argument("--seed", type=int, default=0, help="the evaluation's run seed")
+    rs.add_argument("--mode", default="action", choices=("action", "cmd_vel"),
+                    help="execute discrete actions from /hybridnav/action (default: the "
+                    "evaluation's actions, exactly), or integrate /cmd_vel twists")
     rs.add_argument("--timeout", type=float, default=None, help="seconds before giving up")
     rs.add_argument("--data-dir", default=None)
     rs.set_defaults(func=_cmd_ros_sim)
@@ -945,6 +950,10 @@ def build_parser() -> argparse.ArgumentParser:
     ra.add_argument("--hfov", type=float, default=None,
                     help="the camera's horizontal FOV in degrees (default: from CameraInfo)")
     ra.add_argument("--bumper", default=None, help="a std_msgs/Bool bumper topic")
+    ra.add_argument("--linear-speed", type=_positive_float, default=0.2,
+                    help="m/s of a forward step with --mode cmd_vel (default 0.2)")
+    ra.add_argument("--angular-speed", type=_positive_float, default=0.5,
+                    help="rad/s of a turn with --mode cmd_vel (default 0.5)")
     ra.add_argument("--name", default="", help="keys the sampling (an episode id: repeatable)")
     from hybridnav.ros.params import topic_defaults
 

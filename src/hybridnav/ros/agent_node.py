@@ -33,6 +33,8 @@ from hybridnav.robot import STOP, RobotAgent, fit_to_camera, odometry_between, p
 from hybridnav.ros import convert as C
 from hybridnav.ros.params import AgentParams
 
+_GAIN = 6.0  # 1/s: speed per metre (radian) still to go, so a motion ends without overshoot
+
 
 @dataclass
 class _Motion:
@@ -261,8 +263,9 @@ class AgentNode(Node):
                 )
             )
         )
-        if self.p.mode == "action":
-            self._act.publish(Int8(data=int(step.action)))
+        # Always on the action topic: a robot's own executor (mode action) moves by it, and
+        # with twists it still says when the agent called STOP and how many steps it took.
+        self._act.publish(Int8(data=int(step.action)))
         if step.action == STOP:
             self._cmd.publish(Twist())
             self.done = True
@@ -284,14 +287,14 @@ class AgentNode(Node):
         if m.action == 1:  # forward
             left = task.forward_step - math.hypot(*(pose[:2] - m.start[:2]))
             finished = left <= self.p.distance_tolerance
-            twist.linear.x = min(self.p.linear_speed, max(0.05, 2.0 * left))
+            twist.linear.x = min(self.p.linear_speed, max(0.02, _GAIN * left))
         else:
             target = math.radians(task.turn_angle) * (1 if m.action == 2 else -1)
             turned = math.atan2(math.sin(pose[2] - m.start[2]), math.cos(pose[2] - m.start[2]))
             left = target - turned
             finished = abs(left) <= self.p.angle_tolerance
             twist.angular.z = math.copysign(
-                min(self.p.angular_speed, max(0.1, 2.0 * abs(left))), left
+                min(self.p.angular_speed, max(0.05, _GAIN * abs(left))), left
             )
         if finished or time.monotonic() - m.t0 > self.p.move_timeout:
             self._cmd.publish(Twist())

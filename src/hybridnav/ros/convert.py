@@ -39,8 +39,8 @@ def stamp_seconds(stamp: Time) -> float:
 
 
 def stamp_of(seconds: float) -> Time:
-    sec = math.floor(seconds)
-    return Time(sec=int(sec), nanosec=int(round((seconds - sec) * 1e9)) % 1_000_000_000)
+    ns = int(round(seconds * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def _rows(msg: Image, channels: int, itemsize: int) -> np.ndarray:

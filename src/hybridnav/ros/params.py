@@ -31,8 +31,10 @@ class AgentParams:
     linear_speed: float = 0.2  # m/s
     angular_speed: float = 0.5  # rad/s
     move_timeout: float = 5.0  # seconds one discrete motion may take
-    distance_tolerance: float = 0.01  # m
-    angle_tolerance: float = math.radians(1.0)
+    # How near the commanded 0.25 m and 10 degrees a motion ends: in tight rooms a degree
+    # a turn adds up to paths the planners did not choose.
+    distance_tolerance: float = 0.005  # m
+    angle_tolerance: float = math.radians(0.5)
 
     def __post_init__(self) -> None:
         if self.mode not in ("cmd_vel", "action"):

@@ -53,7 +53,14 @@ from hybridnav.geometry import Pose2D, quat_to_yaw
 from hybridnav.scenes.navmesh import NavGrid, NavLevels, build_navgrid
 from hybridnav.scenes.scene import Material, Scene
 from hybridnav.sim.actuation import ACTUATION_NOISE_NAMES, actuation_noise
-from hybridnav.sim.agent import ODOMETRY_MODES, Action, Agent, AgentConfig, Odometry
+from hybridnav.sim.agent import (
+    ODOMETRY_MODES,
+    Action,
+    Agent,
+    AgentConfig,
+    Odometry,
+    try_step,
+)
 from hybridnav.sim.episodes import (
     SAME_FLOOR_HEIGHT,
     Episode,
@@ -566,6 +573,7 @@ class PointNavEnv(gym.Env):
         self._steps = 0
         self._path_length = 0.0
         self._collisions = 0
+        self._touching = False  # `drive`: in contact after the last increment
         self._success = False
         self._called_stop = False
         self._done = False
@@ -610,6 +618,34 @@ class PointNavEnv(gym.Env):
             odometry = np.array([delta.dx, delta.dz, delta.dyaw], np.float32)
         obs = self._observe(odometry)
         return obs, float(reward), terminated, truncated, self._info(collided)
+
+    def drive(self, forward: float, turn: float) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Move the body `forward` metres along its heading, then turn by `turn` radians (+
+        left), through the collision model: one small increment of a continuous controller
+        (`hybridnav ros sim` integrates /cmd_vel twists with it). Path length, collisions
+        (counted once per contact, not per increment) and the distance to the goal are kept
+        as `step` keeps them; the step count is not, for a control tick is not an action.
+        Returns the observation there and the info."""
+        if self._done or self.agent is None:
+            raise RuntimeError("drive() needs an episode under way: reset() first")
+        if not (math.isfinite(forward) and math.isfinite(turn)):
+            raise ValueError(f"drive needs finite amounts, got forward={forward}, turn={turn}")
+        pose = self.agent.pose
+        x, z = pose.position[0], pose.position[2]
+        tx, tz = x - math.sin(pose.yaw) * forward, z - math.cos(pose.yaw) * forward
+        collided = False
+        if tx != x or tz != z:
+            end, collided = try_step(self._grid, (x, 0.0, z), (tx, 0.0, tz),
+                                     self.config.agent_config.sliding)  # fmt: skip
+            x2, z2 = float(end[0]), float(end[2])
+        else:
+            x2, z2 = x, z
+        self.agent.reset(Pose2D((x2, self._grid.floor_y, z2), pose.yaw + turn))
+        self._path_length += math.hypot(x2 - x, z2 - z)
+        self._collisions += int(collided and not self._touching)
+        self._touching = collided
+        self._distance = self._geodesic(self.agent.pose)
+        return self._observe(None), self._info(collided)
 
     def render(self) -> np.ndarray | None:
         """The current RGB view (render_mode "rgb_array"), None otherwise."""
