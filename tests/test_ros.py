@@ -39,7 +39,7 @@ def _domain(offset: int) -> int:
     return 1 + (os.getpid() * 7 + offset) % 200
 
 
-def test_sim_and_agent_processes_replay_the_evaluated_episode(tmp_path):
+def test_sim_and_agent_processes_replay_the_evaluated_episode(tmp_path, capsys):
     """`ros sim` and `ros agent` as two processes over DDS drive one val episode of world 2
     to success, action for action as the committed in-process evaluation of the hybrid."""
     recs = [json.loads(line) for line in (RUN / "episodes.jsonl").read_text().splitlines()]
@@ -54,7 +54,7 @@ def test_sim_and_agent_processes_replay_the_evaluated_episode(tmp_path):
     )  # fmt: skip
     agent = subprocess.run(
         [sys.executable, "-m", "hybridnav", "ros", "agent", "--mode", "action", "--name", "12",
-         "--exit-on-stop", "--timeout", "240"],
+         "--exit-on-stop", "--timeout", "240", "--record", str(tmp_path / "bag")],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     out, err = sim.communicate(timeout=300)
@@ -65,6 +65,17 @@ def test_sim_and_agent_processes_replay_the_evaluated_episode(tmp_path):
     counters = json.loads(agent.stdout.strip().splitlines()[-1])
     assert counters["done"] and counters["decisions"] == len(rec["actions"])
     assert counters["malformed"] == {}
+    # The bag round trip: the recording replays to the same decisions; another agent on
+    # the same inputs is reported where it first goes another way.
+    from hybridnav.cli import main
+
+    assert main(["ros", "replay", str(tmp_path / "bag")]) == 0
+    capsys.readouterr()
+    assert main(["ros", "replay", str(tmp_path / "bag"), "--classical"]) == 1
+    out = capsys.readouterr().out
+    res = json.loads(out[out.index("{"):])
+    assert res["recorded"] == len(rec["actions"]) and res["first_differences"]
+    assert res["first_differences"][0]["replayed"]["planner"] == "classical"
 
 
 def test_cmd_vel_execution_reaches_the_goal_within_the_stated_spl(tmp_path):

@@ -208,7 +208,7 @@ def _cmd_ros_agent(args: argparse.Namespace) -> int:
     params = AgentParams(mode=args.mode, name=args.name, max_age=args.max_age,
                          hfov_deg=args.hfov, bumper=args.bumper or "",
                          linear_speed=args.linear_speed, angular_speed=args.angular_speed,
-                         **topics)  # fmt: skip
+                         record=args.record or "", **topics)  # fmt: skip
     import time
 
     rclpy.init()
@@ -233,6 +233,31 @@ def _cmd_ros_agent(args: argparse.Namespace) -> int:
         rclpy.try_shutdown()
     print(json.dumps({"done": node.done, **counters}), flush=True)
     return 0
+
+
+def _cmd_ros_replay(args: argparse.Namespace) -> int:
+    from hybridnav.ros import require_ros
+
+    require_ros()
+    from hybridnav.robot import RobotAgent
+    from hybridnav.ros.agent_node import replay
+    from hybridnav.ros.bag import about
+    from hybridnav.sim.render import CameraSpec
+
+    info = about(args.bag) if (Path(args.bag) / "hybridnav.json").is_file() else {}
+    weights_given = bool(args.weights or args.switch_weights)
+    if args.classical or (info.get("kind") == "classical" and not weights_given):
+        agent = RobotAgent.classical(CameraSpec(**info["camera"]))
+    else:
+        from hybridnav.eval.agents import PAIRS
+
+        neural, switch = PAIRS[2]
+        agent = RobotAgent.load(args.weights or neural,
+                                None if args.neural_only else (args.switch_weights or switch),
+                                seed=args.seed)  # fmt: skip
+    res = replay(args.bag, agent)
+    print(json.dumps(res, indent=1))
+    return 0 if res["same"] == res["recorded"] == res["replayed"] else 1
 
 
 def _load_with_up_check(path: str | Path, up: str | None, refuse: bool) -> Scene:
@@ -962,8 +987,19 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"default {default}")
     ra.add_argument("--seed", type=int, default=0)
     ra.add_argument("--exit-on-stop", action="store_true", help="exit when the agent stops")
+    ra.add_argument("--record", default=None, metavar="DIR",
+                    help="write a rosbag2 of the inputs and decisions to a new folder DIR")
     ra.add_argument("--timeout", type=float, default=None)
     ra.set_defaults(func=_cmd_ros_agent)
+    rp = rsub.add_parser("replay", help="re-run an agent on a recording (`ros agent --record`) "
+                         "and report where its decisions differ")  # fmt: skip
+    rp.add_argument("bag", help="the recording's folder")
+    rp.add_argument("--weights", default=None)
+    rp.add_argument("--switch-weights", default=None)
+    rp.add_argument("--neural-only", action="store_true")
+    rp.add_argument("--classical", action="store_true")
+    rp.add_argument("--seed", type=int, default=0)
+    rp.set_defaults(func=_cmd_ros_replay)
 
     episodes = sub.add_parser("episodes", help="sample PointNav episode datasets")
     esub = episodes.add_subparsers(dest="episodes_command", required=True)

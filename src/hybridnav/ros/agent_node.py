@@ -15,10 +15,12 @@ bumper fires, or it shuts down. A message it cannot read is logged, skipped and 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -95,13 +97,30 @@ class AgentNode(Node):
         )
         if params.bumper:
             self.create_subscription(Bool, params.bumper, lambda m: self._read("bumper", m), q)
+        self.recorder = None
+        if params.record:
+            from hybridnav.ros.bag import Recorder
+
+            kinds = ("rgb", "depth", "odom", "goal", "camera_info")
+            inputs = {k: getattr(params, k) for k in kinds}
+            about = {"params": dataclasses.asdict(params), "kind": agent.kind,
+                     "camera": dataclasses.asdict(agent.camera)}  # fmt: skip
+            self.recorder = Recorder(params.record, inputs, about=about)
         self._cmd = self.create_publisher(Twist, params.cmd_vel, 10)
         self._act = self.create_publisher(Int8, params.action, 10)
         self._diag = self.create_publisher(String, params.diagnostics, 50)
         self.create_timer(0.02, self._tick)
 
     # -- inputs ---------------------------------------------------------------------------
+    def destroy_node(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        super().destroy_node()
+
     def _read(self, kind: str, msg: Any) -> None:
+        if self.recorder is not None and kind != "bumper":
+            self.recorder.write(kind, msg, time.time_ns())
         try:
             if kind in ("rgb", "depth", "odom"):
                 stamp = C.stamp_seconds(msg.header.stamp)
@@ -247,22 +266,14 @@ class AgentNode(Node):
         )
         self._prev_pose, self._last_stamp = pose, stamp
         self.counters["decisions"] += 1
-        self._diag.publish(
-            String(
-                data=json.dumps(
-                    {
-                        "step": self.counters["decisions"],
-                        "stamp": stamp,
-                        "action": step.action,
-                        "name": step.name,
-                        "planner": step.planner,
-                        "p_neural": step.p_neural,
-                        "classical_action": step.classical_action,
-                        "neural_action": step.neural_action,
-                    }
-                )
-            )
-        )
+        decision = String(data=json.dumps({
+            "step": self.counters["decisions"], "stamp": stamp, "action": step.action,
+            "name": step.name, "planner": step.planner, "p_neural": step.p_neural,
+            "classical_action": step.classical_action, "neural_action": step.neural_action,
+        }))  # fmt: skip
+        self._diag.publish(decision)
+        if self.recorder is not None:
+            self.recorder.write("decision", decision, time.time_ns())
         # Always on the action topic: a robot's own executor (mode action) moves by it, and
         # with twists it still says when the agent called STOP and how many steps it took.
         self._act.publish(Int8(data=int(step.action)))
@@ -302,3 +313,44 @@ class AgentNode(Node):
             self._waiting_after = time.monotonic()  # act on what is seen after stopping
             return
         self._cmd.publish(twist)
+
+
+def replay(path: str | Path, agent: RobotAgent) -> dict[str, Any]:
+    """Feed a recording's inputs, in the order they arrived, to a node around `agent` (with
+    the recording's settings) and compare its decisions with the recorded ones: how many
+    agree, and the first steps where they do not."""
+    import rclpy
+
+    from hybridnav.ros.bag import about, read
+
+    records, info = read(path), about(path)
+    params = AgentParams(**{**info["params"], "record": "", "max_age": 1e9})
+    recorded = [json.loads(m.data) for k, _, m in records if k == "decision"]
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    node = AgentNode(agent, params, context=ctx)
+    new: list[dict] = []
+
+    def keep(msg: String) -> None:
+        d = json.loads(msg.data)
+        if "step" in d:
+            new.append(d)
+
+    node._diag.publish = keep
+    try:
+        for kind, _, msg in records:
+            if kind != "decision":
+                node._read(kind, msg)
+                node._motion = None  # no odometry follows a motion in a replay: act at once
+                node._waiting_after = -math.inf
+                node._tick()
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    keys = ("action", "planner", "classical_action", "neural_action")
+    differ = [i for i, (a, b) in enumerate(zip(recorded, new, strict=False))
+              if any(a.get(k) != b.get(k) for k in keys)]  # fmt: skip
+    return {"recorded": len(recorded), "replayed": len(new),
+            "same": min(len(recorded), len(new)) - len(differ),
+            "first_differences": [{"step": i + 1, "recorded": recorded[i], "replayed": new[i]}
+                                  for i in differ[:5]]}  # fmt: skip

@@ -28,6 +28,7 @@ class AgentParams:
     max_age: float = 1.0  # seconds an input may be old when the agent acts or moves
     hfov_deg: float | None = None  # the camera's; None: from CameraInfo (or the trained one)
     name: str = ""  # keys π^n's and π^h's sampling (the evaluation uses the episode id)
+    record: str = ""  # a new folder: a rosbag2 of the inputs and decisions; empty: none
     linear_speed: float = 0.2  # m/s
     angular_speed: float = 0.5  # rad/s
     move_timeout: float = 5.0  # seconds one discrete motion may take
