@@ -365,15 +365,22 @@ def _cmd_episodes_hard(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    """The main job: classical / neural / hybrid on val with Redwood+ and the report, once
-    the shipped weights exist; until then (or with --tour) a tour of the simulator."""
+    """The main job: classical / neural / hybrid on val with Redwood+ and the report; with
+    --tour a tour of the simulator instead. Missing weights are an error, never the tour."""
     from hybridnav.eval import agents
+    from hybridnav.robot import shipped_path
 
     neural, switch = agents.PAIRS[args.world]
-    args.weights = args.weights or neural
-    args.switch_weights = args.switch_weights or switch
+    args.weights = str(shipped_path(args.weights or neural))
+    args.switch_weights = str(shipped_path(args.switch_weights or switch))
     weights = [Path(args.weights), Path(args.switch_weights)]
-    if not args.tour and all(w.is_file() for w in weights):
+    if not args.tour:
+        missing = [str(w) for w in weights if not w.is_file()]
+        if missing:
+            raise FileNotFoundError(
+                f"weights {', '.join(missing)} not found; give --weights/--switch-weights, "
+                "train them (the manifests' commands), or run the simulator tour with --tour"
+            )
         from hybridnav.eval.demo import run_demo
 
         res = run_demo(args.out, episodes=args.episodes, noise=args.noise,
@@ -391,10 +398,6 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         print(f"report: {res['paths']['md']} (tables, trajectories, a rollout, failures); "
               f"runs in {args.out}/runs/")
         return 0
-    if not args.tour:
-        missing = ", ".join(str(w) for w in weights if not w.is_file())
-        print(f"hybridnav demo: {missing} not found (the shipped weights are not trained yet); "
-              "showing the simulator tour instead")  # fmt: skip
     from tqdm import tqdm
 
     from hybridnav.eval.viz import save_png, topdown_map
@@ -652,7 +655,33 @@ def _agent_options(args: argparse.Namespace) -> dict:
         options["beyond"] = beyond
     if getattr(args, "oracle_sticky", False):
         options["sticky"] = True
+    _check_weights(options, getattr(args, "allow_camera_mismatch", False))
     return options
+
+
+def _check_weights(options: dict, allow_camera_mismatch: bool) -> None:
+    """Refuse before the run starts what would fail mid-run or run silently wrong: a switch
+    file as π^n (or a π^n as the switch), and a switch trained on another camera than its
+    π^n (it would see frames it never trained on) unless asked for."""
+    from hybridnav.planners.neural import load_weights
+    from hybridnav.robot import check_role, trained_camera_spec
+
+    w, s = options.get("weights"), options.get("switch_weights")
+    info = None
+    if w and Path(w).is_file():
+        _, info = load_weights(w)
+        check_role(w, info, 4, "π^n (--weights)")
+    if s and Path(s).is_file():
+        _, sinfo = load_weights(s)
+        check_role(s, sinfo, 2, "a switch π^h (--switch-weights)")
+        if info is not None and not allow_camera_mismatch:
+            cn, cs = trained_camera_spec(info, w), trained_camera_spec(sinfo, s)
+            if cn != cs:
+                raise ValueError(
+                    f"{s} was trained on camera {_camera_label(cs)}, {w} on "
+                    f"{_camera_label(cn)}: the switch would see frames it never trained on; "
+                    "train the switch beside this π^n, or pass --allow-camera-mismatch"
+                )
 
 
 def _classical_options(pairs: list[str], agent: str) -> dict:
@@ -1074,6 +1103,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--switch-weights", default=None,
                    help="π^h weights for the hybrid agent (default weights/hybrid_world2_paper.pt; "
                         "with --world 1: weights/hybrid_cpu.pt)")
+    v.add_argument("--allow-camera-mismatch", action="store_true",
+                   help="hybrid: run a switch trained on another camera than its π^n (an "
+                   "experiment; refused by default)")
     v.add_argument("--deterministic", action="store_true",
                    help="neural agent: argmax actions instead of sampling; hybrid: the "
                         "switch's most likely decision (π^n still samples)")
@@ -1252,11 +1284,37 @@ def main(argv: list[str] | None = None) -> int:
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning
             return int(args.func(args))
-    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as exc:
+    except KeyboardInterrupt:
+        print(f"hybridnav: interrupted{_resume_hint(args)}", file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError, OSError) as exc:
         if os.environ.get("HYBRIDNAV_DEBUG"):
             raise
-        print(f"hybridnav: error: {exc}", file=sys.stderr)
+        print(f"hybridnav: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+
+
+def _one_line(exc: BaseException) -> str:
+    """An error as one line; the OS's own ("[Errno 13] Permission denied: 'x'") said with
+    the path and what to do."""
+    if isinstance(exc, OSError) and exc.errno is not None and exc.filename is not None:
+        what = {
+            "FileExistsError": "a file of that name is in the way",
+            "NotADirectoryError": "a part of the path is a file, not a folder",
+            "IsADirectoryError": "it is a folder; name a file",
+            "PermissionError": "no permission to write there",
+        }.get(type(exc).__name__, exc.strerror or str(exc))
+        return f"cannot write {exc.filename}: {what}; choose another --out"
+    return str(exc)
+
+
+def _resume_hint(args: argparse.Namespace) -> str:
+    out = getattr(args, "out", None)
+    if args.func is _cmd_evaluate:
+        return f"; the episodes done are in {out}/episodes.jsonl: the same command resumes"
+    if getattr(args, "command", None) == "train":
+        return "; its last checkpoint is in the run folder: add --resume to go on"
+    return ""
 
 
 if __name__ == "__main__":

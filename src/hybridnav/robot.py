@@ -54,6 +54,7 @@ from hybridnav.sim.render import CameraSpec
 __all__ = [
     "STOP",
     "RobotAgent",
+    "shipped_path",
     "RobotStep",
     "fit_to_camera",
     "odometry_between",
@@ -63,6 +64,7 @@ __all__ = [
 ]
 
 STOP = int(Action.STOP)
+MAX_MEDIAN_DEPTH = 20.0  # metres: a median past this is millimetres read as metres
 DEFAULT_NEURAL = "weights/neural_cpu.pt"
 DEFAULT_SWITCH = "weights/hybrid_cpu.pt"
 _NAMES = {int(a): a.name for a in Action}
@@ -109,13 +111,14 @@ class RobotAgent:
         """The hybrid agent (π^c, π^n from `neural_weights`, π^h from `switch_weights`), or
         π^n alone with ``switch_weights=None``. Movement amounts, depth range, success
         radius and step limit come from π^n's training run."""
-        neural_weights = _shipped(neural_weights)
-        switch_weights = None if switch_weights is None else _shipped(switch_weights)
+        neural_weights = shipped_path(neural_weights)
+        switch_weights = None if switch_weights is None else shipped_path(switch_weights)
         for p in (neural_weights, switch_weights):
             if p is not None and not Path(p).is_file():
                 raise FileNotFoundError(f"weights file {p} not found (the shipped ones are "
                                         f"{DEFAULT_NEURAL} and {DEFAULT_SWITCH})")  # fmt: skip
         _, info = load_weights(neural_weights)
+        check_role(neural_weights, info, 4, "π^n (--weights / neural_weights)")
         task = EnvConfig.from_dict({k: v for k, v in info.get("env", {}).items()
                                     if k in ("min_depth", "max_depth", "max_steps",
                                              "success_radius", "forward_step",
@@ -127,6 +130,7 @@ class RobotAgent:
         if switch_weights is None:
             return cls(neural, camera, task, "neural", needs_rgb)
         model, sinfo = load_weights(switch_weights)
+        check_role(switch_weights, sinfo, 2, "a switch π^h (--switch-weights / switch_weights)")
         if model.config.egomap:
             raise ValueError(f"the switch {switch_weights} reads Egomap*, a map built from the "
                              "simulator's own geometry that no robot has; use a switch trained "
@@ -203,7 +207,15 @@ class RobotAgent:
             raise ValueError(f"depth must be a ({h}, {w}) array of metres (the agent's camera), "
                              f"got {d.dtype} {d.shape}; fit_to_camera(depth, hfov_deg, "
                              "agent.camera) crops and resizes a robot's image")  # fmt: skip
+        if not np.issubdtype(d.dtype, np.floating):
+            raise ValueError(f"depth is {d.dtype}, integers: a sensor's millimetres? give "
+                             "metres as floats (depth / 1000.0 for a RealSense's 16-bit "
+                             "depth)")  # fmt: skip
         d = d.astype(np.float32, copy=True)
+        valid = d[np.isfinite(d) & (d > 0)]
+        if valid.size and float(np.median(valid)) > MAX_MEDIAN_DEPTH:
+            raise ValueError(f"depth's median is {float(np.median(valid)):.1f} m, past any room: "
+                             "millimetres given as metres? divide by 1000")  # fmt: skip
         if not np.isfinite(d).all():
             raise ValueError("depth has NaN or infinite pixels; give 0 where the sensor has no "
                              "reading (np.nan_to_num(depth, nan=0.0, posinf=0.0)), as the "
@@ -241,7 +253,17 @@ class RobotAgent:
         return RobotStep(a, _NAMES[a], "neural" if d == NEURAL else "classical", a_c, a_n, p)
 
 
-def _shipped(path: str | Path) -> Path:
+def check_role(path: str | Path, info: dict, actions: int, role: str) -> None:
+    """A switch (2 outputs) where π^n (4 actions) belongs, or the other way round, fails
+    only at the first step otherwise: refuse it at load time, naming what the file is."""
+    n = int(info.get("num_actions", 4))
+    if n != actions:
+        kind = "a switch π^h (2 outputs)" if n == 2 else f"a planner π^n ({n} actions)"
+        raise ValueError(f"{path} is {kind}, not {role}; the hybrid takes π^n as --weights "
+                         "and the switch as --switch-weights")  # fmt: skip
+
+
+def shipped_path(path: str | Path) -> Path:
     """`path`, or for shipped weights (weights/...) run from another folder than the
     checkout, the file in the checkout's weights/ (an editable install's package lives
     beside it)."""

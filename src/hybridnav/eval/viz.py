@@ -145,8 +145,13 @@ def frame_strip(frames: Sequence, max_depth: float = 10.0) -> Image.Image:
 def save_png(img: Image.Image, path: str | Path) -> Path:
     """Write a PNG atomically (a killed job never leaves half a picture)."""
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(21, "Is a directory", str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    img.save(tmp, format="PNG")
-    tmp.replace(path)
+    try:
+        img.save(tmp, format="PNG")
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
