@@ -124,3 +124,13 @@ def test_ctrl_c_during_evaluate_says_where_the_records_are(tmp_path):
     assert "Traceback" not in err and "the same command resumes" in err
     assert str(out / "episodes.jsonl") in err
     assert os.path.exists(out / "config.json")
+
+
+def test_a_camera_of_another_aspect_ratio_is_refused(tmp_path, capsys):
+    """The same horizontal field of view but a quarter of the height: another vertical
+    field of view than π^n was trained on (sim-eval: 256 x 256 at 79 degrees)."""
+    assert main(["evaluate", "--agent", "neural", "--weights", str(REPO / "weights/neural_cpu.pt"),
+                 "--camera", "160x40@79", "--split", "val", "--world", "1", "--episodes", "1",
+                 "--out", str(tmp_path / "r"), "--quiet"]) == 2  # fmt: skip
+    line = _err(capsys)
+    assert "trained on 256x256" in line and "vertical field of view" in line

@@ -99,6 +99,18 @@ class NeuralPlanner:
                 f"env's camera has {cam.hfov_deg}°; evaluate with the training camera "
                 f"(--camera) or retrain"
             )
+        if trained and {"width", "height"} <= set(trained):
+            want = float(trained["height"]) / float(trained["width"])
+            have = cam.height / cam.width
+            if abs(have / want - 1.0) > 0.02:  # the same hfov, another vertical field of view
+                half = math.tan(math.radians(cam.hfov_deg) / 2)
+                vf, vt = (math.degrees(2 * math.atan(half * r)) for r in (have, want))
+                raise ValueError(
+                    f"weights {weights} were trained on {trained['width']}x{trained['height']} "
+                    f"images but the env's camera is {cam.width}x{cam.height} (vertical field "
+                    f"of view {vf:.0f}° against {vt:.0f}°); evaluate with the training "
+                    "camera's aspect ratio (--camera) or retrain"
+                )
         max_depth = planner.info.get("env", {}).get("max_depth")
         if max_depth is not None and not math.isclose(max_depth, env.config.max_depth):
             raise ValueError(
