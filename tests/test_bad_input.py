@@ -134,3 +134,22 @@ def test_a_camera_of_another_aspect_ratio_is_refused(tmp_path, capsys):
                  "--out", str(tmp_path / "r"), "--quiet"]) == 2  # fmt: skip
     line = _err(capsys)
     assert "trained on 256x256" in line and "vertical field of view" in line
+
+
+def test_a_dataset_that_fails_leaves_no_run_to_trip_the_fixed_one(tmp_path, capsys):
+    import dataclasses
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from apartment_task import write_apartment_task
+    from hybridnav.sim.episodes import read_dataset, write_dataset
+
+    good, scenes = write_apartment_task(tmp_path / "task", 2, seed=5)
+    eps = read_dataset(good)
+    far = dataclasses.replace(eps[0], start_position=(100.0, 0.0, 100.0))
+    bad = write_dataset([far, *eps[1:]], tmp_path / "bad.json.gz")
+    out = tmp_path / "run"
+    base = ["evaluate", "--agent", "oracle", "--scenes", str(scenes), "--out", str(out), "--quiet"]
+    assert main([*base, "--dataset", str(bad)]) == 2
+    assert "not on the navigable area" in _err(capsys)
+    assert not (out / "config.json").exists() and not (out / "episodes.jsonl").exists()
+    assert main([*base, "--dataset", str(good)]) == 0  # the fixed dataset, the same --out

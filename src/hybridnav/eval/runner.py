@@ -650,7 +650,9 @@ def evaluate(
         }
     )
     records_path, config_path = out / RECORDS_FILE, out / CONFIG_FILE
-    if resume and records_path.exists():
+    # A folder whose run failed before its first episode holds no records to protect.
+    holds = records_path.exists() and bool(read_records(records_path, repair=True))
+    if resume and holds:
         try:
             old = json.loads(config_path.read_text())
         except (OSError, ValueError):
@@ -672,7 +674,7 @@ def evaluate(
                     "output folder, or --no-resume to overwrite it"
                 )
             resume = False
-    if not (resume and records_path.exists()):
+    if not (resume and holds):
         for name in (RECORDS_FILE, SUMMARY_FILE):
             with contextlib.suppress(FileNotFoundError):
                 (out / name).unlink()
@@ -715,6 +717,13 @@ def evaluate(
         try:
             _run_all(todo, (agent, config, all_eps, scenes_root, seed, agent_options), workers,
                      on_record)  # fmt: skip
+        except Exception:  # (a Ctrl-C keeps its folder: the same command resumes it)
+            if not by_id:  # nothing done: leave no run behind that a rerun would trip on
+                f.close()
+                for path in (records_path, config_path):
+                    with contextlib.suppress(FileNotFoundError):
+                        path.unlink()
+            raise
         finally:
             bar.close()
 
