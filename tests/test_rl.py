@@ -132,6 +132,10 @@ def test_resumed_run_ends_with_the_same_weights(trivial, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
     lines = [json.loads(x) for x in (tmp_path / "c" / "metrics.jsonl").read_text().splitlines()]
     assert [x["update"] for x in lines] == list(range(1, 9))
+    # The logged curves too: the running window travels in the checkpoint.
+    unbroken = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    for key in ("episodes", "success", "spl", "episode_return", "episode_length"):
+        assert [x[key] for x in lines] == [x[key] for x in unbroken], key
     assert [x["phase"] for x in lines][:2] == ["imitation", "imitation"]
     assert lines[-1]["phase"] == "ppo"
     # The resumed run trained on from update 2 (so the equality above is not vacuous).

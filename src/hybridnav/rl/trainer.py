@@ -142,6 +142,7 @@ class NeuralTrainer:
         # of shipped weights quotes them.
         self.commands: list[str] = [] if command is None else [command]
         self.resume = resume
+        self._window: deque[np.ndarray] = deque(maxlen=_WINDOW)  # per-update episode sums
         self.progress = progress
         self.on_update = on_update
         self.out = Path(config.out_dir)
@@ -324,6 +325,8 @@ class NeuralTrainer:
             "update": self.update,
             "wall_s": self.wall_s,
             "episodes_done": self.episodes_done,
+            # the logged curves' running window, so a resumed run logs what an unbroken one does
+            "window": [np.asarray(w).tolist() for w in self._window],
             "commands": list(self.commands),  # this run's own; meta's has the lineage
             "config": self.config.to_dict(),
         }
@@ -464,6 +467,7 @@ class NeuralTrainer:
         self.update = int(obj["update"])
         self.wall_s = float(obj.get("wall_s", 0.0))
         self.episodes_done = int(obj.get("episodes_done", 0))
+        self._window = deque((np.asarray(w) for w in obj.get("window", [])), maxlen=_WINDOW)
         own = obj.get("commands", obj.get("meta", {}).get("commands", []))
         self.commands = list(own) + self.commands
         if self.replay is not None and self._imitating(self.update):
@@ -504,7 +508,7 @@ class NeuralTrainer:
         storage = RolloutStorage(c.ppo.rollout_steps, n, image_shape,
                                  (c.policy.num_layers, c.policy.hidden_size), self.device,
                                  goal_size=c.policy.goal_size)  # fmt: skip
-        window: deque[np.ndarray] = deque(maxlen=_WINDOW)
+        window = self._window
         bar = None
         if self.progress and self.dist.is_main:
             from tqdm import tqdm
