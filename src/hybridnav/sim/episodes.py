@@ -127,7 +127,8 @@ class Episode:
     def to_habitat(self) -> dict[str, Any]:
         """The episode as Habitat's PointNav-v1 json entry (NavigationEpisode's kwargs)."""
         info = dict(self.info)
-        info["geodesic_distance"] = float(self.geodesic_distance)
+        if math.isfinite(self.geodesic_distance):  # an unrecorded one stays unrecorded
+            info["geodesic_distance"] = float(self.geodesic_distance)
         info["euclidean_distance"] = float(self.euclidean_distance)
         return {
             "episode_id": str(self.episode_id),
@@ -183,16 +184,15 @@ class Episode:
         if radius <= 0:
             raise DatasetError(f"{where}: 'goals[0].radius' must be > 0 m, got {radius}")
         info = d.get("info")
+        if info is None:  # habitat-lab accepts it: the geodesic is measured at reset anyway
+            info = {}
         if not isinstance(info, dict):
-            raise DatasetError(
-                f"{where}: missing field 'info.geodesic_distance' (info is {info!r}); "
-                "PointNav datasets record the start-goal geodesic distance there"
-            )
-        if "geodesic_distance" not in info:
-            raise DatasetError(f"{where}: missing field 'info.geodesic_distance'")
-        geo = _number(info["geodesic_distance"], f"{where}: 'info.geodesic_distance'")
-        if geo < 0:
-            raise DatasetError(f"{where}: 'info.geodesic_distance' must be >= 0, got {geo}")
+            raise DatasetError(f"{where}: 'info' must be an object or null, got {info!r}")
+        geo = math.nan  # not recorded: the env measures it (SPL uses its own)
+        if info.get("geodesic_distance") is not None:
+            geo = _number(info["geodesic_distance"], f"{where}: 'info.geodesic_distance'")
+            if geo < 0:
+                raise DatasetError(f"{where}: 'info.geodesic_distance' must be >= 0, got {geo}")
         if "euclidean_distance" in info:
             euc = _number(info["euclidean_distance"], f"{where}: 'info.euclidean_distance'")
         else:
