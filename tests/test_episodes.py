@@ -321,6 +321,19 @@ def _entry(**change):
     return e
 
 
+def test_info_null_is_read_as_habitat_lab_reads_it(tmp_path):
+    """No recorded geodesic (info null, or no geodesic_distance in it): NaN, measured by
+    the env at reset; written back, it stays unrecorded."""
+    null = {**_entry(), "info": None}
+    p = _write_raw(tmp_path / "n.json.gz", json.dumps({"episodes": [
+        null, _entry(episode_id="1", info={"difficulty": "easy"})]}))  # fmt: skip
+    a, b = read_dataset(p)
+    assert math.isnan(a.geodesic_distance) and math.isnan(b.geodesic_distance)
+    assert b.info == {"difficulty": "easy"}
+    back = read_dataset(write_dataset([a, b], tmp_path / "back.json.gz"))
+    assert math.isnan(back[0].geodesic_distance) and back[1].info == {"difficulty": "easy"}
+
+
 @pytest.mark.parametrize(
     ("entry", "message"),
     [
@@ -339,19 +352,6 @@ def _entry(**change):
         (_entry(info={"geodesic_distance": -1.0}), r"geodesic_distance' must be >= 0"),
     ],
 )
-def test_info_null_is_read_as_habitat_lab_reads_it(tmp_path):
-    """No recorded geodesic (info null, or no geodesic_distance in it): NaN, measured by
-    the env at reset; written back, it stays unrecorded."""
-    null = {**_entry(), "info": None}
-    p = _write_raw(tmp_path / "n.json.gz", json.dumps({"episodes": [
-        null, _entry(episode_id="1", info={"difficulty": "easy"})]}))  # fmt: skip
-    a, b = read_dataset(p)
-    assert math.isnan(a.geodesic_distance) and math.isnan(b.geodesic_distance)
-    assert b.info == {"difficulty": "easy"}
-    back = read_dataset(write_dataset([a, b], tmp_path / "back.json.gz"))
-    assert math.isnan(back[0].geodesic_distance) and back[1].info == {"difficulty": "easy"}
-
-
 def test_read_rejects_bad_entries(tmp_path, entry, message):
     p = _write_raw(tmp_path / "bad.json.gz", json.dumps({"episodes": [_entry(), entry]}))
     with pytest.raises(DatasetError, match=message) as err:
