@@ -811,3 +811,17 @@ def _check_action(action: object) -> Action:
             + ", ".join(f"{a.name}={int(a)}" for a in Action)
         )
     return Action(int(action))
+
+
+def make_env(
+    split: str = "val",
+    world: int | None = None,
+    data_dir: str | Path | None = None,
+    seed: int = 0,
+    render_mode: str | None = None,
+    **config: Any,
+) -> PointNavEnv:
+    """The entry point of `gymnasium.make("hybridnav/PointNav-v0", ...)`: a default split's
+    env with EnvConfig fields as keyword arguments (camera="locobot", depth_noise=...)."""
+    return PointNavEnv.from_split(split, EnvConfig(**config), data_dir=data_dir, seed=seed,
+                                  world=world, render_mode=render_mode)  # fmt: skip
