@@ -39,30 +39,41 @@ def _domain(offset: int) -> int:
     return 1 + (os.getpid() * 7 + offset) % 200
 
 
-def test_sim_and_agent_processes_replay_the_evaluated_episode(tmp_path, capsys):
-    """`ros sim` and `ros agent` as two processes over DDS drive one val episode of world 2
-    to success, action for action as the committed in-process evaluation of the hybrid."""
+def _episode_12() -> dict:
+    """The committed evaluation's record of val episode 12 of world 2 (the shipped pair)."""
     recs = [json.loads(line) for line in (RUN / "episodes.jsonl").read_text().splitlines()]
-    rec = next(r for r in recs if r["episode_id"] == "12")
-    assert rec["success"] and {"0", "1"} <= set(rec["decisions"])  # both planners drove
-    env = {**os.environ, "ROS_DOMAIN_ID": str(_domain(1))}
+    return next(r for r in recs if r["episode_id"] == "12")
+
+
+def _loop(tmp_path: Path, domain: int, sim_args: list[str], agent_args: list[str]):
+    """`ros sim` on episode 12 (Redwood+, LoCoBot camera, as evaluated) and `ros agent` as
+    two processes on DDS domain `domain`; returns (sim outcome, agent's last line)."""
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain)}
+    hn = [sys.executable, "-m", "hybridnav", "ros"]
     sim = subprocess.Popen(
-        [sys.executable, "-m", "hybridnav", "ros", "sim", "--split", "val", "--world", "2",
-         "--episode-id", "12", "--noise", "redwood+", "--camera", "locobot",
-         "--cull-back-faces", "--seed", "0", "--timeout", "240"],
+        [*hn, "sim", "--split", "val", "--world", "2", "--episode-id", "12", "--noise",
+         "redwood+", "--camera", "locobot", "--cull-back-faces", "--timeout", "240", *sim_args],
         cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     agent = subprocess.run(
-        [sys.executable, "-m", "hybridnav", "ros", "agent", "--mode", "action", "--name", "12",
-         "--exit-on-stop", "--timeout", "240", "--record", str(tmp_path / "bag")],
+        [*hn, "agent", "--name", "12", "--exit-on-stop", "--timeout", "240", *agent_args],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     out, err = sim.communicate(timeout=300)
     assert sim.returncode == 0, err[-2000:]
-    outcome = json.loads(out.strip().splitlines()[-1])
+    last = agent.stdout.strip().splitlines()[-1]
+    return json.loads(out.strip().splitlines()[-1]), json.loads(last)
+
+
+def test_sim_and_agent_processes_replay_the_evaluated_episode(tmp_path, capsys):
+    """`ros sim` and `ros agent` as two processes over DDS drive one val episode of world 2
+    to success, action for action as the committed in-process evaluation of the hybrid."""
+    rec = _episode_12()
+    assert rec["success"] and {"0", "1"} <= set(rec["decisions"])  # both planners drove
+    outcome, counters = _loop(tmp_path, _domain(1), ["--seed", "0"],
+                              ["--mode", "action", "--record", str(tmp_path / "bag")])  # fmt: skip
     assert outcome["success"] and outcome["actions"] == rec["actions"]
     assert abs(outcome["spl"] - rec["spl"]) < 1e-9
-    counters = json.loads(agent.stdout.strip().splitlines()[-1])
     assert counters["done"] and counters["decisions"] == len(rec["actions"])
     assert counters["malformed"] == {}
     # The bag round trip: the recording replays to the same decisions; another agent on
@@ -83,24 +94,9 @@ def test_cmd_vel_execution_reaches_the_goal_within_the_stated_spl(tmp_path):
     the simulated base integrating them through its collision model: success, and an SPL
     within 0.15 of the discrete run's (motions end within 5 mm and 0.5 degrees of the
     commanded ones, and each image is a new draw of the depth noise, so the path differs)."""
-    recs = [json.loads(line) for line in (RUN / "episodes.jsonl").read_text().splitlines()]
-    rec = next(r for r in recs if r["episode_id"] == "12")
-    env = {**os.environ, "ROS_DOMAIN_ID": str(_domain(2))}
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "hybridnav", "ros", "sim", "--split", "val", "--world", "2",
-         "--episode-id", "12", "--noise", "redwood+", "--camera", "locobot",
-         "--cull-back-faces", "--mode", "cmd_vel", "--timeout", "240"],
-        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    subprocess.run(
-        [sys.executable, "-m", "hybridnav", "ros", "agent", "--mode", "cmd_vel", "--name", "12",
-         "--linear-speed", "0.5", "--angular-speed", "2.0", "--exit-on-stop",
-         "--timeout", "240"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    out, err = sim.communicate(timeout=300)
-    assert sim.returncode == 0, err[-2000:]
-    outcome = json.loads(out.strip().splitlines()[-1])
+    rec = _episode_12()
+    fast = ["--mode", "cmd_vel", "--linear-speed", "0.5", "--angular-speed", "2.0"]
+    outcome, _ = _loop(tmp_path, _domain(2), ["--mode", "cmd_vel"], fast)
     assert outcome["mode"] == "cmd_vel" and outcome["success"]
     assert outcome["spl"] >= rec["spl"] - 0.15
 
