@@ -31,6 +31,9 @@ from hybridnav.ros.params import AgentParams  # noqa: E402
 from hybridnav.sim.render import CameraSpec  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
+# Discovery on this machine only: CI containers may have no multicast between interfaces.
+LOCAL = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+os.environ.update(LOCAL)
 RUN = REPO / "results" / "world2_val_redwood+" / "hybrid"
 
 
@@ -48,7 +51,7 @@ def _episode_12() -> dict:
 def _loop(tmp_path: Path, domain: int, sim_args: list[str], agent_args: list[str]):
     """`ros sim` on episode 12 (Redwood+, LoCoBot camera, as evaluated) and `ros agent` as
     two processes on DDS domain `domain`; returns (sim outcome, agent's last line)."""
-    env = {**os.environ, "ROS_DOMAIN_ID": str(domain)}
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain), **LOCAL}
     hn = [sys.executable, "-m", "hybridnav", "ros"]
     sim = subprocess.Popen(
         [*hn, "sim", "--split", "val", "--world", "2", "--episode-id", "12", "--noise",
