@@ -129,6 +129,8 @@ def _cmd_scenes_export_map(args: argparse.Namespace) -> int:
 
 def _ros_episode(args: argparse.Namespace):  # noqa: ANN202 - (env, episode)
     """The env and the episode `ros sim` plays, from --split/--world or --dataset/--scenes."""
+    import dataclasses
+
     from hybridnav.sim.env import PointNavEnv
     from hybridnav.sim.episodes import ensure_split, read_dataset
 
@@ -154,11 +156,8 @@ def _ros_episode(args: argparse.Namespace):  # noqa: ANN202 - (env, episode)
                              f"(0..{len(episodes) - 1})")  # fmt: skip
         episode = episodes[args.episode]
     args.camera = args.camera or "locobot"
-    config = _env_config(args)
-    import dataclasses
-
     sensors = ("rgb", "depth_metres", "pointgoal_with_gps_compass")
-    config = dataclasses.replace(config, sensors=sensors)
+    config = dataclasses.replace(_env_config(args), sensors=sensors)
     return PointNavEnv(config, episodes=[episode], scenes_root=root), episode
 
 
@@ -186,24 +185,15 @@ def _cmd_ros_agent(args: argparse.Namespace) -> int:
     require_ros()
     import rclpy
 
-    from hybridnav.robot import RobotAgent
     from hybridnav.ros.agent_node import AgentNode
-    from hybridnav.ros.params import AgentParams
+    from hybridnav.ros.params import TOPICS, AgentParams
     from hybridnav.sim.render import CameraSpec
 
     if args.classical:
         cam = _camera_arg(args.camera or "locobot")
-        cam = cam if isinstance(cam, CameraSpec) else CameraSpec.preset(cam)
-        agent = RobotAgent.classical(cam)
+        agent = _robot_agent(args, cam if isinstance(cam, CameraSpec) else CameraSpec.preset(cam))
     else:
-        from hybridnav.eval.agents import PAIRS
-
-        neural, switch = PAIRS[2]
-        agent = RobotAgent.load(args.weights or neural,
-                                None if args.neural_only else (args.switch_weights or switch),
-                                seed=args.seed)  # fmt: skip
-    from hybridnav.ros.params import TOPICS
-
+        agent = _robot_agent(args)
     topics = {k: getattr(args, f"{k}_topic") for k in TOPICS if getattr(args, f"{k}_topic")}
     params = AgentParams(mode=args.mode, name=args.name, max_age=args.max_age,
                          hfov_deg=args.hfov, bumper=args.bumper or "",
@@ -235,26 +225,32 @@ def _cmd_ros_agent(args: argparse.Namespace) -> int:
     return 0
 
 
+def _robot_agent(args: argparse.Namespace, classical_camera: CameraSpec | None = None):  # noqa: ANN202
+    """The `ros agent` / `ros replay` agent: the classical planner on `classical_camera`
+    when one is given, else π^n (--weights) with the switch (--switch-weights) unless
+    --neural-only, world 2's shipped pair by default."""
+    from hybridnav.eval.agents import PAIRS
+    from hybridnav.robot import RobotAgent
+
+    if classical_camera is not None:
+        return RobotAgent.classical(classical_camera)
+    neural, switch = PAIRS[2]
+    switch_weights = None if args.neural_only else (args.switch_weights or switch)
+    return RobotAgent.load(args.weights or neural, switch_weights, seed=args.seed)
+
+
 def _cmd_ros_replay(args: argparse.Namespace) -> int:
     from hybridnav.ros import require_ros
 
     require_ros()
-    from hybridnav.robot import RobotAgent
     from hybridnav.ros.agent_node import replay
     from hybridnav.ros.bag import about
     from hybridnav.sim.render import CameraSpec
 
     info = about(args.bag) if (Path(args.bag) / "hybridnav.json").is_file() else {}
     weights_given = bool(args.weights or args.switch_weights)
-    if args.classical or (info.get("kind") == "classical" and not weights_given):
-        agent = RobotAgent.classical(CameraSpec(**info["camera"]))
-    else:
-        from hybridnav.eval.agents import PAIRS
-
-        neural, switch = PAIRS[2]
-        agent = RobotAgent.load(args.weights or neural,
-                                None if args.neural_only else (args.switch_weights or switch),
-                                seed=args.seed)  # fmt: skip
+    classical = args.classical or (info.get("kind") == "classical" and not weights_given)
+    agent = _robot_agent(args, CameraSpec(**info["camera"]) if classical else None)
     res = replay(args.bag, agent)
     print(json.dumps(res, indent=1))
     return 0 if res["same"] == res["recorded"] == res["replayed"] else 1

@@ -651,7 +651,8 @@ def evaluate(
     )
     records_path, config_path = out / RECORDS_FILE, out / CONFIG_FILE
     # A folder whose run failed before its first episode holds no records to protect.
-    holds = records_path.exists() and bool(read_records(records_path, repair=True))
+    existing = read_records(records_path, repair=True)
+    holds = bool(existing)
     if resume and holds:
         try:
             old = json.loads(config_path.read_text())
@@ -675,6 +676,7 @@ def evaluate(
                 )
             resume = False
     if not (resume and holds):
+        existing = []
         for name in (RECORDS_FILE, SUMMARY_FILE):
             with contextlib.suppress(FileNotFoundError):
                 (out / name).unlink()
@@ -682,7 +684,7 @@ def evaluate(
 
     wanted = {all_eps[i].episode_id: i for i in positions}
     by_id: dict[str, dict[str, Any]] = {}
-    for rec in read_records(records_path, repair=True):
+    for rec in existing:
         if rec["episode_id"] in wanted:
             by_id.setdefault(rec["episode_id"], rec)
     resumed = len(by_id)

@@ -1,8 +1,8 @@
 """The trained agent as a ROS 2 node: camera, depth, odometry and a goal in, motion out.
 
 Each decision steps `RobotAgent.act` on one matching set of colour, depth and odometry
-(the newest set whose three stamps agree, or the newest of each where a robot's drivers
-stamp them apart: `sync="latest"`), with the goal from /goal_pose in the odometry frame.
+(the newest set whose three stamps agree), with the goal from /goal_pose in the odometry
+frame.
 It publishes a diagnostics message per step (JSON: which planner, p(π^n), both proposals)
 and the motion: the discrete action on a topic for robots with their own executor
 (`mode="action"`, and `hybridnav ros sim`), or `/cmd_vel` twists (`mode="cmd_vel"`).
@@ -159,9 +159,8 @@ class AgentNode(Node):
         self._motion = None
         if self.stopped_for != why:
             self.stopped_for = why
-            self.counters["stops"][why.split(":")[0]] = (
-                self.counters["stops"].get(why.split(":")[0], 0) + 1
-            )
+            reason = why.split(":")[0]
+            self.counters["stops"][reason] = self.counters["stops"].get(reason, 0) + 1
             self.get_logger().warning(f"stopped: {why}")
             self._diag.publish(String(data=json.dumps({"stopped": why})))
 
@@ -210,26 +209,16 @@ class AgentNode(Node):
         self._decide(stamp, rgb, depth, pose, goal_xy)
 
     def _pick(self) -> tuple[float, np.ndarray, np.ndarray, np.ndarray] | None:
-        """The set to act on next: unseen, and (cmd_vel) arrived after the last motion."""
+        """The newest set whose three stamps agree, not acted on yet, and (after a motion)
+        all of it arrived once the robot stopped."""
         b = self.inputs.by_stamp
-        if self.p.sync == "stamp":
-            common = set(b["rgb"]) & set(b["depth"]) & set(b["odom"])
-            fresh = [s for s in common if s > self._last_stamp]
-            if not fresh:
-                return None
-            s = max(fresh)
-            if self.p.mode == "cmd_vel" and any(
-                self.inputs.arrived.get(k, 0.0) < self._waiting_after for k in b
-            ):
-                return None
-            return s, b["rgb"][s], b["depth"][s], b["odom"][s]
-        if not all(b[k] for k in b):
+        fresh = [
+            s for s in set(b["rgb"]) & set(b["depth"]) & set(b["odom"]) if s > self._last_stamp
+        ]
+        if not fresh or any(self.inputs.arrived[k] < self._waiting_after for k in b):
             return None
-        newest = {k: max(b[k]) for k in b}
-        s = max(newest.values())
-        if s <= self._last_stamp or any(self.inputs.arrived[k] < self._waiting_after for k in b):
-            return None
-        return s, b["rgb"][newest["rgb"]], b["depth"][newest["depth"]], b["odom"][newest["odom"]]
+        s = max(fresh)
+        return s, b["rgb"][s], b["depth"][s], b["odom"][s]
 
     def _fit(self, image: np.ndarray) -> np.ndarray:
         cam = self.agent.camera

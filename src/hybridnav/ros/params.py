@@ -24,7 +24,6 @@ class AgentParams:
     diagnostics: str = "/hybridnav/diagnostics"
     bumper: str = ""  # a std_msgs/Bool topic; empty: none
     mode: str = "cmd_vel"  # or "action": the raw action id on `action`
-    sync: str = "stamp"  # or "latest"
     max_age: float = 1.0  # seconds an input may be old when the agent acts or moves
     hfov_deg: float | None = None  # the camera's; None: from CameraInfo (or the trained one)
     name: str = ""  # keys π^n's and π^h's sampling (the evaluation uses the episode id)
@@ -40,8 +39,6 @@ class AgentParams:
     def __post_init__(self) -> None:
         if self.mode not in ("cmd_vel", "action"):
             raise ValueError(f"mode {self.mode!r}: cmd_vel (twists) or action (raw action ids)")
-        if self.sync not in ("stamp", "latest"):
-            raise ValueError(f"sync {self.sync!r}: stamp (one set) or latest (each's newest)")
         for k in ("max_age", "linear_speed", "angular_speed", "move_timeout"):
             v = getattr(self, k)
             if not (isinstance(v, int | float) and v > 0 and math.isfinite(v)):

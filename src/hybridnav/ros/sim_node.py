@@ -104,8 +104,7 @@ class SimRobot(Node):
         self.steps, self.actions, self.done = 0, [], False
         self.sim_time, self._ticks = 0.0, 0
         self.outcome: dict[str, Any] | None = None
-        g = env.goal
-        self._goal = np.array([-g[2], -g[0]])  # the goal in the odometry frame
+        self._goal = C.scene_to_odom(env.goal, 0.0)[:2]  # the goal in the odometry frame
         self._twist, self._twist_at = Twist(), -math.inf
         if mode == "cmd_vel":
             self.create_subscription(Twist, topics.cmd_vel, self._on_twist, 10)
@@ -169,7 +168,7 @@ class SimRobot(Node):
         i = self.info
         self.outcome = {
             "episode_id": self.episode.episode_id, "mode": self.mode,
-            "success": bool(i["success"]) and self.actions[-1:] == [0], "spl": float(i["spl"]),
+            "success": bool(i["success"]), "spl": float(i["spl"]),
             "steps": self.steps, "distance_to_goal": float(i["distance_to_goal"]),
             "path_length": float(i["path_length"]), "collisions": int(i["collisions"]),
             "actions": "".join(map(str, self.actions)),

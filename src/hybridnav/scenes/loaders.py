@@ -148,8 +148,8 @@ def save_scene(scene: Scene, path: str | Path) -> Path:
         raise SceneFileError(
             f"{p}: scene.meta.extra must hold JSON values (numbers, strings, lists, dicts): {e}"
         ) from None
-    _atomic_write(p, glb)
-    _atomic_write(sidecar_path(p), text.encode("utf-8"))
+    atomic_write(p, glb)
+    atomic_write(sidecar_path(p), text.encode("utf-8"))
     return p
 
 
@@ -260,7 +260,9 @@ def _current_umask() -> int:
 _FILE_MODE = 0o666 & ~_current_umask()
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write `data` to `path` through a temporary file beside it: a kill never leaves half a
+    file, and a failure leaves no temporary behind."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:

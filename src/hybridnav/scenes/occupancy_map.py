@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hybridnav.scenes.loaders import atomic_write
 from hybridnav.scenes.primitives import MeshBuilder
 from hybridnav.scenes.scene import Material, Scene, SceneMeta, SemanticClass
 from hybridnav.scenes.textures import plaster, wood_planks
@@ -231,7 +232,7 @@ def write_map(m: OccupancyMap, path: str | Path) -> Path:
     img[m.unknown] = UNKNOWN
     pgm = p.with_suffix(".pgm")
     h, w = m.shape
-    _atomic(pgm, b"P5\n%d %d\n255\n" % (w, h) + img.tobytes())
+    atomic_write(pgm, b"P5\n%d %d\n255\n" % (w, h) + img.tobytes())
     ox, oy, yaw = m.origin
     text = (
         f"image: {pgm.name}\nmode: trinary\nresolution: {m.resolution:.6g}\n"
@@ -239,18 +240,8 @@ def write_map(m: OccupancyMap, path: str | Path) -> Path:
         f"occupied_thresh: {_DEFAULTS['occupied_thresh']}\n"
         f"free_thresh: {_DEFAULTS['free_thresh']}\n"
     )
-    _atomic(p, text.encode())
+    atomic_write(p, text.encode())
     return p
-
-
-def _atomic(p: Path, data: bytes) -> None:
-    tmp = p.with_name(p.name + ".tmp")
-    try:
-        tmp.write_bytes(data)
-        tmp.replace(p)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise MapFileError(f"{p}: cannot write it ({e.strerror})") from None
 
 
 def scene_to_map(scene: Scene, cell: float = 0.05) -> OccupancyMap:

@@ -303,8 +303,12 @@ class Agent:
 
     def step(self, action: int | Action, rng: np.random.Generator | None = None) -> StepResult:
         """Execute one action; STOP leaves the pose unchanged."""
+        return self.move(self.motion(action, rng))
+
+    def move(self, m: Motion) -> StepResult:
+        """Carry out motion `m` through the collision model: an action's (`step`), or a
+        continuous controller's small increment (`PointNavEnv.drive`)."""
         pose = self.pose
-        m = self.motion(action, rng)
         x, z = pose.position[0], pose.position[2]
         s, c = math.sin(pose.yaw), math.cos(pose.yaw)
         # forward is (-sin yaw, -cos yaw) and right is (cos yaw, -sin yaw) in (x, z)

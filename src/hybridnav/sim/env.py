@@ -52,14 +52,13 @@ from hybridnav.configs import check_keys
 from hybridnav.geometry import Pose2D, quat_to_yaw
 from hybridnav.scenes.navmesh import NavGrid, NavLevels, build_navgrid
 from hybridnav.scenes.scene import Material, Scene
-from hybridnav.sim.actuation import ACTUATION_NOISE_NAMES, actuation_noise
+from hybridnav.sim.actuation import ACTUATION_NOISE_NAMES, Motion, actuation_noise
 from hybridnav.sim.agent import (
     ODOMETRY_MODES,
     Action,
     Agent,
     AgentConfig,
     Odometry,
-    try_step,
 )
 from hybridnav.sim.episodes import (
     SAME_FLOOR_HEIGHT,
@@ -630,18 +629,9 @@ class PointNavEnv(gym.Env):
             raise RuntimeError("drive() needs an episode under way: reset() first")
         if not (math.isfinite(forward) and math.isfinite(turn)):
             raise ValueError(f"drive needs finite amounts, got forward={forward}, turn={turn}")
-        pose = self.agent.pose
-        x, z = pose.position[0], pose.position[2]
-        tx, tz = x - math.sin(pose.yaw) * forward, z - math.cos(pose.yaw) * forward
-        collided = False
-        if tx != x or tz != z:
-            end, collided = try_step(self._grid, (x, 0.0, z), (tx, 0.0, tz),
-                                     self.config.agent_config.sliding)  # fmt: skip
-            x2, z2 = float(end[0]), float(end[2])
-        else:
-            x2, z2 = x, z
-        self.agent.reset(Pose2D((x2, self._grid.floor_y, z2), pose.yaw + turn))
-        self._path_length += math.hypot(x2 - x, z2 - z)
+        result = self.agent.move(Motion(float(forward), 0.0, float(turn)))
+        collided = result.collided
+        self._path_length += result.moved_distance
         self._collisions += int(collided and not self._touching)
         self._touching = collided
         self._distance = self._geodesic(self.agent.pose)

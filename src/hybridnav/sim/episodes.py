@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from hybridnav.geometry import yaw_to_quat
-from hybridnav.scenes.navmesh import AgentSpec, NavGrid, NavLevels, build_navgrid
+from hybridnav.scenes.navmesh import AgentSpec, NavGrid, NavLevels
 from hybridnav.scenes.scene import Scene
 
 DATASET_SUFFIX = ".json.gz"
@@ -622,12 +622,10 @@ def generate_for_scenes(
         if count == 0:
             continue
         levels = NavLevels(scene, agent)
+        grids = [levels.grid(i) for i in range(len(levels))]
+        # a multi-storey scan: each level's share by its largest island's area
+        shares = _by_area([g.island_area(g.largest_island()) for g in grids], int(count))
         rng = scene_rng(seed, scene_id)
-        if len(levels) == 1:
-            grids, shares = [build_navgrid(scene, agent)], [int(count)]
-        else:  # a multi-storey scan: each level's share by its largest island's area
-            grids = [levels.grid(i) for i in range(len(levels))]
-            shares = _by_area([g.island_area(g.largest_island()) for g in grids], int(count))
         for grid, n in zip(grids, shares, strict=True):
             if n:
                 episodes += sample_episodes(
