@@ -11,7 +11,7 @@ PACKAGE = Path(hybridnav.__file__).parent
 # rank of each top-level module or package: an import must go to a strictly lower rank
 # (or stay inside its own package); rl and robot are side by side, neither sees the other
 RANK = {
-    "__init__": 0, "configs": 0, "geometry": 0,
+    "__init__": 0, "configs": 0, "geometry": 0, "shipped": 0,
     "scenes": 1, "sim": 2, "planners": 3, "rl": 4, "robot": 4, "eval": 5, "ros": 5,
     "cli": 6, "__main__": 7,
 }  # fmt: skip

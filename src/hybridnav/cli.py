@@ -801,11 +801,12 @@ def _cmd_weights_export(args: argparse.Namespace) -> int:
 
 def _cmd_weights_show(args: argparse.Namespace) -> int:
     from hybridnav.eval.manifest import describe_weights, format_weights
+    from hybridnav.shipped import shipped_path
 
-    path = Path(args.weights)
+    path = shipped_path(args.weights)
     if not path.is_file():
-        raise FileNotFoundError(f"weights file {path} not found (the shipped ones are in "
-                                "weights/)")  # fmt: skip
+        raise FileNotFoundError(f"weights file {path} not found (the shipped ones are "
+                                "weights/neural_world2.pt, weights/hybrid_world2_paper.pt, ...)")
     d = describe_weights(path)
     print(json.dumps(d, indent=1, ensure_ascii=False) if args.json else format_weights(d))
     return 0
@@ -1134,7 +1135,8 @@ def build_parser() -> argparse.ArgumentParser:
         ("hybrid", "π^h, the switch: PPO with π^n frozen (on the custom split)", "hybrid_cpu"),
     ):
         tn = tsub.add_parser(name, help=what)
-        tn.add_argument("--config", default=f"configs/{config}.yaml", help="YAML config file")
+        tn.add_argument("--config", default=f"configs/{config}.yaml",
+                        help="a YAML config file, or a shipped preset by name (e.g. {config})")
         tn.add_argument("--out", default=None, help="run folder (default: the config's out_dir)")
         tn.add_argument("--seed", type=int, default=None)
         tn.add_argument("--total-steps", type=int, default=None, help="env steps, all processes")

@@ -47,6 +47,7 @@ from hybridnav.planners.base import Planner
 from hybridnav.planners.classical import ClassicalPlanner
 from hybridnav.planners.hybrid import NEURAL, HybridAgent, LearnedSwitch, check_pairing
 from hybridnav.planners.neural import NeuralPlanner, load_weights
+from hybridnav.shipped import shipped_path
 from hybridnav.sim.agent import Action
 from hybridnav.sim.env import EnvConfig, _normalise_depth
 from hybridnav.sim.render import CameraSpec
@@ -261,18 +262,6 @@ def check_role(path: str | Path, info: dict, actions: int, role: str) -> None:
         kind = "a switch π^h (2 outputs)" if n == 2 else f"a planner π^n ({n} actions)"
         raise ValueError(f"{path} is {kind}, not {role}; the hybrid takes π^n as --weights "
                          "and the switch as --switch-weights")  # fmt: skip
-
-
-def shipped_path(path: str | Path) -> Path:
-    """`path`, or for shipped weights (weights/...) run from another folder than the
-    checkout, the file in the checkout's weights/ (an editable install's package lives
-    beside it)."""
-    p = Path(path)
-    if not p.is_file() and not p.is_absolute() and p.parts[:1] == ("weights",):
-        repo = Path(__file__).resolve().parents[2] / path
-        if repo.is_file():
-            return repo
-    return p
 
 
 @dataclass(frozen=True)

@@ -178,8 +178,9 @@ def describe_weights(path: str | Path) -> dict[str, Any]:
     from hybridnav.planners.neural.policy import count_parameters
     from hybridnav.planners.neural.weights import file_sha256
     from hybridnav.robot import trained_camera_spec
+    from hybridnav.shipped import shipped_path
 
-    path = Path(path)
+    path = shipped_path(path)
     model, info = load_weights(path)  # refuses anything that is not a weights file
     meta, env = dict(info.get("meta") or {}), dict(info.get("env") or {})
     cam = trained_camera_spec(info, path)

@@ -20,6 +20,7 @@ import yaml
 from hybridnav.configs import check_keys
 from hybridnav.planners.neural.policy import PolicyConfig
 from hybridnav.rl.ppo import PPOConfig, _from_dict
+from hybridnav.shipped import config_path, config_presets
 from hybridnav.sim.env import EnvConfig
 from hybridnav.sim.render import CameraSpec
 
@@ -300,9 +301,10 @@ def load_train_config(
     ("section.key=value") and `fields_` (top-level keys; None values are ignored)."""
     d: dict[str, Any] = {}
     if path is not None:
-        p = Path(path)
+        p = config_path(path)
         if not p.is_file():
-            raise ConfigError(f"config file {p} not found (see configs/ for the presets)")
+            raise ConfigError(f"config file {path} not found; give a path or a shipped preset's "
+                              f"name ({', '.join(config_presets())})")
         try:
             d = yaml.safe_load(p.read_text()) or {}
         except yaml.YAMLError as exc:

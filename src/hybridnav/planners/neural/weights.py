@@ -22,6 +22,7 @@ from typing import Any
 import torch
 
 from hybridnav.planners.neural.policy import ActorCritic, PolicyConfig
+from hybridnav.shipped import shipped_path
 from hybridnav.sim.render import CameraSpec
 
 __all__ = [
@@ -110,8 +111,9 @@ def save_weights(
 
 def load_weights(path: str | Path, device: str | torch.device = "cpu") -> tuple[ActorCritic, dict]:
     """(model in eval mode, the file's dict without the state_dict) from a weights file or a
-    training checkpoint (which holds the same keys)."""
-    path = Path(path)
+    training checkpoint (which holds the same keys); a shipped name such as
+    ``weights/neural_world2.pt`` is found from any folder."""
+    path = shipped_path(path)
     if not path.is_file():
         raise WeightsError(f"weights file {path} not found; train one with `hybridnav train "
                            "neural` or use the shipped weights/neural_world2.pt")
