@@ -228,7 +228,7 @@ def switch_in_view(
 
 def write_switch_analysis(result: dict[str, Any], out: str | Path) -> dict[str, Path]:
     """switch_in_view.json, a Markdown table and a bar chart (PNG) of the rates."""
-    from PIL import Image, ImageDraw
+    from matplotlib.ticker import PercentFormatter
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -254,20 +254,22 @@ def write_switch_analysis(result: dict[str, Any], out: str | Path) -> dict[str, 
             md.append(f"| {name} | {v['steps']} | {v['episodes']} | {100 * v['neural_rate']:.1f} "
                       f"| [{100 * v['lo']:.1f}, {100 * v['hi']:.1f}] | {diff} |")
     paths["md"].write_text("\n".join(md) + "\n")
-    w, bar_h, left = 640, 18, 220
-    img = Image.new("RGB", (w, 30 + bar_h * len(rows)), "white")
-    dr = ImageDraw.Draw(img)
-    dr.text((8, 6), "share of steps given to the neural planner, by what is in view",
-            fill="black")  # fmt: skip
-    span = w - left - 20
-    x50 = left + span // 2
-    for i, (k, v) in enumerate(rows):
-        y = 26 + i * bar_h
-        dr.text((8, y + 3), k[:34], fill="black")
-        dr.rectangle([left, y + 3, left + int(span * v["neural_rate"]), y + bar_h - 3],
-                     fill=(70, 130, 200))  # fmt: skip
-        dr.line([left + int(span * v["lo"]), y + bar_h // 2, left + int(span * v["hi"]),
-                 y + bar_h // 2], fill="black", width=2)  # fmt: skip
-    dr.line([x50, 24, x50, img.height], fill=(160, 160, 160))
-    img.save(paths["png"])
+    from hybridnav.eval.charts import figure, rgb, to_image
+    from hybridnav.eval.viz import save_png
+
+    fig, ax = figure(680, 90 + 22 * max(len(rows), 1))
+    y = np.arange(len(rows))[::-1]
+    rates = np.array([100 * v["neural_rate"] for _, v in rows])
+    lo = rates - np.array([100 * v["lo"] for _, v in rows])
+    hi = np.array([100 * v["hi"] for _, v in rows]) - rates
+    ax.barh(y, rates, height=0.65, color=rgb((70, 130, 200)))
+    ax.errorbar(rates, y, xerr=[lo, hi], fmt="none", ecolor="black", lw=1.2, capsize=3)
+    ax.axvline(50, color="0.6", lw=0.8, ls="--")
+    ax.set_yticks(y, [k[:40] for k, _ in rows])
+    ax.set_xlim(0, 100)
+    ax.xaxis.set_major_formatter(PercentFormatter())
+    ax.set_xlabel(r"steps given to $\pi^n$ (95 % CI over episodes)", fontsize=8)
+    ax.set_title("share of steps given to the neural planner, by what is in view", fontsize=9)
+    ax.tick_params(labelsize=7)
+    save_png(to_image(fig), paths["png"])
     return paths

@@ -360,52 +360,42 @@ def _line_chart(
     ticks: Sequence[tuple[float, str]],
     strip: Sequence[tuple[float, float, tuple[int, int, int]]] = (),
     ref: tuple[float, str] | None = None,
+    xlabel: str = "steps into the episode",
 ) -> Any:
     """Lines of `series` over `xs` (the last series thick black: the change itself), a
     legend, x `ticks` (position, label), an optional strip of coloured spans under the
-    axis (x0, x1, colour) and a dotted reference level (value, label). PIL's built-in font
-    has no π or ℓ: the labels are ASCII."""
-    from PIL import Image, ImageDraw
+    axis (x0, x1, colour: the planner in charge) and a dotted reference level (value,
+    label)."""
+    from hybridnav.eval.charts import figure, rgb, to_image
 
-    w, h, left, right, top, bottom = 760, 360, 60, 190, 30, 46
-    img = Image.new("RGB", (w, h), "white")
-    dr = ImageDraw.Draw(img)
-    dr.text((left, 8), title, fill="black")
-    vals = [v for _, s in series for v in s] + ([ref[0]] if ref else [])
-    lo, hi = min(0.0, *vals), max(0.0, *vals)
-    hi = hi if hi > lo else lo + 1.0
-    x0, x1 = min(xs), max(xs)
-    x1 = x1 if x1 > x0 else x0 + 1.0
-
-    def px(x: float) -> float:
-        return left + (w - left - right) * (x - x0) / (x1 - x0)
-
-    def py(v: float) -> float:
-        return top + (h - top - bottom) * (hi - v) / (hi - lo)
-
-    dr.line([left, py(0), w - right, py(0)], fill=(170, 170, 170))
-    for v in (lo, hi):
-        dr.text((4, py(v) - 6), f"{v:+.1f}", fill="black")
+    fig, axes = figure(800, 400, nrows=2 if strip else 1, squeeze=False, sharex=True,
+                       gridspec_kw={"height_ratios": [14, 1] if strip else [1]})  # fmt: skip
+    ax = axes[0, 0]
+    ax.axhline(0.0, color="0.65", lw=0.8)
     if ref is not None:
-        for x in range(left, w - right, 8):
-            dr.line([x, py(ref[0]), x + 3, py(ref[0])], fill=(90, 90, 90))
-        dr.text((left + 4, py(ref[0]) + 2), ref[1], fill=(90, 90, 90))
-    for x, label in ticks:
-        dr.text((px(x) - 14, h - bottom + 14), label, fill="black")
-    for a, b, colour in strip:
-        dr.rectangle([px(a), h - bottom + 3, max(px(b), px(a) + 1), h - bottom + 10], fill=colour)
+        ax.axhline(ref[0], color="0.35", lw=1.0, ls=":", label=ref[1])
     for j, (label, s) in enumerate(series):
         total = j == len(series) - 1
-        colour = (0, 0, 0) if total else _COLOURS[j % len(_COLOURS)]
-        pts = [(px(x), py(v)) for x, v in zip(xs, s, strict=True)]
-        if len(pts) > 1:
-            dr.line(pts, fill=colour, width=4 if total else 2)
-        else:
-            dr.ellipse([pts[0][0] - 3, pts[0][1] - 3, pts[0][0] + 3, pts[0][1] + 3], fill=colour)
-        y = top + 16 * j
-        dr.rectangle([w - right + 12, y + 3, w - right + 26, y + 11], fill=colour)
-        dr.text((w - right + 32, y), label, fill="black")
-    return img
+        colour = "black" if total else rgb(_COLOURS[j % len(_COLOURS)])
+        ax.plot(xs, s, color=colour, lw=3.0 if total else 1.6, label=label,
+                marker="o" if len(xs) == 1 else None)  # fmt: skip
+    ax.set_title(title, fontsize=9)
+    ax.set_ylabel(r"share of $\ell_t - \ell_0$ (log-odds for $\pi^n$)", fontsize=8)
+    ax.set_xticks([x for x, _ in ticks], [label for _, label in ticks])
+    ax.tick_params(labelsize=7)
+    ax.grid(True, color="0.92", lw=0.6)
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
+    if strip:
+        band = axes[1, 0]
+        for a, b, colour in strip:
+            band.axvspan(a, max(b, a + 1), color=rgb(colour), lw=0)
+        band.set_yticks([])
+        band.set_ylabel("planner", fontsize=7, rotation=0, ha="right", va="center")
+        band.tick_params(labelsize=7)
+        band.set_xlabel(xlabel, fontsize=8)
+    else:
+        ax.set_xlabel(xlabel, fontsize=8)
+    return to_image(fig)
 
 
 def attribution_picture(result: dict[str, Any]) -> Any:
@@ -418,8 +408,8 @@ def attribution_picture(result: dict[str, Any]) -> Any:
     every = max(1, len(wins) // 6)
     ticks = [(i, label) for i, label in enumerate(result["windows"]) if i % every == 0]
     return _line_chart("what moves the switch's log-odds for the neural planner since the "
-                       "episode's first step (mean by window of steps)", xs, series,
-                       ticks)  # fmt: skip
+                       "episode's first step\n(mean by window of steps)", xs, series,
+                       ticks, xlabel="window of steps into the episode")  # fmt: skip
 
 
 def episode_attribution_picture(episode: dict[str, Any], names: Sequence[str]) -> Any:
@@ -442,9 +432,11 @@ def episode_attribution_picture(episode: dict[str, Any], names: Sequence[str]) -
     outcome = "success" if episode["success"] else "failure"
     base = rows[0]["baseline"]  # where the change reaches -l_0, p(π^n) is 0.5
     return _line_chart(f"episode {episode['episode_id']} ({episode['steps']} steps, {outcome}): "
-                       f"shares of the switch's log-odds change since step 0 (l_0 = {base:+.1f})",
+                       "shares of the switch's log-odds change since step 0\n"
+                       f"($\\ell_0$ = {base:+.1f}; under the axis: orange classical, "
+                       "blue $\\pi^n$)",
                        xs, series, ticks, strip,
-                       ref=(-base, "p(neural) = 0.5 above"))  # fmt: skip
+                       ref=(-base, r"p($\pi^n$) = 0.5 above"))  # fmt: skip
 
 
 def write_attribution(result: dict[str, Any], out: str | Path) -> dict[str, Path]:

@@ -17,8 +17,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from PIL import Image, ImageDraw, ImageFont
+from matplotlib.patches import Patch
+from matplotlib.ticker import PercentFormatter
+from PIL import Image
 
+from hybridnav.eval.charts import COLOURS, figure, rgb, to_image
 from hybridnav.eval.viz import save_png
 
 METRICS_FILE = "metrics.jsonl"
@@ -29,7 +32,7 @@ PANELS: tuple[tuple[str, str, bool], ...] = (
     ("spl", "SPL", True),
     ("episode_return", "episode return", True),
     ("episode_length", "episode length (steps)", True),
-    ("neural_share", "share of steps given to pi^n", False),
+    ("neural_share", r"share of steps given to $\pi^n$", False),
     ("entropy", "policy entropy", False),
     ("policy_loss", "PPO policy loss", False),
     ("value_loss", "value loss", False),
@@ -38,9 +41,7 @@ PANELS: tuple[tuple[str, str, bool], ...] = (
     ("steps_per_s", "env steps / s", False),
     ("lr", "learning rate", False),
 )
-COLOURS = ((31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189), (255, 127, 14),
-           (23, 190, 207), (140, 86, 75), (227, 119, 194))  # fmt: skip
-PANEL_W, PANEL_H, MARGIN = 300, 170, 34
+PANEL_W, PANEL_H = 330, 210
 
 
 def read_metrics(run: str | Path) -> list[dict[str, Any]]:
@@ -93,99 +94,78 @@ def _series(rows: list[dict[str, Any]], key: str) -> tuple[np.ndarray, np.ndarra
     return x, y
 
 
-def _fmt(v: float) -> str:
-    if v == 0 or not math.isfinite(v):
-        return "0" if v == 0 else "-"
-    a = abs(v)
-    if a >= 1000:
-        return f"{v / 1000:.0f}k" if a >= 10000 else f"{v / 1000:.1f}k"
-    if a >= 10:
-        return f"{v:.0f}"
-    if a >= 0.01:
-        return f"{v:.2f}"
-    return f"{v:.1e}"
+# units of the figures whose title does not carry them (the y-axis label)
+_UNITS = {"success": "share of episodes", "spl": "SPL", "episode_return": "return",
+          "episode_length": "steps", "neural_share": "share of steps",
+          "steps_per_s": "env steps / s"}  # fmt: skip
+IMITATION_SHADE = (236, 236, 236)
 
 
 def _panel(
+    ax: Any,
     title: str,
     runs: list[tuple[list[dict[str, Any]], tuple[int, int, int]]],
     key: str,
     smooth: int,
     smoothed: bool,
-    x_max: float,
-) -> Image.Image | None:
+) -> bool:
+    """Draw figure `key` of every run into `ax`; False (nothing drawn) where no run logged
+    it (e.g. bc_loss of a run without imitation)."""
     data = [(_series(rows, key), rows, c) for rows, c in runs]
-    ys = np.concatenate([y for (_, y), _, _ in data])
-    if not np.isfinite(ys).any():
-        return None  # nobody logged it (e.g. bc_loss of a run without imitation)
-    lo, hi = float(np.nanmin(ys)), float(np.nanmax(ys))
-    if key in ("success", "spl", "neural_share"):
-        lo, hi = min(lo, 0.0), max(hi, 1.0)
-    if hi - lo < 1e-12:
-        lo, hi = lo - 1.0, hi + 1.0
-    img = Image.new("RGB", (PANEL_W, PANEL_H), "white")
-    d = ImageDraw.Draw(img)
-    font = ImageFont.load_default()
-    x0, x1, y0, y1 = MARGIN, PANEL_W - 8, 16, PANEL_H - 18
-
-    def px(x: float) -> float:
-        return x0 + (x1 - x0) * x / max(x_max, 1.0)
-
-    def py(y: float) -> float:
-        return y1 - (y1 - y0) * (y - lo) / (hi - lo)
-
+    if not any(np.isfinite(y).any() for (_, y), _, _ in data):
+        return False
     for (x, _), rows, _ in data:  # the imitation phase, shaded
         imi = [float(r["env_steps"]) for r in rows if r.get("phase") == "imitation"]
         if imi:
             start = min(imi) - (x[1] - x[0] if x.size > 1 else 0)
-            d.rectangle([px(max(start, 0)), y0, px(max(imi)), y1], fill=(236, 236, 236))
-    d.rectangle([x0, y0, x1, y1], outline=(150, 150, 150))
+            ax.axvspan(max(start, 0.0), max(imi), color=rgb(IMITATION_SHADE), lw=0, zorder=0)
     for (x, y), _, colour in data:
         keep = np.isfinite(y)
-        pts = [(px(a), py(b)) for a, b in zip(x[keep], y[keep], strict=True)]
-        faint = tuple(int(c + (255 - c) * 0.55) for c in colour) if smoothed else colour
-        if len(pts) > 1:
-            d.line(pts, fill=faint, width=1)
-        elif pts:
-            d.ellipse([pts[0][0] - 2, pts[0][1] - 2, pts[0][0] + 2, pts[0][1] + 2], fill=faint)
+        ax.plot(x[keep], y[keep], color=rgb(colour), lw=1.0 if smoothed else 2.0,
+                alpha=0.45 if smoothed else 1.0, marker="o" if keep.sum() == 1 else None,
+                ms=3)  # fmt: skip
         if smoothed and keep.sum() > 1:
             m = running_mean(y, smooth)
             ok = np.isfinite(m)
-            d.line([(px(a), py(b)) for a, b in zip(x[ok], m[ok], strict=True)], fill=colour,
-                   width=2)  # fmt: skip
-    d.text((x0, 2), title, fill="black", font=font)
-    d.text((2, y0), _fmt(hi), fill=(90, 90, 90), font=font)
-    d.text((2, y1 - 10), _fmt(lo), fill=(90, 90, 90), font=font)
-    d.text((x0, y1 + 3), "0", fill=(90, 90, 90), font=font)
-    label = f"{_fmt(x_max)} env steps"
-    d.text((x1 - 6 * len(label), y1 + 3), label, fill=(90, 90, 90), font=font)
-    return img
+            ax.plot(x[ok], m[ok], color=rgb(colour), lw=2.2)
+    if key in ("success", "spl", "neural_share"):
+        ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title, fontsize=9)
+    ax.set_ylabel(_UNITS.get(key, ""), fontsize=8)
+    ax.set_xlabel("env steps", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+    ax.grid(True, color="0.9", lw=0.6)
+    return True
 
 
 def curves_picture(
     runs: Sequence[tuple[str, list[dict[str, Any]]]], smooth: int = 5, columns: int = 3
 ) -> Image.Image:
-    """The panels of every figure some run logged, `columns` to a row, a legend on top."""
+    """The panels of every figure some run logged, `columns` to a row, a legend on top
+    (thin lines: the logged windows; thick: their running mean over `smooth` updates; grey
+    span: the imitation phase)."""
     if not runs:
         raise ValueError("no runs to draw")
     coloured = [(rows, COLOURS[i % len(COLOURS)]) for i, (_, rows) in enumerate(runs)]
+    logged = [(key, title, sm) for key, title, sm in PANELS
+              if any(np.isfinite(_series(rows, key)[1]).any() for rows, _ in coloured)]
+    n_rows = max(1, math.ceil(len(logged) / columns))
+    fig, axes = figure(PANEL_W * columns, 40 + 16 * len(runs) + PANEL_H * n_rows,
+                       nrows=n_rows, ncols=columns, squeeze=False)  # fmt: skip
+    flat = list(axes.flat)
     x_max = max(float(r["env_steps"]) for _, rows in runs for r in rows)
-    panels = [p for key, title, sm in PANELS
-              if (p := _panel(title, coloured, key, smooth, sm, x_max)) is not None]  # fmt: skip
-    legend_h = 14 * len(runs) + 8
-    n_rows = math.ceil(len(panels) / columns)
-    out = Image.new("RGB", (PANEL_W * columns, legend_h + PANEL_H * n_rows), "white")
-    d = ImageDraw.Draw(out)
-    font = ImageFont.load_default()
-    for i, (name, rows) in enumerate(runs):
-        colour = COLOURS[i % len(COLOURS)]
-        d.rectangle([8, 6 + 14 * i, 22, 14 + 14 * i], fill=colour)
-        imitating = sum(r.get("phase") == "imitation" for r in rows)
-        d.text((28, 4 + 14 * i), f"{name}: {len(rows)} updates, {rows[-1]['env_steps']} steps "
-               f"({imitating} imitating; shaded)", fill="black", font=font)  # fmt: skip
-    for i, p in enumerate(panels):
-        out.paste(p, ((i % columns) * PANEL_W, legend_h + (i // columns) * PANEL_H))
-    return out
+    for ax, (key, title, sm) in zip(flat, logged, strict=False):
+        _panel(ax, title, coloured, key, smooth, sm)
+        ax.set_xlim(0, max(x_max, 1.0))
+    for ax in flat[len(logged):]:
+        ax.set_visible(False)
+    handles = [Patch(color=rgb(c)) for _, c in coloured]
+    labels = [f"{name}: {len(rows)} updates, {rows[-1]['env_steps']:,} env steps "
+              f"({sum(r.get('phase') == 'imitation' for r in rows)} imitating, shaded)"
+              for name, rows in runs]  # fmt: skip
+    fig.legend(handles, labels, loc="outside upper left", fontsize=8, frameon=False)
+    return to_image(fig)
 
 
 def write_curves(
@@ -225,40 +205,27 @@ def handover_picture(profiles: Sequence[tuple[str, list[dict[str, Any]]]]) -> Im
     counts in grey bars behind them (how many episodes were still running there)."""
     if not profiles:
         raise ValueError("no switch runs to draw")
-    w_img, h_plot, top = 560, 240, 14 * len(profiles) + 10
-    img = Image.new("RGB", (w_img, top + h_plot + 40), "white")
-    d = ImageDraw.Draw(img)
-    font = ImageFont.load_default()
-    x0, x1, y0, y1 = 40, w_img - 12, top + 8, top + h_plot
-    x_max = max(w["to"] + 1 for _, ws in profiles for w in ws)
-    most = max(w["steps"] for _, ws in profiles for w in ws)
-
-    def px(x: float) -> float:
-        return x0 + (x1 - x0) * x / x_max
-
-    def py(y: float) -> float:
-        return y1 - (y1 - y0) * y
-
-    for w in profiles[0][1]:  # the first switch's step counts, as a backdrop
-        bar = 0.25 * w["steps"] / most
-        d.rectangle([px(w["from"]) + 1, py(bar), px(w["to"] + 1) - 1, y1], fill=(232, 232, 232))
-    d.rectangle([x0, y0, x1, y1], outline=(150, 150, 150))
-    for frac in (0.25, 0.5, 0.75):
-        d.line([(x0, py(frac)), (x1, py(frac))], fill=(215, 215, 215))
+    fig, ax = figure(620, 300 + 16 * len(profiles))
+    counts = ax.twinx()
+    ws0 = profiles[0][1]
+    counts.bar([w["from"] for w in ws0], [w["steps"] for w in ws0],
+               width=[w["to"] + 1 - w["from"] for w in ws0], align="edge",
+               color="0.9", lw=0)  # fmt: skip
+    counts.set_ylabel(f"steps taken per window ({profiles[0][0]})", fontsize=8, color="0.45")
+    counts.tick_params(labelsize=7, colors="0.45")
+    ax.set_zorder(counts.get_zorder() + 1)
+    ax.patch.set_visible(False)  # the bars show through behind the lines
     for i, (name, ws) in enumerate(profiles):
-        colour = COLOURS[i % len(COLOURS)]
-        pts = [(px((w["from"] + w["to"] + 1) / 2), py(w["neural_share"])) for w in ws]
-        if len(pts) > 1:
-            d.line(pts, fill=colour, width=2)
-        for x, y in pts:
-            d.ellipse([x - 2, y - 2, x + 2, y + 2], fill=colour)
-        d.rectangle([8, 6 + 14 * i, 22, 14 + 14 * i], fill=colour)
-        d.text((28, 4 + 14 * i), name, fill="black", font=font)
-    d.text((4, y0 - 4), "100%", fill=(90, 90, 90), font=font)
-    d.text((16, y1 - 10), "0%", fill=(90, 90, 90), font=font)
-    d.text((x0, y1 + 4), "0", fill=(90, 90, 90), font=font)
-    label = f"{x_max} steps into the episode"
-    d.text((x1 - 6 * len(label), y1 + 4), label, fill=(90, 90, 90), font=font)
-    d.text((x0, y1 + 20), "pi^n's share of each switch's decisions; grey: steps taken "
-           "(first switch)", fill=(90, 90, 90), font=font)  # fmt: skip
-    return img
+        mid = [(w["from"] + w["to"] + 1) / 2 for w in ws]
+        ax.plot(mid, [100 * w["neural_share"] for w in ws], color=rgb(COLOURS[i % len(COLOURS)]),
+                lw=2.2, marker="o", ms=3.5, label=name)  # fmt: skip
+    ax.set_ylim(0, 100)
+    ax.set_xlim(0, max(w["to"] + 1 for _, ws in profiles for w in ws))
+    ax.yaxis.set_major_formatter(PercentFormatter())
+    ax.set_ylabel(r"decisions given to $\pi^n$", fontsize=8)
+    ax.set_xlabel("steps into the episode", fontsize=8)
+    ax.set_title(r"when each switch trusts $\pi^n$", fontsize=9)
+    ax.tick_params(labelsize=7)
+    ax.grid(True, axis="y", color="0.85", lw=0.6)
+    fig.legend(loc="outside upper left", fontsize=8, frameon=False)
+    return to_image(fig)

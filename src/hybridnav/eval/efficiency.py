@@ -195,30 +195,31 @@ _COLOURS = {
 
 
 def _picture(result: dict[str, Any], path: Path) -> None:
-    """One bar of 100 points: the SPL kept, then each part lost, with a legend."""
-    from PIL import Image, ImageDraw
+    """One bar of 100 points: the SPL kept, then each part lost, each with its bootstrap
+    interval in the legend."""
+    from hybridnav.eval.charts import figure, rgb, to_image
+    from hybridnav.eval.viz import save_png
 
-    w, left, bar_y, bar_h = 720, 10, 30, 34
-    img = Image.new("RGB", (w, 70 + 18 * (len(PARTS) + 1)), "white")
-    dr = ImageDraw.Draw(img)
-    dr.text((left, 8), f"where the SPL goes: {result['agent']}, {result['episodes']} episodes "
-            f"(100 points = every episode on its geodesic)", fill="black")  # fmt: skip
-    span = w - 2 * left
-    parts = [("spl", result["spl"]["value"], "SPL")] + [
-        (k, result["lost"][k]["value"], "lost: " + _LABELS[k].format(near=result["near_m"]))
+    parts = [("spl", result["spl"], "SPL kept")] + [
+        (k, result["lost"][k], "lost: " + _LABELS[k].format(near=result["near_m"]))
         for k in PARTS
     ]
-    x = float(left)
-    for key, v, _ in parts:
-        x1 = x + span * max(v, 0.0)
-        if x1 - x >= 1:
-            dr.rectangle([int(x), bar_y, int(x1), bar_y + bar_h], fill=_COLOURS[key])
-        x = x1
-    for i, (key, v, label) in enumerate(parts):
-        y = bar_y + bar_h + 10 + 18 * i
-        dr.rectangle([left, y + 2, left + 12, y + 12], fill=_COLOURS[key])
-        dr.text((left + 20, y), f"{100 * v:5.1f}  {label}", fill="black")
-    img.save(path)
+    fig, ax = figure(760, 230)
+    left = 0.0
+    for key, c, label in parts:
+        v = 100 * max(c["value"], 0.0)
+        ax.barh([0], [v], left=left, height=0.6, color=rgb(_COLOURS[key]),
+                label=f"{label}: {v:.1f} [{100 * c['lo']:.1f}, {100 * c['hi']:.1f}]")  # fmt: skip
+        left += v
+    ax.set_xlim(0, 100)
+    ax.set_yticks([])
+    ax.set_xlabel("points of SPL (100: every episode solved on its geodesic; 95 % CI)",
+                  fontsize=8)  # fmt: skip
+    ax.set_title(f"where the SPL goes: {result['agent']}, {result['episodes']} episodes",
+                 fontsize=9)  # fmt: skip
+    ax.tick_params(labelsize=7)
+    fig.legend(loc="outside lower center", ncol=2, fontsize=8, frameon=False)
+    save_png(to_image(fig), path)
 
 
 def write_spl_breakdown(result: dict[str, Any], out: str | Path) -> dict[str, Path]:
