@@ -61,7 +61,7 @@ def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
             "run": str(run)}  # fmt: skip
 
 
-# The network's options that the paper does not have, and what each changes (README,
+# The network's options that the paper does not have, and what each changes (docs/usage.md,
 # "Training"); a manifest lists those a shipped file uses, so its numbers are not quoted
 # as the paper's method.
 _NOT_IN_PAPER = {

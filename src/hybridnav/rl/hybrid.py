@@ -12,7 +12,7 @@ Optional warm start (`imitation.steps > 0`): teacher "fallback", the `FallbackSw
 switch can learn it), or teacher "oracle": DAgger from the oracle switch
 (`hybridnav.planners.hybrid.OracleSwitch`). Where the two proposals differ and the true
 geodesic field prefers one (`proposal_scores`, computed in the envs), that planner is the
-label; elsewhere there is none. PPO alone settles on "always classical" (README, Table II),
+label; elsewhere there is none. PPO alone settles on "always classical" (docs/experiments.md),
 although the oracle switch shows the headroom of trusting π^n at the right steps.
 """
 

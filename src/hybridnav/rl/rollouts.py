@@ -7,9 +7,9 @@ value, then the reward and `done` of the step. `hidden0` is each env's recurrent
 before step 0, which is all a minibatch of whole env sequences needs to replay the GRU.
 
 GAE (Schulman et al. 2016) with the episode boundaries: a done step does not bootstrap from
-the next one. Time-limit truncation bootstraps from the value of the truncated step's last
-observation when the caller gives it (`truncation_values`), as the bootstrap of an episode
-that would have gone on.
+the next one. The trainer passes a time-limit truncation as done too (as habitat-baselines
+does), so a truncated episode's last step does not bootstrap either; `last_values` only
+closes the rollout's open episodes.
 """
 
 from __future__ import annotations

@@ -761,7 +761,7 @@ class VectorEnv:
         self, w: int, doing: str, timeout: float | None = -1.0, ready: bool = False
     ) -> Any:
         """Worker w's next reply. `ready`: a poll has just seen its pipe (or its end), so
-        it is read without polling again (~3 us less per reply in `step_wait_any`)."""
+        it is read without polling again (one poll less per reply in `step_wait_any`)."""
         conn = self._conns[w]
         if isinstance(conn, _ParentBlock):  # runs the block's command here and now
             status, payload = conn.recv()

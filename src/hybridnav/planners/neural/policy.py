@@ -55,8 +55,8 @@ class PolicyConfig:
     embedding of G_t to the GRU, as habitat-baselines' PointNav net does (the paper's formula
     reads G_t in the heads only, the default). The goal's change from step to step then tells
     the state what the agent just did when a_{t-1} is hidden from it (DAgger with
-    `imitation.hide_prev_action`). In a 169k-step CPU run it did not cure the learner's
-    dithering (README, "Shipped weights"); it is kept as an option, not a default.
+    `imitation.hide_prev_action`). On the CPU preset it did not cure the learner's dithering
+    (docs/neural_planner.md); it is kept as an option, not a default.
     `proposals` (switches only; not in the paper): the heads also read the two planners'
     proposals (a^c_t, a^n_t), one-hot beside G_t, so that π^h can refuse one proposal of a
     planner it otherwise trusts (a STOP short of the goal); the paper's π^h sees neither.
@@ -81,14 +81,13 @@ class PolicyConfig:
     training and at evaluation) wherever the goal sensor reads the goal farther than this, in
     metres. Set it to the success radius (0.2): the sensor's ρ is Euclidean and success is
     geodesic ≤ 0.2 m, so the mask never forbids a STOP that would succeed. Why: a CPU-trained
-    π^n with the memory ring gets near the goal but half its failures are STOPs a median
-    0.8 m short (README, "Shipped weights"); the classical planner stops by the same
-    sensor.
+    π^n with the memory ring gets near the goal, but many of its failures are STOPs short
+    of it (docs/neural_planner.md); the classical planner stops by the same sensor.
     `clock` (not in the paper; off by default): the share of the episode's step budget
     already spent (steps taken / max_steps, in [0, 1]) joins G_t — what a robot's clock
     tells it. Why: the classical planner's failures are episodes it wanders through until
     the step limit, and a switch that hands π^n the rest of any episode after half the
-    budget (`FallbackSwitch`) beats both planners on all of val (README, Table II), a rule
+    budget (`FallbackSwitch`) beats both planners in world 1 (docs/results.md), a rule
     a switch can only learn if it knows the time. The planners and the switch trainer count
     the steps themselves (`NeuralPlanner`, `NeuralTrainer`), so no env sensor is needed."""
 
