@@ -208,11 +208,15 @@ def test_the_val_split_is_still_the_one_the_results_ran_on(world: int, tmp_path)
     assert _episodes_digest(episodes) == digests.pop()
 
 
-TABLE3 = "### Table III: what the switch reads"
+# each folder's Table III (in docs/results.md)
+TABLE3 = {"val_redwood+": "### Table III: what the switch reads",
+          "world2_val_redwood+": "### World 2, Table III: what the switch reads"}  # fmt: skip
 # Table III's row labels (up to " (" or the end) and the switch input their runs record
 TABLE3_INPUTS = {"RGB-D + proposals": "rgb-d+proposals",
                  "RGB-D + Egomap* + proposals": "rgb-d+egomap*+proposals",
-                 "Egomap* + proposals": "egomap*+proposals"}  # fmt: skip
+                 "Egomap* + proposals": "egomap*+proposals",
+                 "RGB-D": "rgb-d", "RGB-D + Egomap*": "rgb-d+egomap*", "Egomap*": "egomap*",
+                 "RGB-D + proposals + clock": "rgb-d+proposals+clock"}  # fmt: skip
 
 
 @pytest.mark.parametrize("folder", TABLE2_FOLDERS)
@@ -224,7 +228,7 @@ def test_readme_table3_is_what_the_committed_runs_say(folder: str):
     if not any("egomap" in _switch_input(s) for s in hybrids):
         pytest.skip(f"{folder}/ holds no Egomap* variant of the switch")
     rows = {TABLE3_INPUTS[label.split(" (")[0]]: cells
-            for label, *cells in _readme_table(TABLE3, "the switch reads")
+            for label, *cells in _readme_table(TABLE3[folder], "the switch reads")
             if cells[0] != "being measured"}  # being measured: its run is not committed yet
     by_input = {}
     for s in hybrids:
