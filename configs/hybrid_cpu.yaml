@@ -1,8 +1,8 @@
 # The high-level switch π^h, sized for 2 CPU cores: the architecture of the CPU neural
 # planner (its visual encoder starts from π^n's), trained on the custom split (which π^n
 # never saw), π^n frozen, π^c fixed, 12 envs per batch as in the paper, with Redwood+ depth
-# noise (the paper also trains with it). 60 updates (46,080 steps, ~11 min on 2 cores with
-# the sim-eval camera):
+# noise (the paper also trains with it). 60 updates (46,080 steps, with the sim-eval
+# camera):
 #   hybridnav train hybrid --config configs/hybrid_cpu.yaml --neural weights/neural_cpu.pt
 # It reads the clock (`policy.clock`, not in the paper: steps taken / max_steps) and the two
 # proposals (`policy.proposals`, not in the paper). The first 38,400 steps are a DAgger warm
@@ -13,7 +13,8 @@
 # would go unseen) and no previous decision shown (imitation.hide_prev_action: with it the
 # switch learns to repeat its last decision, the copycat shortcut); the last 12,288
 # labelled steps replayed. PPO, at a tenth of the paper's learning rate, the last 7,680
-# steps (at the paper's rate its 10 updates undid the warm start). README, "Measured".
+# steps (at the paper's rate its 10 updates undid the warm start; docs/experiments.md,
+# "Table II with the shipped weights").
 # The camera is the shipped π^n's (sim-eval, 64x64 input).
 seed: 0
 total_steps: 46080

@@ -6,20 +6,19 @@
 # obstacles of its own depth-and-odometry map (docs/neural_planner.md); STOP is masked until
 # the goal sensor reads it within the success radius; the renderer skips back faces.
 # `python benchmarks/train.py` times this file (issue 5: >= 500 env steps/s on 2 cores).
-# What it reached (weights/candidates/neural_cpu_fast.json has the exact commands; the first
+# Its candidate (weights/candidates/neural_cpu_fast.json has the exact commands; the first
 # four ran with configs/neural_cpu_v1.yaml and these values as --set overrides, without
-# culling): 86.2 % / SPL 0.619 on all of val without noise after these 2.0M steps, 88.7 % /
-# SPL 0.667 after a 300k-step fine-tune from its weights (2.6 h in all, beside other jobs),
-# 91.9 % / SPL 0.685 after a second one with this file as it is (12 min, PPO at 413 steps/s),
-# and 94.6 % / SPL 0.715 after a third, 1.5M steps (23 min at ~1,200 steps/s on a fast day):
+# culling) trained these 2.0M steps, a 300k-step fine-tune from its weights, a second one
+# with this file as it is, and a third of 1.5M steps; what each reached on val is in
+# docs/reproduce.md ("The speed-sized preset"). The fine-tunes with this file:
 #   hybridnav train neural --config configs/neural_cpu.yaml --out runs/neural_cpu_ft \
 #     --set init_weights=runs/neural_cpu/weights.pt --set total_steps=300000 \
 #     --set imitation.steps=0 --set ppo.lr=1.0e-4 --set ppo.linear_lr_decay=true
 #   hybridnav train neural --config configs/neural_cpu.yaml --out runs/neural_cpu_ft3 \
 #     --set init_weights=runs/neural_cpu_ft/weights.pt --set total_steps=1500000 \
 #     --set imitation.steps=0 --set ppo.lr=2.5e-4 --set ppo.linear_lr_decay=true --set seed=4
-# The shipped weights/neural_cpu.pt (89.2 % / SPL 0.702) is configs/neural_cpu_v1.yaml with
-# the overrides in its manifest (sim-eval camera at 64x64, base width 8, 5.4 h).
+# The shipped weights/neural_cpu.pt is configs/neural_cpu_v1.yaml with the overrides in its
+# manifest (sim-eval camera at 64x64, base width 8).
 # `hybridnav train neural --config configs/neural_cpu.yaml`
 seed: 0
 total_steps: 2000000
@@ -45,7 +44,7 @@ env:
   depth_noise: none
   render_threads: 0
   episodes_per_goal: 4
-  # ~1/3 off a frame; ~1 pixel in 40,000 differs from the default renderer's (docs)
+  # a cheaper frame; a rare pixel differs from the default renderer's (docs)
   cull_back_faces: true
 policy:
   rgb: true

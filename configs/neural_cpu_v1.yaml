@@ -7,13 +7,14 @@
 # of 256, and a DAgger warm start before PPO (the shipped checkpoint is trained with PPO
 # after it). The teacher is the classical planner, which sees what the learner sees: a run
 # imitating the privileged oracle learned to ignore the goal and dither (see issue 5).
-# This file as it is (640k steps: 600k DAgger + 40k PPO, ~70 min) is the recipe of the
-# first shipped planner, a copycat that repeats its last action (0-5 % alone), and what
-# `python benchmarks/train.py` times. The shipped weights/neural_cpu.pt is this file with
+# This file as it is (640k steps: 600k DAgger + 40k PPO) is the recipe of the first
+# shipped planner, a copycat that repeats its last action (it fails almost every episode
+# alone), and what `python benchmarks/train.py` times. The shipped weights/neural_cpu.pt is
+# this file with
 # the overrides in weights/neural_cpu.json ("trained_by"): the sim-eval camera at 64x64,
 # hidden a_{t-1} while imitating, DAgger replay, depth scan, odometry, memory ring and the
-# STOP mask: 240k DAgger and 1.66M PPO steps over eight command lines, 321 min (89.2 % /
-# SPL 0.702 on val; README "Shipped weights", docs/reproduce.md).
+# STOP mask: 240k DAgger and 1.66M PPO steps over eight command lines (its scores on val:
+# docs/usage.md, "Shipped weights"; docs/reproduce.md).
 # `hybridnav train neural --config configs/neural_cpu.yaml`
 seed: 0
 total_steps: 640000

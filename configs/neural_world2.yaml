@@ -31,7 +31,7 @@ env:
   depth_noise: redwood+    # the noise it is tested with (the paper trains π^n with it too)
   render_threads: 0
   episodes_per_goal: 4
-  # ~1/3 off a frame; ~1 pixel in 40,000 differs from the default renderer's (docs)
+  # a cheaper frame; a rare pixel differs from the default renderer's (docs)
   cull_back_faces: true
 policy:
   rgb: true

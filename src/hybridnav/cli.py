@@ -1083,8 +1083,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: the one the weights were trained with; locobot for agents "
                         "without weights)")  # fmt: skip
     v.add_argument("--cull-back-faces", action="store_true",
-                   help="render generated scenes without their opaque back faces (~1/3 off a "
-                        "frame; ~1 pixel in 40,000 differs, so results differ from runs "
+                   help="render generated scenes without their opaque back faces (a cheaper "
+                        "frame; a rare pixel differs, so results differ from runs "
                         "without it; as `env.cull_back_faces` in training)")  # fmt: skip
     v.add_argument("--out", default="runs/eval", help="run folder (episodes.jsonl, summary.json)")
     v.add_argument("--seed", type=int, default=0, help="seeds every episode's noise")
@@ -1226,8 +1226,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also unfinished evaluations (no summary.json yet), over the episodes "
                         "they have recorded: a look at a long run while it goes on")  # fmt: skip
     r.add_argument("--spl", action="store_true",
-                   help="add where each run's SPL goes (`analyze --spl` of every run: about "
-                        "2 minutes per 1,000 episodes)")  # fmt: skip
+                   help="add where each run's SPL goes (`analyze --spl` of every run, which "
+                        "takes a while on long runs)")  # fmt: skip
     r.add_argument("--pictures", type=int, default=3,
                    help="episodes drawn per setting (Fig. 4 paths; a hybrid's Fig. 6 rollout "
                         "and its failures); 0: tables only")  # fmt: skip

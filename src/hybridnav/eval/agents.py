@@ -50,8 +50,8 @@ def weights_digest(path: str | Path) -> str:
 
 def torch_threads() -> int:
     """PyTorch threads for an agent's network: $HYBRIDNAV_TORCH_THREADS, default 1. A batch
-    of one gains little from two (10.9 -> 7.5 ms a step measured), and two threads become
-    ~10x slower whenever another job (a worker, a training run) holds a core."""
+    of one gains little from two, and two threads become far slower whenever another job
+    (a worker, a training run) holds a core (docs/benchmarks.md)."""
     import os
 
     import torch

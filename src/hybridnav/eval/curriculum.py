@@ -1,12 +1,13 @@
 """Datasets of the episodes an agent found hard, for training on them more often.
 
 A switch can only learn when to leave the classical planner from episodes where leaving it
-pays, and those are rare (the classical planner fails about 4 % of val episodes under
-Redwood+). `hard_dataset` reads evaluation runs on a dataset or split, picks the episodes
-that failed (or scored an SPL below a threshold) in any of them, and writes a Habitat
-PointNav dataset with the split's episodes plus extra copies of the hard ones (or the hard
-ones alone). The trainer shuffles a dataset's episodes, so `repeat` copies make a hard
-episode `repeat` times as likely; each copy has its own id, hence its own noise seed.
+pays, and those are rare (the classical planner fails few val episodes under Redwood+:
+docs/results.md, Table I). `hard_dataset` reads evaluation runs on a dataset or split,
+picks the episodes that failed (or scored an SPL below a threshold) in any of them, and
+writes a Habitat PointNav dataset with the split's episodes plus extra copies of the hard
+ones (or the hard ones alone). The trainer shuffles a dataset's episodes, so `repeat`
+copies make a hard episode `repeat` times as likely; each copy has its own id, hence its
+own noise seed.
 """
 
 from __future__ import annotations

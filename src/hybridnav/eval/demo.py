@@ -1,5 +1,5 @@
-"""The README's main job: classical, neural and hybrid agents on val with Redwood+ noise,
-the paper's Table II, and a report with trajectory pictures.
+"""The main job (`hybridnav demo`): classical, neural and hybrid agents on val with
+Redwood+ noise, the paper's Table II, and a report with trajectory pictures.
 
 `run_demo` evaluates each agent of `DEMO_AGENTS` on `episodes` val episodes spread evenly
 over the split (`evaluate(spread=True)`: the split lists its episodes scene by scene)

@@ -2,7 +2,7 @@
 
 Why: SPL = (1/N) Σ S_i l_i / max(p_i, l_i) mixes two failings: episodes not solved (each
 costs 1/N of SPL) and solved episodes walked the long way ((p_i − l_i) / p_i each). A planner
-that solves 89 % of its episodes at SPL 0.69 loses 0.11 to the first and 0.20 to the second;
+that solves 90 % of its episodes at SPL 0.70 loses 0.10 to the first and 0.20 to the second;
 what to change depends on which, and on *where* the extra metres are walked. This replays an
 evaluation's recorded actions in the same env (same seed: the same trajectory, actuation
 noise included; only the goal sensor is on, so nothing is rendered and no network runs),

@@ -40,7 +40,7 @@ def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
         mult = float(env.get("actuation_noise_multiplier", 1.0))
         if mult != 1.0:  # e.g. Habitat Challenge 2020's 0.5; written exactly, so it reproduces
             cmd += f" --actuation-multiplier {format_multiplier(mult)}"
-    if env.get("cull_back_faces"):  # the renderer's opt-in: ~1 pixel in 40,000 differs
+    if env.get("cull_back_faces"):  # the renderer's opt-in: a rare pixel differs
         cmd += " --cull-back-faces"
     opts = s.get("agent_options", {})
     if "switch_weights" in opts:  # a hybrid: these weights are its switch

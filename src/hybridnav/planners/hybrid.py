@@ -99,7 +99,7 @@ class FallbackSwitch:
     `beyond` > 0, the goal sensor's distance: after the clock, π^n only while the goal is
     farther than `beyond` metres. A late episode that has come near the goal is more often
     one the classical planner still finishes; its failures are mostly far from the goal at
-    the hand-over. (Measured under actuation noise, D = 5 m did worse than the classical
+    the hand-over. (Under actuation noise, D = 5 m did worse than the classical
     planner: near D the two planners take turns; docs/experiments.md.)"""
 
     def __init__(self, after_steps: int = 250, beyond: float = 0.0) -> None:
@@ -220,7 +220,7 @@ class OracleSwitch:
     `sticky`: the margin protects whichever planner drives (the classical one at the start
     of an episode) — hysteresis. Without it, two planners that disagree on which way to
     turn can be picked in turn, step after step, and the agent turns back and forth on the
-    spot until it times out (with a 0.05 m margin this happened in 4 of 25 val episodes)."""
+    spot until it times out (with a 0.05 m margin this happened on val episodes)."""
 
     def __init__(self, env: PointNavEnv, turn_cost: float = 0.01, margin: float = 0.0,
                  sticky: bool = False) -> None:  # fmt: skip

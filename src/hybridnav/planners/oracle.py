@@ -20,14 +20,13 @@ Under actuation noise, the best heading can flip between two near-equal neighbou
 the oracle then never reverses its previous turn unless the reversal is clearly better,
 which keeps it from dithering left-right. LoCoBot's noise drifts a step by ~15 cm
 sideways (1σ), which no look-ahead can foresee; `clearance` (off by default, because it
-lengthens noiseless paths) makes the oracle keep that much room to obstacles, which
-measured with clearance=0.2 on 30 val episodes halves the collisions (24 -> 13 per
-episode) at a small cost in SPL (0.53 -> 0.49 noisy, 0.98 -> 0.96 noiseless).
+lengthens noiseless paths) makes the oracle keep that much room to obstacles, which cuts
+the collisions under noise at a small cost in SPL (noisy or noiseless).
 
 Known limit: where the geodesic runs through a passage of the grid only one cell wide,
 the agent would have to walk exactly along a grid axis, which its 10° headings almost
-never allow; the oracle then pushes against the passage's mouth until max_steps (3 of
-the 994 default val episodes).
+never allow; the oracle then pushes against the passage's mouth until max_steps (a few
+of the default val episodes).
 """
 
 from __future__ import annotations

@@ -150,8 +150,8 @@ class TrainConfig:
     checkpoints; every env restarts its episode there (seeded from the run seed and the
     update), which is what makes a resumed run identical to an uninterrupted one.
     snapshot_every: every N updates (a multiple of checkpoint_every; None: never) also
-    write the policy as ``weights.update<U>.pt``. Rounds of PPO move SPL by ±2 points either
-    way, so the last weights are not always the best: snapshots let a run's own points be
+    write the policy as ``weights.update<U>.pt``. Rounds of PPO move SPL up or down, so
+    the last weights are not always the best: snapshots let a run's own points be
     compared on a split it did not train on (custom for π^n; never val, which reports)."""
 
     seed: int = 0

@@ -41,9 +41,9 @@ MAX_CELLS = 25_000_000  # a grid larger than this almost always means wrong unit
 _BAND_EPS = 1e-4  # metres: geometry exactly at floor+max_step / floor+height does not block
 _GOAL_CIRCLE = 2.0  # cells: radius of the zero level set around the goal in FMM
 # metres: closer than this, a goal in plain sight is at its straight-line distance. Why:
-# FMM's start-up error near the goal (+1.8 % median at 0.2 m, +5.8 % at the 90th
-# percentile; val scene 3) put agents that STOP 0.19 m from the goal in straight sight,
-# successes in Habitat (whose navmesh path is the straight line there), at "0.2005 m".
+# FMM's start-up error near the goal (it overestimates short distances) put agents that
+# STOP in straight sight just inside the 0.2 m success radius, successes in Habitat (whose
+# navmesh path is the straight line there), just outside it.
 # Below the 1 m minimum of sampled episodes, so no episode's start distance changes.
 _SIGHT_RADIUS = 0.5
 _SIGHT_STEP = 0.125  # cells between the points of a sight line that are checked
@@ -431,7 +431,7 @@ class NavGrid:
     def island_radius(self, label: int) -> float:
         """Radius of island `label` around its centroid (Habitat's ``island_radius``: the
         largest distance from the island's centroid to its points), in metres; 0 if it has
-        no cells. Cached: episode sampling asks at every reset (~0.9 ms each on a val scene)."""
+        no cells. Cached: episode sampling asks at every reset, and it is not cheap."""
         radii = self.__dict__.setdefault("_radii", {})  # absent on grids pickled before it
         got = radii.get(label)
         if got is None:
@@ -537,7 +537,7 @@ class NavGrid:
 
     def _island_domain(self, label: int) -> tuple:
         """What a field's march on island `label` needs whatever the goal, made once per
-        island (~3 ms of a 13 ms field on a val scene): the island's bounding box (plus a
+        island (a good share of a field's cost): the island's bounding box (plus a
         margin), its cells there, the cell centres' x and z, and the march's domain."""
         got = self._domains.get(label)
         if got is not None:
@@ -551,10 +551,10 @@ class NavGrid:
         centres = self.cell_to_world(*np.mgrid[r0:r1, c0:c1])
         # The navigable area is the union of navigable cells' squares, whose edge lies half
         # a cell beyond the outermost navigable centres. FMM only sees centres, so on the
-        # island alone it would run half a cell inside that edge and pay about 1.7 cells at
-        # every corner it passes (5 % through a door). Marching over the island grown by
-        # one cell puts its boundary half a cell outside instead: measured errors -0.05 ..
-        # +0.3 % around corners. Blocked bands are mostly 2 * agent radius wide, but the
+        # island alone it would run half a cell inside that edge and pay extra at every
+        # corner it passes (most through a door). Marching over the island grown by one
+        # cell puts its boundary half a cell outside instead, which leaves only small errors
+        # around corners. Blocked bands are mostly 2 * agent radius wide, but the
         # floor's edge and the removal of slits leave gaps of a cell or two, which the
         # ring would bridge: ring cells that join island cells not connected within their
         # neighbourhood are left out (`_ring_bridges`). Only the island's cells are returned.
@@ -631,7 +631,7 @@ class NavGrid:
         self, axz: tuple[float, float], bxz: tuple[float, float], a: object, b: object
     ) -> float:
         """`geodesic_distance` for one pair of points in plain floats, the same numbers: what
-        a step of the env asks (~10 µs instead of ~100). The goal's resolution (snapped
+        a step of the env asks, without the array path's overhead. The goal's resolution (snapped
         position, island, field) is remembered for the next call with the same goal."""
         goal = getattr(self, "_last_goal", None)  # absent on grids pickled before it existed
         if goal is None or goal[0] != bxz:

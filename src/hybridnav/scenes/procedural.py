@@ -537,7 +537,7 @@ def _nav_check(
 
 def _tight_fraction(grid, within: float = 0.3) -> float:  # noqa: ANN001
     """Share of the navigable area within `within` metres of its edge, where the robot
-    stands close to something: about half on a real MP3D floor, a third in world 1."""
+    stands close to something: more of it on a real MP3D floor than in world 1."""
     from scipy import ndimage
 
     nav = grid.navigable

@@ -116,8 +116,8 @@ class EnvConfig:
     own ``goals[0].radius`` is kept in the dataset but, as in Habitat, not used for success).
     render_threads: llvmpipe rasteriser threads (None: Mesa's default; 0 with one env
     per core). cull_back_faces: the renderer skips opaque faces turned away from the camera
-    in generated scenes (`Renderer(cull_back_faces=True)`: ~1/3 off a frame; ~1 pixel in
-    40,000 differs, so off by default, and results replay exactly only with the setting
+    in generated scenes (`Renderer(cull_back_faces=True)`: a cheaper frame; a rare pixel
+    differs, so off by default, and results replay exactly only with the setting
     they were made with). scene_cache: loaded scenes (+ grids) kept per env. episodes_per_goal: for
     episodes sampled on the fly (training), how many share one goal and so one geodesic
     field (1: Habitat's sampling; 8 makes a reset several times cheaper).

@@ -7,22 +7,23 @@
   The float32 operations are the same and in the same order, so both paths give the same
   bits (tests/test_noise.py checks this on every model and size). A gather (``a[idx[i]]``)
   keeps a loop scalar, so the gathers get loops of their own and the arithmetic between
-  them runs in loops LLVM vectorises: one fused loop over the pixels was measured 2.3x
-  slower than these (129 vs 56 us at 160x120), the NumPy path ~5x slower.
+  them runs in loops LLVM vectorises: one fused loop over the pixels was slower than
+  these, the NumPy path slower still (benchmarks/noise.py times both paths).
 * The material effects from the renderer's "sensor" images (`noise.SensorMaterials`).
-* The renderer's frustum culling and draw order (`render.Renderer._cull`), ~10x faster
+* The renderer's frustum culling and draw order (`render.Renderer._cull`), much faster
   than its ~15 small NumPy calls, with the same chunks in the same order.
 * RGBA -> contiguous RGB for the renderer's colour readback: NumPy copies the strided
-  ``rgba[..., :3]`` view ~40x slower (365 vs 9 us at 160x120), and every consumer of an
+  ``rgba[..., :3]`` view far more slowly than this loop, and every consumer of an
   observation (a worker's shared-memory row, the policy's tensor) would pay that copy.
 * The area average of an RGB or depth frame to a network's input size (`area_mean_rgb`,
   `area_mean_depth`, for `hybridnav.planners.neural.images.PolicyImages`): the bits of
   ``F.avg_pool2d`` on the frame as the policy prepares it (rgb / 255 in float32, each
   window summed row by row, then divided), without its layout copies and tensor wrapping.
 
-Importing this module imports numba (~0.3 s), so its users import it lazily and keep a
-NumPy path where numba is missing. Compiled code is cached on disk (``cache=True``): a
-spawned worker loads it instead of compiling it again (~4 s on the first run).
+Importing this module imports numba, which is slow to import, so its users import it lazily
+and keep a NumPy path where numba is missing. Compiled code is cached on disk
+(``cache=True``): a spawned worker loads it instead of compiling it again, which is what
+makes a first run slow.
 """
 
 from __future__ import annotations
@@ -332,7 +333,7 @@ def area_mean_rgb(rgb: np.ndarray, kh: int, kw: int, scale: np.ndarray, out: np.
 def area_mean_depth(depth: np.ndarray, kh: int, kw: int, out: np.ndarray) -> None:
     """(H, W) float32 -> out (1, H // kh, W // kw): the mean of each kh x kw window, summed
     in `area_mean_rgb`'s order. Its own loop: one loop for both, with the channel axis and
-    the lookup optional, was measured 3-7x slower on depth (73-87 against 11-24 us)."""
+    the lookup optional, was several times slower on depth."""
     h, w = out.shape[1], out.shape[2]
     div = np.float32(kh * kw)
     acc = np.empty(w, np.float32)

@@ -485,7 +485,7 @@ def _checked_contiguous(
 ) -> tuple[np.ndarray, bool]:
     """`_check_depth`, C-contiguous: (image, whether it is a copy). A strided image (the
     renderer's depth is a view of a two-channel buffer) is copied first, into `buf` where
-    given: copying and checking the copy is twice as fast as checking the view, and every
+    given: copying and checking the copy is faster than checking the view, and every
     later pass over it is faster too."""
     a = np.asarray(depth)
     if a.ndim == 2 and a.size and a.dtype.kind == "f" and (copy or not a.flags.c_contiguous):
@@ -582,9 +582,9 @@ class NoDepthNoise:
 
 # Per-process sharing. Several envs in one process (a worker's block) step in turns, and
 # each model's tables and work buffers (~1.5 MB at 160x120) then fell out of the core's
-# L2 cache between its frames: the same frames cost 8 % more stepped round-robin over 8
+# L2 cache between its frames: the same frames cost more stepped round-robin over several
 # envs than env by env. One copy of the read-only tables per table and multiplier and one
-# set of work buffers per (thread, image size) make it 1.5 %. The buffers only live
+# set of work buffers per (thread, image size) remove most of that. The buffers only live
 # during a call, so sharing them between the instances of one thread is safe.
 _SHARED_TABLES: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # padded table, deltas
 _SHARED_NORMALS: dict[float, np.ndarray] = {}  # scaled normal quantiles, per noise scale
@@ -648,7 +648,7 @@ class _JitterSampler:
 
     With m = 1 only ~4.6 % of pixels move, so the offsets are drawn as a Bernoulli process
     (geometric gaps between moved pixels) and the nonzero values from their exact discrete
-    distribution: the same distribution as one normal per pixel, at a tenth of the cost.
+    distribution: the same distribution as one normal per pixel, at a fraction of the cost.
     """
 
     def __init__(self, multiplier: float) -> None:
@@ -676,7 +676,7 @@ class _JitterSampler:
         kernel = _kernel()
         if self.p_move >= 0.3:  # dense is cheaper than gaps
             pos = np.flatnonzero(rng.random(n, dtype=np.float32) < self.p_move)
-        elif kernel is not None:  # the same draws, the same positions, 2x faster
+        elif kernel is not None:  # the same draws, the same positions, faster
             gaps = rng.geometric(self.p_move, self._size(n))
             pos = kernel.jitter_positions(gaps, n)
             while pos is None:  # almost never: 6 sigma of gaps were not enough
@@ -703,14 +703,14 @@ class _JitterSampler:
 
 
 # Standard normal deviates as 2**16 equiprobable quantiles: drawing one is a uint16 and a
-# lookup, 5x cheaper than `standard_normal`. After rounding to 1/8 disparity the outcome
+# lookup, much cheaper than `standard_normal`. After rounding to 1/8 disparity the outcome
 # probabilities differ from an exact normal's by < 2e-5 (tails cut at 4.3 sigma).
 _NORMAL_QUANTILES = ndtri((np.arange(2**16) + 0.5) / 2**16).astype(np.float32)
 
 
 def _uint16_draws(n: int, rng: np.random.Generator) -> np.ndarray:
     """``rng.integers(0, 2**16, n, dtype=np.uint16)``, bit for bit and leaving the generator
-    in the same state, at a third of the cost where that is sure: numpy draws full-range
+    in the same state, at a fraction of the cost where that is sure: numpy draws full-range
     uint16 from 32-bit halves of PCG64's 64-bit outputs, low half and low 16 bits first, i.e.
     the little-endian uint16 view of the raw outputs, when no half output is buffered."""
     bg = rng.bit_generator
@@ -744,7 +744,7 @@ _KERNEL: object = None  # the kernels module once imported; False where numba is
 def _kernel():
     """The compiled loops (the `hybridnav.sim.kernels` module), or None without numba.
 
-    Imported on the first noisy frame, not with this module: numba costs ~0.3 s to import,
+    Imported on the first noisy frame, not with this module: numba is slow to import,
     which env workers that use no depth noise need not pay. ``HYBRIDNAV_NUMPY_NOISE=1``
     keeps the NumPy path (the reference the tests compare the kernel with)."""
     global _KERNEL

@@ -17,9 +17,8 @@ without the ids target and its readback: the R32F depth target holds depth_opaqu
 on dark surfaces (glass fragments write alpha 0 there, so blending leaves it alone), and
 the colour's alpha, read back with the colour anyway, is 255 where only opaque surfaces
 were drawn, 0 where nothing was, and in between exactly where glass lies in front. One
-R32F target in one framebuffer: with the RG32F target and the framebuffer switch before
-the glass pass that depth_opaque needs, rgb + sensor ran at 0.87 / 0.91 of the speed it
-runs at now (160x120 / 256x256, llvmpipe, interleaved on 300 poses of a val scene).
+R32F target in one framebuffer: the RG32F target and the framebuffer switch before the
+glass pass that depth_opaque needs made rgb + sensor noticeably slower on llvmpipe.
 
 Lighting is fixed in the world (ambient + two-sided Lambert from one directional light),
 so each face's shade is computed once per scene on the CPU. Per-face values (class,
@@ -28,8 +27,8 @@ attributes of each face's provoking vertex: faces are rotated so that it carries
 values, vertices copied only where no vertex can (see `_provoking_layout`). The fragment
 shader is then a multiply, a texture lookup on textured faces, and three writes; it
 never writes gl_FragDepth, so hidden fragments are rejected before shading.
-``gl_PrimitiveID`` indexing a per-face buffer was measured ~1.5x slower on llvmpipe, whose
-draw module leaves its fast path when the fragment shader reads it.
+``gl_PrimitiveID`` indexing a per-face buffer is much slower on llvmpipe, whose draw
+module leaves its fast path when the fragment shader reads it.
 
 Faces are bucketed per (opaque/glass, texture array) group and per spatial chunk; each
 frame draws only the chunks whose boxes meet the view frustum, nearest first, one
@@ -266,7 +265,7 @@ class Frame:
 # Everything per face (class, material id and the baked light) is a flat attribute of the
 # face's provoking (last) vertex; see `_provoking_layout`. gl_PrimitiveID would do the same
 # without touching the vertices, but on llvmpipe it takes the draw module off its fast path
-# (~1.5x the whole frame, measured). The light is fixed, so it is computed once per face on
+# (a much slower frame). The light is fixed, so it is computed once per face on
 # the CPU: the fragment shader only multiplies (and samples the texture where there is one),
 # and writes no gl_FragDepth, so the depth test can reject hidden fragments before shading.
 _VERTEX_SHADER = """
@@ -412,8 +411,8 @@ _context_pids: set[int] = set()
 _current = threading.local()
 # The renderers of one thread share one GL context (`_SharedContext`): several envs in one
 # worker then cost no context switch per frame (Mesa flushes on every eglMakeCurrent), and
-# the same frames stepped in turns over 8 renderers cost 2.6 % more than one by one, not
-# 6.5 % (4 renderers: 2.4 against 3.4 %).
+# frames stepped in turns over several renderers cost little more than one by one (far
+# less extra than with a context each).
 _shared = threading.local()
 
 
@@ -534,7 +533,7 @@ _KERNELS: object = None  # hybridnav.sim.kernels once imported; False where numb
 
 def _kernels():
     """The compiled loops (`hybridnav.sim.kernels`), imported on the first frame (numba
-    takes ~0.3 s to import), or None without numba (the NumPy path is kept)."""
+    is slow to import), or None without numba (the NumPy path is kept)."""
     global _KERNELS
     if _KERNELS is None:
         from hybridnav.sim.noise import _import_kernels
@@ -585,7 +584,8 @@ def _view_proj(
     """projection @ look_at_view(eye, yaw, pitch), row-major, in plain floats.
 
     `proj` holds the four non-trivial entries of `projection_matrix` (p00, p11, p22, p23).
-    The same matrix as the numpy product (a test checks), without its ~30 us per frame.
+    The same matrix as the numpy product (a test checks), without its per-call overhead
+    on every frame.
     """
     cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
     # rows of the view rotation (camera axes in the world), then the translation
@@ -707,9 +707,9 @@ class Renderer:
         per core); None keeps the environment's setting (Mesa's default: one per core).
 
         `cull_back_faces`: skip the opaque faces that face away from the camera in scenes
-        of our generator, whose faces all face outwards (`culls_back_faces`); ~1/3 off an
+        of our generator, whose faces all face outwards (`culls_back_faces`); a cheaper
         llvmpipe frame. Off by default because the images are not bit for bit the same:
-        ~1 pixel in 40,000 differs, at edges where a back face filled a crack
+        a rare pixel differs, at edges where a back face filled a crack
         (tests/test_render.py measures it), and committed results replay exactly only
         without it. Glass is always drawn from both sides: a pane is seen through both of
         its faces. Scans (mixed winding) are never culled."""
@@ -778,7 +778,8 @@ class Renderer:
         overwritten instead of allocating new ones (the caller copies what it keeps).
         By default every call returns fresh arrays.
         """
-        # Plain Python on the hot path: at 1,000+ frames/s each numpy call is a few percent.
+        # Plain Python on the hot path: at the renderer's frame rates each numpy call's
+        # overhead shows.
         wanted = _wanted(outputs)
         pose = _pose(eye, yaw, pitch)
         self._ensure_context()
@@ -1093,8 +1094,8 @@ class Renderer:
 
         # Spatial chunks: a grid over x-z (y is up), sized for a few hundred cells, each face
         # in the cell of its box's centre. Large faces (floors, long walls) too: a chunk of
-        # all large faces was measured to cost ~15 % more shaded fragments (it is always
-        # near, so drawn first, its far walls unoccluded).
+        # all large faces costs more shaded fragments (it is always near, so drawn first,
+        # its far walls unoccluded).
         tri = scene.vertices[scene.faces].astype(np.float64)
         tlo, thi = tri.min(axis=1), tri.max(axis=1)
         lo, hi = scene.bounds.astype(np.float64)
@@ -1133,7 +1134,7 @@ class Renderer:
         # Draw order of the groups: opaque untextured, then opaque textured (a texel
         # lookup is the dearest part of a fragment, so textured fragments are the ones best
         # left for the depth test to reject), each textured group with the largest faces
-        # first (the big occluders), glass last. Measured: ~3 % of a frame over the
+        # first (the big occluders), glass last: a little cheaper than the
         # largest-faces-first order alone.
         area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
         area_sorted = area[order]
@@ -1197,7 +1198,8 @@ class Renderer:
             t.build_mipmaps()
             t.repeat_x = t.repeat_y = True
             # Mipmapped (no shimmer at a distance) but one texel per lookup: trilinear
-            # filtering costs ~20 % of an llvmpipe frame for little at these image sizes.
+            # filtering costs a good share of an llvmpipe frame for little at these image
+            # sizes.
             t.filter = (self._gl_nearest_mip, self._gl_nearest)
             self._gl_textures.append(t)
         self._scene_dirty = False
@@ -1554,11 +1556,11 @@ class Renderer:
         sensor = "sensor" in wanted
         if "rgb" in wanted or sensor:
             # RGBA comes out of the driver as a copy; RGB goes through a per-pixel
-            # conversion, 6x slower on llvmpipe (31 vs 5 us at 160x120). So read RGBA and
-            # drop the alpha in one compiled pass (9 us): a (H, W, 3) view of the RGBA
-            # would cost every consumer's copy of it 40x that (a worker's shared-memory
-            # row: 0.3 ms of a 5 ms env step, benchmarks/env.py). The sensor's alpha is a
-            # view of the frame's own RGBA buffer.
+            # conversion, much slower on llvmpipe. So read RGBA and drop the alpha in one
+            # compiled pass: a (H, W, 3) view of the RGBA would make every consumer's copy
+            # of it far dearer (a worker's shared-memory row, a visible share of an env
+            # step: benchmarks/env.py). The sensor's alpha is a view of the frame's own
+            # RGBA buffer.
             if sensor:
                 rgba = _base(out.sensor_alpha, (h, w, 4), np.uint8)
             else:
@@ -1573,7 +1575,7 @@ class Renderer:
             kernels = _kernels()
             if kernels is not None:
                 kernels.rgba_to_rgb(rgba, rgb)
-            else:  # one strided pass per channel: 8x faster than copying the 3-channel view
+            else:  # one strided pass per channel: faster than copying the 3-channel view
                 for c in range(3):
                     rgb[..., c] = rgba[..., c]
         else:

@@ -27,14 +27,13 @@ env's own generator and stay deterministic.
 
 Transport. Box observations (rgb, depth, ...) travel through one shared-memory buffer per
 key that every worker writes its envs' rows into; the rest (rewards, infos, non-Box keys)
-is pickled over a Pipe (integer actions as plain ints, ~20x cheaper to pickle than a numpy
+is pickled over a Pipe (integer actions as plain ints, far cheaper to pickle than a numpy
 slice). ``shared_memory=False`` pickles everything (slower for images; see
 benchmarks/env.py). The parent waits on a poll object per worker, made once. Workers run
 as SCHED_BATCH tasks (Linux): woken by the parent's first "step" message, a normal task
 would preempt the parent before it had sent the other workers theirs, and those would start
-late; with 8 envs on 2 workers at 160×120 that cost 10–20 % of the batch rate
-(benchmarks/env.py, two A/B pairs; ~2 % at 256×256). ``HYBRIDNAV_WORKER_BATCH=0`` keeps
-the normal policy.
+late, which costs a good share of the batch rate with small frames and little with large
+ones (benchmarks/env.py). ``HYBRIDNAV_WORKER_BATCH=0`` keeps the normal policy.
 
 The parent's own block. ``parent_steps=True`` keeps block 0 in the calling process: it is
 stepped there after the other workers have their messages, so the parent works instead of
@@ -52,19 +51,19 @@ group's message queued, so it never idles while the caller works or another work
 Each env's stream is the same as in lock-step (it sees only its own actions and draws).
 
 Barrier-free stepping. Double buffering still makes each group wait for its slowest
-worker: a reset's goal field (~13 ms at 160x120, some 20 env steps) stalls the other
+worker: a reset's goal field (it costs many env steps) stalls the other
 worker once its group of slack is used up. `step_wait_any` returns whichever pending step
 is complete first: with groups that each lie inside one worker's block, sent again as
 soon as they come back, no worker ever waits for another, and with `parent_steps=True`
 the parent steps its own block's groups whenever no worker has a reply ready. On 2 cores
-(2 x 4 envs, the parent stepping one block in groups of one env) this was the fastest
-set-up of benchmarks/env.py, 1.02-1.16x the best double-buffered one in the same run.
+(2 x 4 envs, the parent stepping one block in groups of one env) this was faster in
+benchmarks/env.py than the best double-buffered set-up (docs/benchmarks.md, "Env step").
 Uneven blocks went further: ``block_sizes=[2, 6]``, the parent's two envs one by one and
 the worker's six in two groups of three (``env_groups([2, 2], within_workers=True)``). The
 parent, which also batches every reply, steps fewer envs and gets one reply per three of
 the worker's steps, and the worker's queue outlasts more of a reset of one of the
-parent's envs (~11 ms), during which the parent answers no one: 1.76-1.78x one env on
-identical work at 160x120 in three full runs, against 1.68-1.72x for 4 + 4 one by one.
+parent's envs, during which the parent answers no one: faster again than 4 + 4 one by
+one (docs/benchmarks.md, "Env step").
 
 Failures never hang the caller: an exception in an env comes back as `WorkerError` naming the
 worker, the env and its scene, with the worker's traceback; a worker that dies (killed,
@@ -707,7 +706,7 @@ class VectorEnv:
         if self.parent_steps:
             self._conns[0] = _ParentBlock([fns[i] for i in self.worker_envs[0]])
         if hasattr(select, "poll"):
-            # wait() builds a selector per call (~15 us); a poll object per worker is made once
+            # wait() builds a selector per call; a poll object per worker is made once
             for conn, proc in zip(self._conns, self._procs, strict=True):
                 if proc is None:
                     self._pollers.append(None)
@@ -937,7 +936,7 @@ class VectorEnv:
         """The batch of observations: Box keys from the shared rows `idx` (all: None), the
         rest from `pipe_obs`, one entry per row. The first `local` rows are the parent's own
         block's, whose entries are whole observations, never written to the shared rows:
-        one copy of them, not two (level to +0.6 % in identical-work A/B runs)."""
+        one copy of them, not two."""
         out = {}
         n = len(pipe_obs)
         for key in self._keys:
@@ -1112,8 +1111,8 @@ class VectorEnv:
             raise ValueError(f"step needs one action per env ({n}), got shape {acts.shape}")
         entry = _Pending(idx, acts, [])
         if not self.in_process:
-            # Integer actions (Discrete) travel as Python ints: pickling a numpy slice costs
-            # ~20 us per worker and step, a list of ints ~1 us. Other actions go as arrays.
+            # Integer actions (Discrete) travel as Python ints: pickling a numpy slice per
+            # worker and step costs far more than a list of ints. Other actions go as arrays.
             send = acts.tolist() if acts.ndim == 1 and acts.dtype.kind in "iu" else acts
             for w, b in enumerate(self.worker_envs):
                 if idx is None:
@@ -1305,7 +1304,7 @@ class VectorEnv:
         for proc in procs:
             # On a loaded machine a GL process takes seconds to tear down even after a
             # signal: wait for it (SIGKILL always ends it), or it outlives close() as a
-            # stray child (CI saw one 2 s after kill beside a 2-worker evaluation).
+            # stray child (CI has seen one linger after kill beside an evaluation).
             if proc.is_alive():
                 proc.terminate()
                 proc.join(5.0)

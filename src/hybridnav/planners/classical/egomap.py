@@ -36,7 +36,7 @@ _KERNEL: object = None  # the egomap_kernel module once imported; False without 
 
 
 def _kernel():
-    """The compiled splat (`egomap_kernel`), imported on first use (numba costs ~0.3 s);
+    """The compiled splat (`egomap_kernel`), imported on first use (numba is slow to import);
     None without numba or with ``HYBRIDNAV_NUMPY_EGOMAP=1`` (the NumPy reference)."""
     global _KERNEL
     if _KERNEL is None:

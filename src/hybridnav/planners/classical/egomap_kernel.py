@@ -1,8 +1,9 @@
 """The Egomap's depth splat as two compiled loops (numba), for `Egomap.integrate`.
 
 Why: the NumPy splat makes ~25 passes over the image's points (masks, products, the frame
-change, cell indices, two scatters) and was ~0.3 ms a step at stride 2 on the 160x120 camera
-(the memory ring of every training env) and more at stride 1 (the classical planner). The
+change, cell indices, two scatters) and was a visible share of a step at stride 2 on the
+160x120 camera (the memory ring of every training env) and more at stride 1 (the classical
+planner; docs/benchmarks.md, "PPO training"). The
 loops do the same float32 arithmetic term by term, with the constants rounded to float32
 as NumPy rounds a Python float meeting a float32 array, and the cell indices in float64 as
 NumPy computes them against the float64 origin: the maps and the new obstacle cells are the

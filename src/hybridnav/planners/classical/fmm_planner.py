@@ -9,8 +9,8 @@ field along the step less `turn_penalty` per turn; a step whose segment crosses 
 inflated obstacle is rejected. The first action of the best sequence is taken. STOP once
 the goal estimate is within `stop_radius`.
 
-Speed, with the plans of a fresh full march every step ("none"), which would cost tens of
-ms a step on a grown map:
+Speed, with the plans of a fresh full march every step ("none"), which would be slow on a
+grown map:
 
 * Window: the march covers only the ellipse of points whose distances to the goal and to
   the agent sum to at most a bound L a little beyond the agent's value v. Every path from
@@ -26,7 +26,7 @@ ms a step on a grown map:
 * Growth: when the Egomap grows, the dilated grids are padded (new cells are empty), and
   the field is kept if its window lay inside the old map.
 * Reuse ("path", the default): walking along a corridor keeps revealing walls beside the
-  agent whose values are below its own, so "exact" still recomputes on about half the
+  agent whose values are below its own, so "exact" still recomputes on many of the
   steps. "path" also keeps the field while no newly blocked cell lies on or next to the
   descent path from the agent or from the best step's end: the chosen step's value is
   then unchanged up to the stencil's effect of neighbouring cells, and the other
@@ -85,10 +85,9 @@ class ClassicalConfig:
     turn_penalty: metres of field drop one turn is worth (ties go to fewer turns).
     collision_slack: a forward step that moved less than `forward_step - collision_slack`
     collided. The default (0.2: under 5 cm) holds under actuation noise: LoCoBot's base
-    moves 0.30 ± 0.09 m for a 0.25 m command, and at a slack of 0.05 one free step in eight
-    was taken for a collision and walled off, which left the planner turning on the spot
-    (100 val episodes, Redwood+: Success 63 -> 80 % with LoCoBot noise, 83 -> 93 % at
-    Habitat's multiplier 0.5; 40 without actuation noise unchanged). A blocked step that
+    moves 0.30 ± 0.09 m for a 0.25 m command, and at a slack of 0.05 many free steps were
+    taken for collisions and walled off, which left the planner turning on the spot (what
+    the default gained under actuation noise: docs/experiments.md). A blocked step that
     still moved more is caught by the next one, which moves ~0.
     collision_marks: which blocked forward steps get a bar of obstacle cells ahead:
     "unexplained" (default) only those with no mapped obstacle within `explain_reach`
@@ -575,8 +574,8 @@ class ClassicalPlanner:
     def _connected(self, blocked: np.ndarray, ar: int, ac: int) -> bool:
         """Whether a free cell near the agent (where `_value_near` and the candidates read)
         lies in a 4-connected component of free cells that reaches the goal (the march's
-        stencil is 4-connected). Conservative: True when unsure. Labelling is a few ms on a
-        map where a full march is tens."""
+        stencil is 4-connected). Conservative: True when unsure. Labelling is far cheaper
+        than a full march on the same map."""
         em = self.egomap
         nz, nx = blocked.shape
         gr, gc = (int(v) for v in em.world_to_cell(self.goal))

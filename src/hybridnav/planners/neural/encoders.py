@@ -37,10 +37,10 @@ class StemMaxPool(nn.Module):
 
     Without gradients (rollouts, evaluation, a robot) it takes the maximum of three strided
     row views, then of three column views, of the map padded with -inf: PyTorch's CPU
-    ``max_pool2d`` is several times slower on the maps a stem pools (one thread: 4.4 against
-    0.57 ms on a width-32 stem's 32×128×128 map of a 256×256 image, 532 against 98 µs on 8
-    of the CPU preset's 8×32×32 maps; level on a single small map). With gradients it is
-    ``max_pool2d``, whose backward is cheaper than that of four ``maximum`` calls."""
+    ``max_pool2d`` is several times slower on the maps a stem pools (a paper-preset stem's
+    large map, a batch of the CPU preset's small ones; level on a single small map;
+    docs/benchmarks.md, "PPO training"). With gradients it is ``max_pool2d``, whose
+    backward is cheaper than that of four ``maximum`` calls."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if torch.is_grad_enabled() and x.requires_grad:

@@ -9,7 +9,7 @@ image, so the bits are those of the trainer's batched pool) and sends 16× fewer
 `prepare_observations` reads ``rgb_small`` / ``depth_small`` where they are present.
 Where the input size divides the frame's (an average pool) the compiled loops of
 `hybridnav.sim.kernels` do it with the same bits and without the torch path's layout copies
-(at 160x120 ~0.1 ms a step against ~0.4 ms in a training env's profile).
+(a fraction of the torch path's share of a training env's step).
 """
 
 from __future__ import annotations

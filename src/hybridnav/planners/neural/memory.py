@@ -1,9 +1,9 @@
 """The memory ring: how near the robot's own map says an obstacle is, in each direction
 around it, as a short vector beside the image (not in the paper; `PolicyConfig.memory_ring`).
 
-Why: a learner trained for a CPU budget walks into what it passed a moment ago. Of the
-collisions of the runs of issue 5, about half came with nothing within 0.5 m in the frame
-the step was decided on (`hybridnav analyze RUN --collisions`): the wall was beside the
+Why: a learner trained for a CPU budget walks into what it passed a moment ago. Many of
+the collisions of the runs of issue 5 came with nothing within 0.5 m in the frame the
+step was decided on (`hybridnav analyze RUN --collisions`): the wall was beside the
 body, out of the 56-79° view. A GRU could remember it, but learning that memory takes far
 more experience than 2 cores give. The ring hands the memory over: an `Egomap` (the
 classical planner's map, from the same depth image and odometry the robot has, nothing
@@ -38,7 +38,7 @@ _KERNEL: object = None  # ring_kernel.ring_reading once imported; False without 
 
 
 def _kernel():
-    """The compiled reading, imported on first use (numba costs ~0.3 s to import)."""
+    """The compiled reading, imported on first use (numba is slow to import)."""
     global _KERNEL
     if _KERNEL is None:
         try:

@@ -75,7 +75,7 @@ class PolicyConfig:
     `memory_ring` (not in the paper; 0: off): that many sectors of the robot's own map of
     what is around it (`hybridnav.planners.neural.memory`: the nearest obstacle mapped in
     each direction, from its depth and odometry), embedded into both the GRU's input and the
-    heads. Why: half of a CPU-trained learner's collisions are with what is beside its body,
+    heads. Why: many of a CPU-trained learner's collisions are with what is beside its body,
     out of view; the ring remembers it for the network.
     `stop_within` (not in the paper; 0: off; π^n only): STOP is masked (probability 0, in
     training and at evaluation) wherever the goal sensor reads the goal farther than this, in
@@ -181,7 +181,7 @@ class PolicyConfig:
 
 def _area_resize(image: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """``F.interpolate(image, size, mode="area")``, bit for bit; where the size divides the
-    image's, as the average pool it then is, which runs ~2x faster on CPU (the per-step
+    image's, as the average pool it then is, which runs faster on CPU (the per-step
     resize of 256x256 frames was a large share of a sim-eval training step)."""
     (h, w), (th, tw) = image.shape[-2:], size
     if th > 0 and tw > 0 and h % th == 0 and w % tw == 0:

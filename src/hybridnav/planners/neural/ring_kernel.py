@@ -1,8 +1,8 @@
 """The memory ring's reading as one compiled loop (numba), for `MemoryRing.read`.
 
 Why: the NumPy reading transforms all 64 rays x 60 sample points to map cells, looks every
-one of them up and reduces, ~15 array calls for 16 numbers; it was ~0.25 ms of a training
-env step of ~2 ms. The loop walks each ray out from the body and stops at its first
+one of them up and reduces, ~15 array calls for 16 numbers; it was a sizeable share of a
+training env step. The loop walks each ray out from the body and stops at its first
 obstacle. The float64 arithmetic is NumPy's, term by term and in the same order, so the
 readings are the same bits (tests/test_memory_ring.py compares them on random maps and poses).
 """
