@@ -1,4 +1,8 @@
-"""Shared test settings."""
+"""Shared test settings.
+
+The scene and task builders the tests share (`rl_scenes`, `apartment_task`, `region_scenes`)
+are plain modules beside the tests: pytest puts this folder on sys.path (its default
+``prepend`` import mode, no __init__.py here), so tests import them by name."""
 
 from __future__ import annotations
 

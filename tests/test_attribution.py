@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
-from pathlib import Path
 
 import pytest
 import torch
 
+from apartment_task import write_apartment_task
 from hybridnav.cli import main
 from hybridnav.eval.attribution import (
     MEMORY,
@@ -29,9 +28,6 @@ from hybridnav.planners.neural.policy import ActorCritic, PolicyConfig
 from hybridnav.planners.neural.weights import save_weights
 from hybridnav.sim.env import EnvConfig
 from hybridnav.sim.render import CameraSpec
-
-sys.path.insert(0, str(Path(__file__).parent))
-from apartment_task import write_apartment_task  # noqa: E402
 
 # A switch like the shipped one (RGB-D, the planners' proposals and the clock), tiny.
 _SWITCH = PolicyConfig(rgb=True, input_size=(16, 16), base_width=4, blocks=(1, 1, 1, 1),

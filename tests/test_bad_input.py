@@ -107,6 +107,7 @@ def test_demo_finds_the_shipped_weights_from_any_folder_and_never_runs_the_tour_
     assert not (tmp_path / "d").exists()  # no tour ran in its place
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_evaluate_says_where_the_records_are(tmp_path):
     out = tmp_path / "run"
     p = subprocess.Popen(
@@ -139,7 +140,6 @@ def test_a_camera_of_another_aspect_ratio_is_refused(tmp_path, capsys):
 def test_a_dataset_that_fails_leaves_no_run_to_trip_the_fixed_one(tmp_path, capsys):
     import dataclasses
 
-    sys.path.insert(0, str(Path(__file__).parent))
     from apartment_task import write_apartment_task
     from hybridnav.sim.episodes import read_dataset, write_dataset
 

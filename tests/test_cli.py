@@ -1,7 +1,6 @@
 """The command line end to end: what the README tells a user to run."""
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,9 +10,7 @@ from PIL import Image
 from hybridnav.cli import main
 from hybridnav.eval.runner import read_records
 from hybridnav.scenes.loaders import load_scene
-
-sys.path.insert(0, str(Path(__file__).parent))
-from rl_scenes import write_trivial_task  # noqa: E402
+from rl_scenes import write_trivial_task
 
 
 def test_generate_then_show(tmp_path, capsys):
@@ -202,8 +199,6 @@ def test_a_robots_own_camera_trains_evaluates_and_deploys(tmp_path, capsys):
     gives it, a preset of another field of view is refused, and `RobotAgent` expects it."""
     from hybridnav.robot import RobotAgent, weights_camera
     from hybridnav.sim.render import CameraSpec
-
-    sys.path.insert(0, str(Path(__file__).parent))
     from rl_scenes import TINY_POLICY
 
     dataset, scenes = write_trivial_task(tmp_path / "task", n=2)

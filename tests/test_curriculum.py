@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
 
+from apartment_task import write_apartment_task
 from hybridnav.cli import main
 from hybridnav.eval.curriculum import hard_dataset
 from hybridnav.eval.runner import evaluate, read_records
 from hybridnav.sim.env import EnvConfig
 from hybridnav.sim.episodes import read_dataset, write_dataset
-
-sys.path.insert(0, str(Path(__file__).parent))
-from apartment_task import write_apartment_task  # noqa: E402
 
 # 45 steps: the oracle needs 28-55 on these episodes, so it solves some and runs out on others
 SHORT = EnvConfig(sensors=("pointgoal_with_gps_compass",), max_steps=45)

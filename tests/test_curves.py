@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,9 +12,7 @@ from hybridnav.cli import main
 from hybridnav.eval.curves import COLOURS, read_metrics, running_mean, write_curves
 from hybridnav.rl.config import load_train_config
 from hybridnav.rl.trainer import NeuralTrainer
-
-sys.path.insert(0, str(Path(__file__).parent))
-from rl_scenes import TINY_POLICY, write_trivial_task  # noqa: E402
+from rl_scenes import TINY_POLICY, write_trivial_task
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
-from pathlib import Path
 
 import pytest
 
@@ -17,9 +15,7 @@ from hybridnav.scenes.primitives import box_room
 from hybridnav.scenes.scene import SceneMeta, SemanticClass
 from hybridnav.sim.env import EnvConfig
 from hybridnav.sim.render import CameraSpec, Renderer
-
-sys.path.insert(0, str(Path(__file__).parent))
-from rl_scenes import TINY_POLICY, write_trivial_task  # noqa: E402
+from rl_scenes import TINY_POLICY, write_trivial_task
 from test_view import write_tiny_weights  # noqa: E402
 
 
@@ -149,6 +145,7 @@ def test_switch_analysis_replays_the_decisions(trained, tmp_path, capsys):
     assert "no per-step decisions" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_demo_runs_table2_in_a_setting_with_the_random_switch_over_seeds(trained, tmp_path):
     """`demo --actuation locobot --random-seeds 2`: the random switch once per seed (each
     its own run), every run under the actuation noise asked for, the report's row the mean
@@ -175,6 +172,7 @@ def test_demo_runs_table2_in_a_setting_with_the_random_switch_over_seeds(trained
     assert "±" in rows["random-switch (2 seeds)"]["Success"]
 
 
+@pytest.mark.slow
 def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path):
     from hybridnav.eval.demo import DEMO_AGENTS, run_demo
     from hybridnav.rl.config import load_train_config

@@ -8,7 +8,6 @@ import csv
 import json
 import math
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -33,8 +32,6 @@ from hybridnav.scenes.primitives import box_room
 from hybridnav.scenes.scene import SceneMeta, SemanticClass
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 from hybridnav.sim.episodes import Episode, read_dataset, write_dataset
-
-sys.path.insert(0, str(Path(__file__).parent))
 from test_view import write_tiny_weights  # noqa: E402
 
 # A 6 x 3 m room cut by a cabinet from the south wall, leaving a 1 m gap at the north: any

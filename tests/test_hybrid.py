@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,9 +28,7 @@ from hybridnav.rl.hybrid import HybridTrainer
 from hybridnav.sim.agent import Action
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 from hybridnav.sim.episodes import read_dataset
-
-sys.path.insert(0, str(Path(__file__).parent))
-from rl_scenes import TINY_POLICY, write_trivial_task  # noqa: E402
+from rl_scenes import TINY_POLICY, write_trivial_task
 
 TINY = PolicyConfig(rgb=False, input_size=(16, 16), base_width=4, blocks=(1, 1, 1, 1),
                     compressed_size=64, visual_size=32, hidden_size=32, embed_size=8,

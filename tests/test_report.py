@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,9 +21,7 @@ from hybridnav.scenes.primitives import box_room
 from hybridnav.scenes.scene import SceneMeta
 from hybridnav.sim.env import EnvConfig
 from hybridnav.sim.episodes import Episode, write_dataset
-
-sys.path.insert(0, str(Path(__file__).parent))
-from rl_scenes import write_trivial_task  # noqa: E402
+from rl_scenes import write_trivial_task
 from test_view import write_tiny_weights  # noqa: E402
 
 

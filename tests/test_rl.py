@@ -21,9 +21,7 @@ from hybridnav.rl.rollouts import RolloutStorage, compute_gae
 from hybridnav.rl.trainer import NeuralTrainer
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 from hybridnav.sim.episodes import read_dataset
-
-sys.path.insert(0, str(Path(__file__).parent))
-from rl_scenes import TINY_POLICY, write_trivial_task  # noqa: E402
+from rl_scenes import TINY_POLICY, write_trivial_task
 
 
 @pytest.fixture(scope="module")

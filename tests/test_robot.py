@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from apartment_task import write_apartment_task
 from hybridnav.planners.classical import ClassicalPlanner
 from hybridnav.planners.hybrid import NEURAL, load_hybrid
 from hybridnav.planners.neural import ActorCritic, save_weights
@@ -24,9 +24,6 @@ from hybridnav.robot import (
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 from hybridnav.sim.episodes import read_dataset
 from hybridnav.sim.render import CameraSpec, Renderer
-
-sys.path.insert(0, str(Path(__file__).parent))
-from apartment_task import write_apartment_task  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = PolicyConfig(rgb=True, input_size=(16, 16), base_width=4, blocks=(1, 1, 1, 1),

@@ -68,6 +68,7 @@ def _loop(tmp_path: Path, domain: int, sim_args: list[str], agent_args: list[str
     return json.loads(out.strip().splitlines()[-1]), json.loads(last)
 
 
+@pytest.mark.slow
 def test_sim_and_agent_processes_replay_the_evaluated_episode(tmp_path, capsys):
     """`ros sim` and `ros agent` as two processes over DDS drive one val episode of world 2
     to success, action for action as the committed in-process evaluation of the hybrid."""
@@ -92,6 +93,7 @@ def test_sim_and_agent_processes_replay_the_evaluated_episode(tmp_path, capsys):
     assert res["first_differences"][0]["replayed"]["planner"] == "classical"
 
 
+@pytest.mark.slow
 def test_cmd_vel_execution_reaches_the_goal_within_the_stated_spl(tmp_path):
     """The same episode with the agent's twists on /cmd_vel, closed-loop on odometry, and
     the simulated base integrating them through its collision model: success, and an SPL

@@ -3,19 +3,16 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from apartment_task import write_apartment_task
 from hybridnav.cli import main
 from hybridnav.eval.runner import code_digest, episode_seed, evaluate, read_records
 from hybridnav.sim.env import EnvConfig
 from hybridnav.sim.episodes import read_dataset, write_dataset
-
-sys.path.insert(0, str(Path(__file__).parent))
-from apartment_task import write_apartment_task  # noqa: E402
 
 NOISY = EnvConfig(actuation_noise="locobot")  # makes the per-episode seeds matter
 

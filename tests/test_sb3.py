@@ -22,6 +22,7 @@ def _envs(stop_within: float, n: int = 2) -> SB3VecEnv:
                      stop_within=stop_within, num_workers=0)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_maskable_ppo_trains_2048_steps_and_never_stops_where_stop_is_masked():
     env = _envs(0.2)
     env.seed(0)

@@ -18,7 +18,6 @@ vector and the depth image. Everything is real: env, rendering, networks, PPO.
 from __future__ import annotations
 
 import json
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -35,10 +34,8 @@ from hybridnav.rl.hybrid import HybridTrainer
 from hybridnav.sim.agent import Action
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 from hybridnav.sim.episodes import read_dataset
-
-sys.path.insert(0, str(Path(__file__).parent))
-from region_scenes import write_forward_weights, write_region_task  # noqa: E402
-from rl_scenes import TINY_POLICY  # noqa: E402
+from region_scenes import write_forward_weights, write_region_task
+from rl_scenes import TINY_POLICY
 
 SENSORS = ["depth", "pointgoal_with_gps_compass", "depth_metres", "odometry"]
 MAX_STEPS = 30  # part A takes 9 steps, part B about 22 (18 turns to face the goal)

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
 
+from apartment_task import write_apartment_task
 from hybridnav.cli import main
 from hybridnav.eval.runner import evaluate, read_records
 from hybridnav.eval.view import (
@@ -27,9 +27,6 @@ from hybridnav.eval.view import (
 from hybridnav.eval.viz import depth_to_rgb
 from hybridnav.planners.classical import CLASSICAL_SENSORS
 from hybridnav.sim.env import EnvConfig, PointNavEnv
-
-sys.path.insert(0, str(Path(__file__).parent))
-from apartment_task import write_apartment_task  # noqa: E402
 
 
 @pytest.fixture(scope="module")
