@@ -216,12 +216,12 @@ def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path
         out = tmp_path / agent
         assert main([*base, "--agent", agent, *extra, "--out", str(out)]) == 0
         options = json.loads((out / "config.json").read_text())["agent_options"]
-        assert options.get("deterministic", options.get("sticky")) is True, options
+        assert options.get("deterministic", options.get("oracle_sticky")) is True, options
     # the fallback switch: the classical planner for 3 steps, then π^n
     out = tmp_path / "fallback"
     assert main([*base, "--agent", "fallback-switch", "--fallback-after", "3",
                  "--out", str(out)]) == 0  # fmt: skip
-    assert json.loads((out / "config.json").read_text())["agent_options"]["after"] == 3
+    assert json.loads((out / "config.json").read_text())["agent_options"]["fallback_after"] == 3
     rec = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
     assert rec["decisions"].startswith("000") and set(rec["decisions"][3:]) <= {"1"}
     for agent, flag in (("classical", "--deterministic"), ("classical", "--oracle-sticky"),
@@ -242,7 +242,7 @@ def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path
     out = tmp_path / "fallback-beyond"
     assert main([*base, "--agent", "fallback-switch", "--fallback-after", "0",
                  "--fallback-beyond", "1e6", "--out", str(out)]) == 0  # fmt: skip
-    assert json.loads((out / "config.json").read_text())["agent_options"]["beyond"] == 1e6
+    assert json.loads((out / "config.json").read_text())["agent_options"]["fallback_beyond"] == 1e6
     assert set(json.loads((out / "episodes.jsonl").read_text().splitlines()[0])["decisions"]) \
         == {"0"}  # fmt: skip
     for agent, value in (("classical", "2"), ("fallback-switch", "-1"),

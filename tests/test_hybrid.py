@@ -116,17 +116,17 @@ def test_fallback_switch_walks_the_classical_path_until_its_step_then_hands_over
     assert rec.agent.switch.decide({}, 1, 2) == CLASSICAL
     assert FallbackSwitch(0).decide({}, 1, 2) == NEURAL
     for bad in (-1, 2.5, True):
-        with pytest.raises(ValueError, match="after_steps"):
+        with pytest.raises(ValueError, match="fallback_after"):
             FallbackSwitch(bad)
 
 
 def test_fallback_switch_beyond_a_distance_hands_over_only_far_from_the_goal(
     env, neural_weights
 ):
-    """With `beyond`, after the clock π^n drives only while the goal sensor says the goal is
-    farther than that; nearer (or before the clock) the classical planner does. Beyond the
+    """With `fallback_beyond`, after the clock π^n drives only while the goal sensor says the
+    goal is farther than that; nearer (or before the clock) the classical planner does. Beyond the
     whole episode's distances it is the classical planner's own episode."""
-    sw = FallbackSwitch(2, beyond=3.0)
+    sw = FallbackSwitch(2, fallback_beyond=3.0)
     far, near = {GOAL_KEY: np.array([3.5, 0.2])}, {GOAL_KEY: np.array([2.5, -1.0])}
     decided = []
     for obs in (far, far, far, near, far, near):
@@ -134,14 +134,14 @@ def test_fallback_switch_beyond_a_distance_hands_over_only_far_from_the_goal(
         sw.observe(decided[-1])
     assert decided == [CLASSICAL, CLASSICAL, NEURAL, CLASSICAL, NEURAL, CLASSICAL]
     with pytest.raises(ValueError, match=GOAL_KEY):
-        FallbackSwitch(0, beyond=1.0).decide({}, 1, 2)
+        FallbackSwitch(0, fallback_beyond=1.0).decide({}, 1, 2)
     for bad in (-0.5, float("nan"), float("inf"), True):
         with pytest.raises(ValueError, match="beyond"):
-            FallbackSwitch(1, beyond=bad)
+            FallbackSwitch(1, fallback_beyond=bad)
     ep = env.episodes[1]
     classical = _Recorder(_hybrid(env, neural_weights, RandomSwitch(0.0)))
     run_episode(env, classical, episode=ep, seed=4)
-    rec = _Recorder(_hybrid(env, neural_weights, FallbackSwitch(0, beyond=1e6)))
+    rec = _Recorder(_hybrid(env, neural_weights, FallbackSwitch(0, fallback_beyond=1e6)))
     run_episode(env, rec, episode=ep, seed=4)
     assert [r[3] for r in rec.rows] == [r[3] for r in classical.rows]
     assert {r[2] for r in rec.rows} == {CLASSICAL}

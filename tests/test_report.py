@@ -227,7 +227,8 @@ def test_paired_table_and_variants_against_the_records(trio, tmp_path, capsys):
     extra = {}
     for name, agent, opts, seed in (("r0", "random-switch", {}, 0), ("r1", "random-switch", {}, 1),
                                     ("o", "oracle-switch", {}, 0),
-                                    ("o1", "oracle-switch", {"margin": 0.1}, 0)):  # fmt: skip
+                                    ("o1", "oracle-switch", {"oracle_margin": 0.1},
+                                     0)):  # fmt: skip
         extra[name] = tmp_path / name
         evaluate(agent, EnvConfig(max_steps=40), dataset=root / "rooms.json.gz", scenes=root,
                  out_dir=extra[name], progress=False, n_boot=50, seed=seed,
@@ -235,10 +236,11 @@ def test_paired_table_and_variants_against_the_records(trio, tmp_path, capsys):
     rep = build_report(load_runs([*trio.values(), *extra.values()]))
     t2 = [r["agent"] for r in rep["table2"]]
     assert "random-switch (2 seeds)" in t2
-    assert "oracle-switch (margin=default)" in t2 and "oracle-switch (margin=0.1)" in t2
+    o0, o1 = "oracle-switch (oracle_margin=default)", "oracle-switch (oracle_margin=0.1)"
+    assert o0 in t2 and o1 in t2
     rows = {(r["switch"], r["minus"]): r for r in rep["table2_paired_numbers"]}
     rnd = "random-switch (2 seeds)"
-    others = ("hybrid", "oracle-switch (margin=default)", "oracle-switch (margin=0.1)")
+    others = ("hybrid", o0, o1)
     assert set(rows) == ({(s, m) for s in (rnd, *others) for m in ("classical", "neural")}
                          | {(s, rnd) for s in others})  # the random switch is not its own baseline
     recs = {k: {r["episode_id"]: r for r in read_records(d / "episodes.jsonl")}
@@ -251,7 +253,7 @@ def test_paired_table_and_variants_against_the_records(trio, tmp_path, capsys):
              if " vs " in k}  # fmt: skip
     assert words <= {"above", "level", "below"} and len(verdicts["hybrid"]) == 2 + 6
     for switch, runs_of in (("hybrid", ["hybrid"]), (rnd, ["r0", "r1"]),
-                            ("oracle-switch (margin=0.1)", ["o1"])):  # fmt: skip
+                            ("oracle-switch (oracle_margin=0.1)", ["o1"])):  # fmt: skip
         for minus in ("classical", "neural", rnd):
             if switch == rnd and minus == rnd:
                 continue

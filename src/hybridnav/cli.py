@@ -644,13 +644,13 @@ def _agent_options(args: argparse.Namespace) -> dict:
     if temperature is not None and temperature != 1.0:  # 1 is the default run, unlabelled
         options["temperature"] = temperature
     if margin is not None:
-        options["margin"] = margin
+        options["oracle_margin"] = margin
     if after is not None:
-        options["after"] = after
+        options["fallback_after"] = after
     if beyond:  # 0 is the plain rule, unlabelled
-        options["beyond"] = beyond
+        options["fallback_beyond"] = beyond
     if getattr(args, "oracle_sticky", False):
-        options["sticky"] = True
+        options["oracle_sticky"] = True
     _check_weights(options, getattr(args, "allow_camera_mismatch", False))
     return options
 

@@ -89,19 +89,19 @@ def make_random_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
 
 
 def make_oracle_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
-                       seed: int = 0, margin: float = 0.0,
-                       sticky: bool = False) -> Planner:  # fmt: skip
+                       seed: int = 0, oracle_margin: float = 0.0,
+                       oracle_sticky: bool = False) -> Planner:  # fmt: skip
     torch_threads()
-    return load_hybrid(env, weights, "oracle", seed=seed, oracle_margin=margin,
-                       oracle_sticky=sticky)  # fmt: skip
+    return load_hybrid(env, weights, "oracle", seed=seed, oracle_margin=oracle_margin,
+                       oracle_sticky=oracle_sticky)  # fmt: skip
 
 
 def make_fallback_switch(env: PointNavEnv, weights: str = DEFAULT_NEURAL_WEIGHTS,
-                         seed: int = 0, after: int = 250,
-                         beyond: float = 0.0) -> Planner:  # fmt: skip
+                         seed: int = 0, fallback_after: int = 250,
+                         fallback_beyond: float = 0.0) -> Planner:  # fmt: skip
     torch_threads()
-    return load_hybrid(env, weights, "fallback", seed=seed, fallback_after=after,
-                       fallback_beyond=beyond)  # fmt: skip
+    return load_hybrid(env, weights, "fallback", seed=seed, fallback_after=fallback_after,
+                       fallback_beyond=fallback_beyond)  # fmt: skip
 
 
 def switch_input(policy: dict[str, Any]) -> str:

@@ -122,7 +122,7 @@ def not_in_paper(
             if d:
                 out[f"imitation.fallback_beyond={d}"] = (
                     "after those steps π^n only while the goal sensor reads the goal farther "
-                    "than this (metres): FallbackSwitch(beyond=...)"
+                    "than this (metres): FallbackSwitch(fallback_beyond=...)"
                 )
     return out
 

@@ -341,8 +341,9 @@ def _against_first(runs: list[Run], first: list[Run]) -> dict[str, str]:
 
 # The options that tell two variants of an agent apart in a label, most telling first; the
 # seed never does (runs that differ only in it are seeds of one variant).
-_LABEL_KEYS = ("switch_input", "margin", "sticky", "after", "beyond", "deterministic",
-               "temperature", "switch_weights", "weights")  # fmt: skip
+_LABEL_KEYS = ("switch_input", "oracle_margin", "oracle_sticky", "fallback_after",
+               "fallback_beyond", "deterministic", "temperature", "switch_weights",
+               "weights")  # fmt: skip
 
 
 def _variant_key(run: Run) -> str:

@@ -51,6 +51,7 @@ __all__ = [
     "RandomSwitch",
     "Switch",
     "check_pairing",
+    "fallback_late",
     "load_hybrid",
     "preferred_planner",
     "proposal_scores",
@@ -92,41 +93,51 @@ class RandomSwitch:
         pass
 
 
-class FallbackSwitch:
-    """The classical planner for the first `after_steps` steps of an episode, π^n for the
-    rest: a watchdog that hands over when the classical planner has taken too long. It
-    needs no training and sees nothing but the step count (a robot's clock) and, with
-    `beyond` > 0, the goal sensor's distance: after the clock, π^n only while the goal is
-    farther than `beyond` metres. A late episode that has come near the goal is more often
-    one the classical planner still finishes; its failures are mostly far from the goal at
-    the hand-over. (Under actuation noise, D = 5 m did worse than the classical
-    planner: near D the two planners take turns; docs/experiments.md.)"""
+def fallback_late(steps: Any, goal_distance: Any, fallback_after: int,
+                  fallback_beyond: float = 0.0) -> Any:  # fmt: skip
+    """The fallback rule, for one episode (numbers) or a batch (arrays, tensors): True
+    where π^n takes over, from step `fallback_after` on and, with `fallback_beyond` > 0,
+    only while the goal sensor reads the goal farther than that (metres). `FallbackSwitch`
+    decides by it and the switch trainer's "fallback" teacher labels by it."""
+    late = steps >= fallback_after
+    if fallback_beyond > 0:
+        late = late & (goal_distance > fallback_beyond)
+    return late
 
-    def __init__(self, after_steps: int = 250, beyond: float = 0.0) -> None:
-        if isinstance(after_steps, bool) or not isinstance(after_steps, int | np.integer) \
-                or after_steps < 0:  # fmt: skip
-            raise ValueError(f"FallbackSwitch after_steps is a step count >= 0, got "
-                             f"{after_steps!r}")  # fmt: skip
-        if isinstance(beyond, bool) or not isinstance(beyond, int | float | np.floating) \
-                or not 0 <= beyond < math.inf:  # fmt: skip
-            raise ValueError(f"FallbackSwitch beyond is a distance >= 0 (metres), got "
-                             f"{beyond!r}")  # fmt: skip
-        self.after_steps, self.beyond = int(after_steps), float(beyond)
+
+class FallbackSwitch:
+    """The classical planner for the first `fallback_after` steps of an episode, π^n for
+    the rest: a watchdog that hands over when the classical planner has taken too long. It
+    needs no training and sees nothing but the step count (a robot's clock) and, with
+    `fallback_beyond` > 0, the goal sensor's distance: after the clock, π^n only while the
+    goal is farther than `fallback_beyond` metres. A late episode that has come near the
+    goal is more often one the classical planner still finishes; its failures are mostly far
+    from the goal at the hand-over. (Under actuation noise, D = 5 m did worse than the
+    classical planner: near D the two planners take turns; docs/experiments.md.)"""
+
+    def __init__(self, fallback_after: int = 250, fallback_beyond: float = 0.0) -> None:
+        k, d = fallback_after, fallback_beyond
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
+            raise ValueError(f"FallbackSwitch fallback_after is a step count >= 0, got {k!r}")
+        if isinstance(d, bool) or not isinstance(d, int | float | np.floating) \
+                or not 0 <= d < math.inf:  # fmt: skip
+            raise ValueError(f"FallbackSwitch fallback_beyond is a distance >= 0 (metres), got "
+                             f"{d!r}")  # fmt: skip
+        self.fallback_after, self.fallback_beyond = int(k), float(d)
         self.reset()
 
     def reset(self, episode: Episode | None = None) -> None:
         self._steps = 0
 
     def decide(self, obs: Observation, classical_action: int, neural_action: int) -> int:
-        if self._steps < self.after_steps:
-            return CLASSICAL
-        if self.beyond > 0:
+        distance = math.inf
+        if self.fallback_beyond > 0 and self._steps >= self.fallback_after:
             if GOAL_KEY not in obs:
-                raise ValueError(f"FallbackSwitch(beyond={self.beyond}) reads the goal sensor: "
-                                 f"add {GOAL_KEY} to the env's sensors")  # fmt: skip
-            if not float(np.asarray(obs[GOAL_KEY]).reshape(-1)[0]) > self.beyond:
-                return CLASSICAL
-        return NEURAL
+                raise ValueError(f"FallbackSwitch(fallback_beyond={self.fallback_beyond}) reads "
+                                 f"the goal sensor: add {GOAL_KEY} to the env's sensors")
+            distance = float(np.asarray(obs[GOAL_KEY]).reshape(-1)[0])
+        late = fallback_late(self._steps, distance, self.fallback_after, self.fallback_beyond)
+        return NEURAL if late else CLASSICAL
 
     def observe(self, decision: int) -> None:
         self._steps += 1

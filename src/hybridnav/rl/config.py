@@ -64,7 +64,7 @@ class ImitationConfig:
     decision, at every step. teacher "fallback" (the switch's warm start only): the
     `FallbackSwitch` rule — the classical planner for the first `fallback_after` steps of an
     episode, π^n after them (with fallback_beyond D > 0: only while the goal sensor's
-    distance is above D metres, `FallbackSwitch(beyond=D)`) — as the label at every step;
+    distance is above D metres, `FallbackSwitch(fallback_beyond=D)`) — as the label at every step;
     a switch that reads the clock
     (`policy.clock`) can learn it exactly, and PPO then starts from a switch that already
     beats both planners. clock_start_max (steps, needs `policy.clock`): while imitating,

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from hybridnav.planners.classical import CLASSICAL_SENSORS
-from hybridnav.planners.hybrid import CLASSICAL, NEURAL, switch_model_from
+from hybridnav.planners.hybrid import CLASSICAL, NEURAL, fallback_late, switch_model_from
 from hybridnav.planners.neural.policy import GOAL_KEY, PROPOSALS_KEY, START_TOKEN, ActorCritic
 from hybridnav.planners.neural.weights import file_sha256, load_weights
 from hybridnav.rl.trainer import NeuralTrainer, policy_images_for
@@ -149,9 +149,9 @@ class HybridTrainer(NeuralTrainer):
         the previous decision unless the other planner is better by more than m)."""
         im = self.config.imitation
         if im.teacher == "fallback":  # FallbackSwitch's rule, at every step
-            late = self._clock >= im.fallback_after
-            if im.fallback_beyond > 0:  # and far from the goal (what the switch sees too)
-                late &= torch.as_tensor(obs[GOAL_KEY][:, 0]) > im.fallback_beyond
+            distance = (torch.as_tensor(obs[GOAL_KEY][:, 0]) if im.fallback_beyond > 0
+                        else None)  # what the switch sees too  # fmt: skip
+            late = fallback_late(self._clock, distance, im.fallback_after, im.fallback_beyond)
             return torch.where(late, NEURAL, CLASSICAL)
         a_c, a_n = self._proposals(obs, infos, gen)
         scores = torch.as_tensor(np.stack([i["action_scores"] for i in infos]))
