@@ -46,3 +46,22 @@ def test_the_shipped_switch_is_paired_with_the_shipped_neural_planner(switch, ne
     assert m["neural_sha256"] == _manifest(neural)["sha256"]
     _, info = load_weights(switch)
     assert check_pairing(switch, info, neural)
+
+
+@pytest.mark.parametrize("pt", SHIPPED, ids=lambda p: p.name)
+def test_weights_info_reads_each_file_as_its_manifest_says(pt):
+    """One reader of what a file is: its kind, its trained camera (the robot agent checks a
+    robot's camera against it) and its preset (what `evaluate` picks by default)."""
+    from hybridnav.planners.neural.weights import WeightsError, WeightsInfo, weights_info
+
+    m, wi = _manifest(pt), weights_info(pt)
+    assert wi.kind == ("switch" if m["num_actions"] == 2 else "neural")
+    c = wi.camera
+    assert {"width": c.width, "height": c.height, "hfov_deg": c.hfov_deg} == m["camera"]
+    assert wi.preset == wi.env["camera"] and wi.meta["seed"] == m["seed"]
+    _, info = load_weights(pt)
+    wrong = {**info, "camera": {**info["camera"], "width": info["camera"]["width"] + 1}}
+    with pytest.raises(WeightsError, match="record two cameras"):
+        WeightsInfo.from_info(wrong, pt)
+    with pytest.raises(WeightsError, match="do not record their camera"):
+        WeightsInfo.from_info({**info, "camera": {}, "env": {}}, pt)

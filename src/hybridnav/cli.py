@@ -529,10 +529,10 @@ def _default_camera(camera: str | None, weights: str | None) -> str | CameraSpec
     if camera:
         return _camera_arg(camera)
     if weights and Path(weights).is_file():
-        from hybridnav.planners.neural.weights import trained_camera
-        from hybridnav.robot import weights_camera
+        from hybridnav.planners.neural.weights import weights_info
 
-        return trained_camera(weights) or weights_camera(weights)
+        info = weights_info(weights)
+        return info.preset or info.camera
     return "locobot"
 
 

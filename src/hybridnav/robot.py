@@ -47,6 +47,7 @@ from hybridnav.planners.base import Planner
 from hybridnav.planners.classical import ClassicalPlanner
 from hybridnav.planners.hybrid import NEURAL, HybridAgent, LearnedSwitch, check_pairing
 from hybridnav.planners.neural import NeuralPlanner, load_weights
+from hybridnav.planners.neural.weights import WeightsInfo, weights_info
 from hybridnav.shipped import shipped_path
 from hybridnav.sim.agent import Action
 from hybridnav.sim.env import EnvConfig, _normalise_depth
@@ -276,31 +277,13 @@ class _Task:
 def weights_camera(path: str | Path) -> CameraSpec:
     """The camera the weights at `path` were trained with: a preset's or a robot's own
     (``env.camera`` as a mapping in the training config), mount height included."""
-    _, info = load_weights(path)
-    return trained_camera_spec(info, path)
+    return weights_info(path).camera
 
 
 def trained_camera_spec(info: dict, path: str | Path) -> CameraSpec:
     """`weights_camera` from a weights file's already loaded `info` (`path` names it in
     errors)."""
-    cam = info.get("camera") or {}
-    env_cam = (info.get("env") or {}).get("camera")
-    try:
-        if isinstance(env_cam, str) and env_cam in CameraSpec.preset_names():
-            spec = CameraSpec.preset(env_cam)
-        elif isinstance(env_cam, dict):
-            spec = CameraSpec(**{k: v for k, v in env_cam.items()
-                                 if k in CameraSpec.__dataclass_fields__})  # fmt: skip
-        else:
-            spec = CameraSpec(width=int(cam["width"]), height=int(cam["height"]),
-                              hfov_deg=float(cam["hfov_deg"]))  # fmt: skip
-    except (KeyError, TypeError, ValueError) as e:
-        raise ValueError(f"weights {path} do not record their camera ({e}); re-export them "
-                         "with `hybridnav weights export`") from None
-    if cam and (int(cam["width"]), int(cam["height"])) != (spec.width, spec.height):
-        raise ValueError(f"weights {path} record two cameras ({cam} and {env_cam}); "
-                         "retrain or re-export them")  # fmt: skip
-    return spec
+    return WeightsInfo.from_info(info, path).camera
 
 
 def _action(a: Any, what: str) -> int:

@@ -176,25 +176,24 @@ def describe_weights(path: str | Path) -> dict[str, Any]:
     robot must match), the options not in the paper, how it was trained, and the switch's
     π^n. `hybridnav weights show` prints it."""
     from hybridnav.planners.neural.policy import count_parameters
-    from hybridnav.planners.neural.weights import file_sha256
-    from hybridnav.robot import trained_camera_spec
+    from hybridnav.planners.neural.weights import WeightsInfo, file_sha256
     from hybridnav.shipped import shipped_path
 
     path = shipped_path(path)
     model, info = load_weights(path)  # refuses anything that is not a weights file
-    meta, env = dict(info.get("meta") or {}), dict(info.get("env") or {})
-    cam = trained_camera_spec(info, path)
+    wi = WeightsInfo.from_info(info, path)
+    meta, env, cam = wi.meta, wi.env, wi.camera
     out: dict[str, Any] = {
         "file": str(path),
         "sha256": file_sha256(path),
         "size_bytes": path.stat().st_size,
-        "kind": "switch" if model.num_actions == 2 else "neural",
+        "kind": wi.kind,
         "num_actions": model.num_actions,
         "parameters": count_parameters(model),
         "camera": {"width": cam.width, "height": cam.height, "hfov_deg": cam.hfov_deg,
                    "vfov_deg": round(math.degrees(cam.vfov), 2),
                    "sensor_height": cam.sensor_height,
-                   "preset": env.get("camera") if isinstance(env.get("camera"), str) else None},
+                   "preset": wi.preset},
         "task": {k: env[k] for k in ("forward_step", "turn_angle", "min_depth", "max_depth",
                                      "success_radius", "max_steps", "depth_noise",
                                      "actuation_noise", "cull_back_faces") if k in env},

@@ -35,7 +35,13 @@ import torch
 import yaml
 
 from hybridnav.planners.neural.policy import CLOCK_KEY, START_TOKEN, ActorCritic
-from hybridnav.planners.neural.weights import FORMAT, VERSION, atomic_torch_save, save_weights
+from hybridnav.planners.neural.weights import (
+    FORMAT,
+    VERSION,
+    WeightsInfo,
+    atomic_torch_save,
+    save_weights,
+)
 from hybridnav.rl.config import TrainConfig
 from hybridnav.rl.ddppo import DistContext, init_distributed
 from hybridnav.rl.ppo import ppo_update, replay_update
@@ -371,11 +377,10 @@ class NeuralTrainer:
                                                 f"{self.model.num_actions}")  # fmt: skip
             raise ValueError(f"init_weights {path} is another network than the config's ({what}); "
                              "set the same policy keys (the weights' manifest lists them)")
-        cam = info.get("camera") or {}
-        if cam and (int(cam["width"]), int(cam["height"])) != (
-                self.camera["width"], self.camera["height"]):  # fmt: skip
-            raise ValueError(f"init_weights {path} was trained with a {cam['width']}x"
-                             f"{cam['height']} camera, the config's is {self.camera['width']}x"
+        cam = WeightsInfo.from_info(info, path).camera
+        if (cam.width, cam.height) != (self.camera["width"], self.camera["height"]):
+            raise ValueError(f"init_weights {path} was trained with a {cam.width}x{cam.height} "
+                             f"camera, the config's is {self.camera['width']}x"
                              f"{self.camera['height']}: set env.camera to the weights' camera")
         self.model.load_state_dict(model.state_dict())
         meta = info.get("meta") or {}

@@ -16,6 +16,7 @@ import json
 import os
 import tempfile
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +32,9 @@ __all__ = [
     "load_weights",
     "paired_neural_sha256",
     "save_weights",
+    "WeightsInfo",
     "trained_camera",
+    "weights_info",
 ]
 
 FORMAT = "hybridnav-neural"
@@ -142,15 +145,81 @@ def load_weights(path: str | Path, device: str | torch.device = "cpu") -> tuple[
     return model, info
 
 
-def trained_camera(path: str | Path) -> str | None:
-    """The name of the camera preset the weights at `path` were trained with, so that a
-    command evaluates them with it by default (the planner refuses another field of view);
-    None where the file records a camera that is no preset."""
-    _, info = load_weights(path)
-    cam = info.get("camera") or {}
+@dataclass(frozen=True)
+class WeightsInfo:
+    """What a weights file says about itself, read in one place: the trainer, the robot
+    agent, the manifest and the CLI all ask it which camera the file was trained with,
+    what kind of network it is and how it was trained.
+
+    `camera` is the trained camera: the training config's (a preset, or a robot's own as a
+    mapping, mount height included), else the image size and field of view the file
+    records; `preset` names the training config's camera preset (for files that record
+    none, the preset whose image and field of view they have; None for a camera of its
+    own), which is what a command evaluates it with by default."""
+
+    path: Path
+    num_actions: int
+    policy: dict[str, Any]
+    camera: CameraSpec
+    preset: str | None
+    env: dict[str, Any]
+    meta: dict[str, Any]
+
+    @property
+    def kind(self) -> str:
+        """"switch" (π^h: 2 outputs, classical or neural) or "neural" (π^n: the actions)."""
+        return "switch" if self.num_actions == 2 else "neural"
+
+    @classmethod
+    def from_info(cls, info: Mapping[str, Any], path: str | Path) -> WeightsInfo:
+        """From `load_weights`' already loaded `info` (`path` names the file in errors)."""
+        cam = info.get("camera") or {}
+        env = dict(info.get("env") or {})
+        env_cam = env.get("camera")
+        try:
+            if isinstance(env_cam, str) and env_cam in CameraSpec.preset_names():
+                spec = CameraSpec.preset(env_cam)
+            elif isinstance(env_cam, dict):
+                spec = CameraSpec(**{k: v for k, v in env_cam.items()
+                                     if k in CameraSpec.__dataclass_fields__})  # fmt: skip
+            else:
+                spec = CameraSpec(width=int(cam["width"]), height=int(cam["height"]),
+                                  hfov_deg=float(cam["hfov_deg"]))  # fmt: skip
+        except (KeyError, TypeError, ValueError) as e:
+            raise WeightsError(f"weights {path} do not record their camera ({e}); re-export "
+                               "them with `hybridnav weights export`") from None
+        if cam and (int(cam["width"]), int(cam["height"])) != (spec.width, spec.height):
+            raise WeightsError(f"weights {path} record two cameras ({cam} and {env_cam}); "
+                               "retrain or re-export them")  # fmt: skip
+        return cls(path=Path(path), num_actions=int(info.get("num_actions", 4)),
+                   policy=dict(info.get("policy") or {}), camera=spec,
+                   preset=_preset_of(env_cam, cam), env=env, meta=dict(info.get("meta") or {}))
+
+
+def _preset_of(env_cam: Any, cam: Mapping[str, Any]) -> str | None:
+    """The training config's camera preset; where it records none, the preset whose image
+    size and field of view (within 0.5°) the recorded camera has."""
+    if isinstance(env_cam, str) and env_cam in CameraSpec.preset_names():
+        return env_cam
+    if env_cam is not None:  # a camera of its own
+        return None
     for name in CameraSpec.preset_names():
         spec = CameraSpec.preset(name)
         if (int(cam.get("width", -1)), int(cam.get("height", -1))) == (spec.width, spec.height) \
                 and abs(float(cam.get("hfov_deg", -1.0)) - spec.hfov_deg) <= 0.5:  # fmt: skip
             return name
     return None
+
+
+def weights_info(path: str | Path) -> WeightsInfo:
+    """The `WeightsInfo` of the weights file (or training checkpoint) at `path`."""
+    path = shipped_path(path)
+    _, info = load_weights(path)
+    return WeightsInfo.from_info(info, path)
+
+
+def trained_camera(path: str | Path) -> str | None:
+    """The name of the camera preset the weights at `path` were trained with, so that a
+    command evaluates them with it by default (the planner refuses another field of view);
+    None where the file records a camera that is no preset."""
+    return weights_info(path).preset
