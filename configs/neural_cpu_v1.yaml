@@ -14,7 +14,7 @@
 # the overrides in weights/neural_cpu.json ("trained_by"): the sim-eval camera at 64x64,
 # hidden a_{t-1} while imitating, DAgger replay, depth scan, odometry, memory ring and the
 # STOP mask: 240k DAgger and 1.66M PPO steps over eight command lines (its scores on val:
-# docs/usage.md, "Shipped weights"; docs/reproduce.md).
+# docs/training.md, "Shipped weights"; docs/reproduce.md).
 # `hybridnav train neural --config configs/neural_cpu.yaml`
 seed: 0
 total_steps: 640000

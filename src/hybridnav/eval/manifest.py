@@ -61,8 +61,8 @@ def _evaluation(run: Path, weights_name: str) -> dict[str, Any]:
             "run": str(run)}  # fmt: skip
 
 
-# The network's options that the paper does not have, and what each changes (docs/usage.md,
-# "Training"); a manifest lists those a shipped file uses, so its numbers are not quoted
+# The network's options that the paper does not have, and what each changes
+# (docs/training.md); a manifest lists those a shipped file uses, so its numbers are not quoted
 # as the paper's method.
 _NOT_IN_PAPER = {
     "goal_in_rnn": "G_t is also fed to the GRU (habitat-baselines' way)",
