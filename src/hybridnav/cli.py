@@ -15,7 +15,7 @@ import re
 import sys
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -585,72 +585,69 @@ def _actuation_label(actuation: str, multiplier: float) -> str:
     return actuation + ("" if multiplier == 1.0 else f"×{format_multiplier(multiplier)}")
 
 
+# The evaluated agent's options that flags set: the flag, what a value must be (None: a
+# switch), and the value that is the plain run (left out of the options, so unlabelled).
+# Which agents take an option is not written here: it is their factories' keyword
+# (hybridnav.eval.runner.AGENTS), so a new agent or option cannot fall out of step.
+_AGENT_FLAGS: dict[str, tuple[str, Any, str | None, Any]] = {
+    "deterministic": ("--deterministic", None, None, False),
+    "temperature": ("--temperature", lambda v: math.isfinite(v) and v > 0,
+                    "> 0 (1: the trained policy)", 1.0),
+    "oracle_margin": ("--oracle-margin", lambda v: math.isfinite(v) and v >= 0,
+                      "a distance >= 0 (metres)", None),
+    "fallback_after": ("--fallback-after", lambda v: v >= 0, "a step count >= 0", None),
+    "fallback_beyond": ("--fallback-beyond", lambda v: math.isfinite(v) and v >= 0,
+                        "a distance >= 0 (metres)", 0.0),
+    "oracle_sticky": ("--oracle-sticky", None, None, False),
+}  # fmt: skip
+
+
+def _takers(key: str) -> list[str]:
+    """The agents whose factory takes option `key`."""
+    import inspect
+
+    from hybridnav.eval.runner import AGENTS
+
+    return [name for name, entry in AGENTS.items()
+            if key in inspect.signature(entry.make).parameters]  # fmt: skip
+
+
+def _not_for(flag: str, key: str, agent: str) -> ValueError:
+    takers = _takers(key)
+    names = " and ".join(takers) if len(takers) < 3 else ", ".join(takers)
+    return ValueError(f"{flag} is for the {names} agent{'s' if len(takers) > 1 else ''}, "
+                      f"not {agent}")
+
+
 def _agent_options(args: argparse.Namespace) -> dict:
-    """The evaluated agent's options from the flags (weights only where the agent has any)."""
+    """The evaluated agent's options from the flags: each flag checked against the agents
+    that take it and against its range, before any run folder exists."""
     from hybridnav.eval import agents
 
-    learned = ("neural", "hybrid", "random-switch", "oracle-switch", "fallback-switch")
-    margin = getattr(args, "oracle_margin", None)
-    if margin is not None:
-        if args.agent != "oracle-switch":
-            raise ValueError(f"--oracle-margin is for the oracle-switch agent, not {args.agent}")
-        if not (math.isfinite(margin) and margin >= 0):
-            raise ValueError(f"--oracle-margin must be a distance >= 0 (metres), got {margin}")
-    if getattr(args, "oracle_sticky", False) and args.agent != "oracle-switch":
-        raise ValueError(f"--oracle-sticky is for the oracle-switch agent, not {args.agent}")
-    after = getattr(args, "fallback_after", None)
-    if after is not None:
-        if args.agent != "fallback-switch":
-            raise ValueError(f"--fallback-after is for the fallback-switch agent, not "
-                             f"{args.agent}")  # fmt: skip
-        if after < 0:
-            raise ValueError(f"--fallback-after must be a step count >= 0, got {after}")
-    beyond = getattr(args, "fallback_beyond", None)
-    if beyond is not None:
-        if args.agent != "fallback-switch":
-            raise ValueError(f"--fallback-beyond is for the fallback-switch agent, not "
-                             f"{args.agent}")  # fmt: skip
-        if not (math.isfinite(beyond) and beyond >= 0):
-            raise ValueError(f"--fallback-beyond must be a distance >= 0 (metres), got {beyond}")
-    temperature = getattr(args, "temperature", None)
-    if temperature is not None:
-        if args.agent != "neural":
-            raise ValueError(f"--temperature is for the neural agent, not {args.agent}")
-        if not (math.isfinite(temperature) and temperature > 0):
-            raise ValueError(f"--temperature must be > 0 (1: the trained policy), got "
-                             f"{temperature}")  # fmt: skip
-        if args.deterministic:
-            raise ValueError("--temperature samples; --deterministic takes the argmax: "
-                             "give one of them")  # fmt: skip
+    given = {k: getattr(args, k, None) for k in _AGENT_FLAGS}
+    given = {k: v for k, v in given.items() if v is not None and v is not False}
+    if "temperature" in given and "deterministic" in given:
+        raise ValueError("--temperature samples; --deterministic takes the argmax: "
+                         "give one of them")  # fmt: skip
+    for key, value in given.items():
+        flag, ok, must, _ = _AGENT_FLAGS[key]
+        if args.agent not in _takers(key):
+            raise _not_for(flag, key, args.agent)
+        if ok is not None and not ok(value):
+            raise ValueError(f"{flag} must be {must}, got {value}")
     classical = _classical_options(getattr(args, "classical_option", None) or [], args.agent)
-    if args.agent not in learned:
-        if args.weights or args.switch_weights or args.deterministic:
-            raise ValueError(f"--weights / --switch-weights / --deterministic are for the "
-                             f"{', '.join(learned)} agents, not {args.agent}")  # fmt: skip
+    for key in ("weights", "switch_weights"):
+        if getattr(args, key, None) and args.agent not in _takers(key):
+            raise _not_for(f"--{key.replace('_', '-')}", key, args.agent)
+    if args.agent not in _takers("weights"):
         return classical
     # a split is evaluated with the pair trained in its world, a --dataset with world 2's
     world = 2 if getattr(args, "dataset", None) is not None else getattr(args, "world", 2)
     neural, switch = agents.PAIRS[world]
     options: dict = {"weights": args.weights or neural, "seed": args.seed}
-    if args.agent == "hybrid":
+    if args.agent in _takers("switch_weights"):
         options["switch_weights"] = args.switch_weights or switch
-    elif args.switch_weights:
-        raise ValueError(f"--switch-weights is for the hybrid agent, not {args.agent}")
-    if args.deterministic:
-        if args.agent not in ("neural", "hybrid"):
-            raise ValueError("--deterministic is for the neural agent (its actions) and the "
-                             f"hybrid (its switch's decisions), not {args.agent}")
-        options["deterministic"] = True
-    if temperature is not None and temperature != 1.0:  # 1 is the default run, unlabelled
-        options["temperature"] = temperature
-    if margin is not None:
-        options["oracle_margin"] = margin
-    if after is not None:
-        options["fallback_after"] = after
-    if beyond:  # 0 is the plain rule, unlabelled
-        options["fallback_beyond"] = beyond
-    if getattr(args, "oracle_sticky", False):
-        options["oracle_sticky"] = True
+    options.update({k: v for k, v in given.items() if v != _AGENT_FLAGS[k][3]})
     _check_weights(options, getattr(args, "allow_camera_mismatch", False))
     return options
 
