@@ -10,8 +10,7 @@ import pytest
 import torch
 
 from apartment_task import write_apartment_task
-from hybridnav.cli import main
-from hybridnav.eval.attribution import (
+from hybridnav.analysis.attribution import (
     MEMORY,
     PREVIOUS,
     SHARE_GROUPS,
@@ -22,6 +21,7 @@ from hybridnav.eval.attribution import (
     switch_attribution,
     write_attribution,
 )
+from hybridnav.cli import main
 from hybridnav.eval.runner import evaluate, read_records
 from hybridnav.planners.hybrid import switch_model_from
 from hybridnav.planners.neural.policy import ActorCritic, PolicyConfig

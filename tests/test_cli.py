@@ -237,7 +237,7 @@ def test_weights_show_says_what_a_file_needs(tmp_path, capsys):
     options not in the paper, the manifest's numbers, and for a switch its π^n."""
     import torch
 
-    from hybridnav.eval.manifest import export_weights
+    from hybridnav.manifest import export_weights
     from hybridnav.planners.neural import ActorCritic, PolicyConfig, save_weights
     from hybridnav.planners.neural.weights import file_sha256
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from apartment_task import write_apartment_task
+from hybridnav.analysis.curriculum import hard_dataset
 from hybridnav.cli import main
-from hybridnav.eval.curriculum import hard_dataset
 from hybridnav.eval.runner import evaluate, read_records
 from hybridnav.sim.env import EnvConfig
 from hybridnav.sim.episodes import read_dataset, write_dataset

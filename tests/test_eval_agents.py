@@ -7,8 +7,8 @@ import math
 
 import pytest
 
+from hybridnav.analysis.collisions import nearest_in_view
 from hybridnav.cli import main
-from hybridnav.eval.collisions import nearest_in_view
 from hybridnav.eval.runner import evaluate, read_records
 from hybridnav.geometry import Pose2D
 from hybridnav.scenes.primitives import box_room
@@ -91,7 +91,7 @@ def test_manifest_command_reproduces_a_scaled_actuation_noise(tmp_path):
     and running it gives the same env config and episodes."""
     import shlex
 
-    from hybridnav.eval.manifest import export_weights
+    from hybridnav.manifest import export_weights
 
     dataset, scenes = write_trivial_task(tmp_path / "task", n=2)
     weights, _ = write_tiny_weights(tmp_path)
@@ -150,7 +150,7 @@ def test_demo_runs_table2_in_a_setting_with_the_random_switch_over_seeds(trained
     """`demo --actuation locobot --random-seeds 2`: the random switch once per seed (each
     its own run), every run under the actuation noise asked for, the report's row the mean
     ± std over the seeds."""
-    from hybridnav.eval.demo import run_demo
+    from hybridnav.demo import run_demo
 
     root, dataset, scenes, weights, _ = trained
     res = run_demo(tmp_path / "demo", episodes=2, workers=1, neural_weights=str(weights),
@@ -174,7 +174,7 @@ def test_demo_runs_table2_in_a_setting_with_the_random_switch_over_seeds(trained
 
 @pytest.mark.slow
 def test_demo_pipeline_runs_every_agent_and_draws_trajectories(trained, tmp_path):
-    from hybridnav.eval.demo import DEMO_AGENTS, run_demo
+    from hybridnav.demo import DEMO_AGENTS, run_demo
     from hybridnav.rl.config import load_train_config
     from hybridnav.rl.hybrid import HybridTrainer
 
@@ -337,7 +337,7 @@ def test_manifest_discloses_the_options_that_are_not_the_papers(tmp_path):
     its manifest, so its numbers are not read as the paper's method."""
     import torch
 
-    from hybridnav.eval.manifest import export_weights
+    from hybridnav.manifest import export_weights
     from hybridnav.planners.neural import ActorCritic, PolicyConfig, save_weights
 
     cfg = PolicyConfig(rgb=False, input_size=(16, 16), base_width=4, blocks=(1, 1, 1, 1),

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hybridnav.analysis.in_view import NO_SITE_IN_VIEW, modes_in_view, switch_in_view
 from hybridnav.cli import main
 from hybridnav.eval import runner
-from hybridnav.eval.analysis import NO_SITE_IN_VIEW, modes_in_view, switch_in_view
 from hybridnav.eval.report import (
     FAILURE_COLUMNS,
     build_report,

@@ -264,7 +264,7 @@ def test_switch_warm_start_imitates_the_oracle_switch(trivial, neural_weights, e
     assert metrics[0]["success"] >= 0.8  # the oracle switch drives at beta ~ 1
     assert metrics[7]["bc_loss"] < 0.7 * metrics[0]["bc_loss"], [m["bc_loss"] for m in metrics]
     # the weights keep the warm start's options, and a manifest names the teacher
-    from hybridnav.eval.manifest import export_weights
+    from hybridnav.manifest import export_weights
 
     m = json.loads(export_weights(tmp_path / "h" / "weights.pt", tmp_path / "s.pt").read_text())
     assert list(m["not_in_paper"]) == ["imitation.steps=1024"]
@@ -401,7 +401,7 @@ def test_a_switch_names_its_planner_and_flags_another(trivial, neural_weights, e
     import hashlib
     import warnings
 
-    from hybridnav.eval.manifest import export_weights
+    from hybridnav.manifest import export_weights
     from hybridnav.planners.hybrid import PairingWarning, load_hybrid
     from hybridnav.planners.neural import load_weights
 

@@ -13,7 +13,7 @@ PACKAGE = Path(hybridnav.__file__).parent
 RANK = {
     "__init__": 0, "configs": 0, "geometry": 0, "shipped": 0,
     "scenes": 1, "sim": 2, "planners": 3, "rl": 4, "robot": 4, "eval": 5, "ros": 5,
-    "cli": 6, "__main__": 7,
+    "analysis": 6, "manifest": 6, "demo": 7, "cli": 8, "__main__": 9,
 }  # fmt: skip
 
 

@@ -311,7 +311,7 @@ def test_the_fingerprint_covers_what_an_evaluation_imports():
     assert {"eval/agents.py", "planners/__init__.py", "planners/hybrid.py", "sim/env.py",
             "sim/kernels.py", "sim/noise.py", "__init__.py"} <= mods  # fmt: skip
     assert not mods & {"cli.py", "__main__.py", "eval/report.py", "eval/view.py",
-                       "eval/demo.py", "rl/trainer.py", "rl/ppo.py"}  # fmt: skip
+                       "demo.py", "rl/trainer.py", "rl/ppo.py"}  # fmt: skip
 
 
 def test_the_fingerprint_changes_with_the_evaluation_path_only(tmp_path):

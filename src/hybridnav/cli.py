@@ -338,7 +338,7 @@ def _cmd_episodes_generate(args: argparse.Namespace) -> int:
 
 
 def _cmd_episodes_hard(args: argparse.Namespace) -> int:
-    from hybridnav.eval.curriculum import hard_dataset
+    from hybridnav.analysis.curriculum import hard_dataset
     from hybridnav.sim.episodes import DATASET_SUFFIX
 
     res = hard_dataset(args.runs, _dataset_out(args.out), repeat=args.repeat, max_spl=args.max_spl,
@@ -377,7 +377,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                 f"weights {', '.join(missing)} not found; give --weights/--switch-weights, "
                 "train them (the manifests' commands), or run the simulator tour with --tour"
             )
-        from hybridnav.eval.demo import run_demo
+        from hybridnav.demo import run_demo
 
         res = run_demo(args.out, episodes=args.episodes, noise=args.noise,
                        camera=_default_camera(args.camera, args.weights),
@@ -784,7 +784,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def _cmd_weights_export(args: argparse.Namespace) -> int:
-    from hybridnav.eval.manifest import export_weights
+    from hybridnav.manifest import export_weights
 
     src = Path(args.run)
     if src.is_dir():
@@ -797,7 +797,7 @@ def _cmd_weights_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_weights_show(args: argparse.Namespace) -> int:
-    from hybridnav.eval.manifest import describe_weights, format_weights
+    from hybridnav.manifest import describe_weights, format_weights
     from hybridnav.shipped import shipped_path
 
     path = shipped_path(args.weights)
@@ -825,13 +825,13 @@ def _cmd_curves(args: argparse.Namespace) -> int:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from hybridnav.eval.analysis import switch_in_view, write_switch_analysis
+    from hybridnav.analysis.in_view import switch_in_view, write_switch_analysis
 
     if args.collisions + args.spl + args.attribution > 1:
         raise ValueError("analyze takes one of --collisions, --spl, --attribution: run it "
                          "once for each")
     if args.attribution:
-        from hybridnav.eval.attribution import switch_attribution, write_attribution
+        from hybridnav.analysis.attribution import switch_attribution, write_attribution
 
         res = switch_attribution(args.run, args.data_dir, max_episodes=args.episodes,
                                  every=args.every, min_steps=args.min_steps,
@@ -842,7 +842,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
               f"{paths['episode_png']}, {paths['json']}")
         return 0
     if args.spl:
-        from hybridnav.eval.efficiency import spl_breakdown, write_spl_breakdown
+        from hybridnav.analysis.efficiency import spl_breakdown, write_spl_breakdown
 
         res = spl_breakdown(args.run, args.data_dir, max_episodes=args.episodes, near=args.near)
         paths = write_spl_breakdown(res, args.out or Path(args.run) / "analysis")
@@ -850,7 +850,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         print(f"{res['episodes']} episodes; wrote {paths['md']}, {paths['png']}, {paths['json']}")
         return 0
     if args.collisions:
-        from hybridnav.eval.collisions import collision_behaviour, write_collision_behaviour
+        from hybridnav.analysis.collisions import collision_behaviour, write_collision_behaviour
 
         res = collision_behaviour(args.run, args.data_dir, max_episodes=args.episodes)
         paths = write_collision_behaviour(res, args.out or Path(args.run) / "analysis")
@@ -873,13 +873,13 @@ def _cmd_report(args: argparse.Namespace) -> int:
     rep = build_report(runs)
     n_pics = 0
     if args.pictures > 0:
-        from hybridnav.eval.demo import pictures_for_runs
+        from hybridnav.demo import pictures_for_runs
 
         md, files = pictures_for_runs(runs, args.out, args.pictures)
         paths["md"].write_text(paths["md"].read_text() + md)
         n_pics = len(files)
     if args.spl:
-        from hybridnav.eval.demo import spl_budget_section
+        from hybridnav.demo import spl_budget_section
 
         section = spl_budget_section({str(r.path): Path(r.path) for r in runs})
         paths["md"].write_text(paths["md"].read_text() + section)

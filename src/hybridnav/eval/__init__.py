@@ -1,1 +1,2 @@
-"""How we know: metrics, evaluation runs, reports and pictures."""
+"""How we know: evaluation runs, their metrics, reports, charts and pictures (analyses of the
+runs are `hybridnav.analysis`)."""

@@ -24,6 +24,11 @@ _RAMP = np.array(
     dtype=np.float64,
 )
 
+# The planner chosen at a step, in every picture of a hybrid's episode: orange classical,
+# blue neural (the paper's Fig. 4).
+DECISION_COLOURS = {0: (230, 120, 0), 1: (30, 70, 230)}
+
+
 
 def depth_to_rgb(depth: np.ndarray, max_depth: float = 10.0) -> np.ndarray:
     """Colour a depth image (metres); 0 (no return) is drawn black."""

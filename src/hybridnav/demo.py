@@ -27,7 +27,7 @@ from hybridnav.eval.agents import DEFAULT_NEURAL_WEIGHTS, DEFAULT_SWITCH_WEIGHTS
 from hybridnav.eval.metrics import format_table
 from hybridnav.eval.report import build_report, load_runs, write_report
 from hybridnav.eval.runner import evaluate, read_records
-from hybridnav.eval.viz import save_png, topdown_map
+from hybridnav.eval.viz import DECISION_COLOURS, save_png, topdown_map
 from hybridnav.sim.env import EnvConfig, PointNavEnv
 
 __all__ = [
@@ -42,7 +42,6 @@ DEMO_AGENTS = ("classical", "neural", "random-switch", "hybrid", "oracle-switch"
 # The single planners' paths in colours of their own; the hybrid's, thicker, in the colour
 # of the planner chosen at each step (orange classical, blue neural).
 COLOURS = {"classical": (200, 40, 160), "neural": (0, 160, 160), "hybrid": (30, 30, 30)}
-DECISION_COLOURS = {0: (230, 120, 0), 1: (30, 70, 230)}
 
 
 def _replay_positions(env: PointNavEnv, rec: dict[str, Any], episode: Any) -> np.ndarray:
@@ -169,7 +168,7 @@ def spl_budget_section(run_dirs: dict[str, Path]) -> str:
     """The report's "where the SPL goes" table (`hybridnav analyze --spl` of each run:
     seconds, nothing is rendered), so that a reader sees whether an agent loses SPL to
     failures or to long paths, and where on them."""
-    from hybridnav.eval.efficiency import spl_breakdown, spl_budget_markdown
+    from hybridnav.analysis.efficiency import spl_breakdown, spl_budget_markdown
 
     results = {label: spl_breakdown(d, n_boot=200) for label, d in run_dirs.items()}
     return ("\n## Where the SPL goes (points of SPL lost, `hybridnav analyze RUN --spl`)\n\n"

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from hybridnav.eval.efficiency import quartiles
+from hybridnav.analysis.efficiency import quartiles
 from hybridnav.eval.metrics import bootstrap_ratio_ci
 from hybridnav.geometry import Pose2D
 from hybridnav.scenes.scene import Scene

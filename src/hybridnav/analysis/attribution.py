@@ -415,7 +415,7 @@ def attribution_picture(result: dict[str, Any]) -> Any:
 def episode_attribution_picture(episode: dict[str, Any], names: Sequence[str]) -> Any:
     """One episode: each input's share of ℓ_t − ℓ_0 at the explained steps, and under the
     axis the planner chosen at every step (orange classical, blue π^n, as in Fig. 4)."""
-    from hybridnav.eval.demo import DECISION_COLOURS
+    from hybridnav.eval.viz import DECISION_COLOURS
 
     rows = episode["rows"]
     xs = [r["step"] for r in rows]
