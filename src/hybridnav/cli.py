@@ -896,13 +896,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="hybridnav",
-        description="PointGoal navigation that learns whom to trust (classical vs neural).",
-    )
-    sub = p.add_subparsers(dest="command", required=True)
-
+def _scenes_parser(sub: argparse._SubParsersAction) -> None:
     scenes = sub.add_parser("scenes", help="generate and inspect scenes")
     ssub = scenes.add_subparsers(dest="scenes_command", required=True)
     g = ssub.add_parser("generate", help="write procedural scenes (.glb + .json sidecar)")
@@ -961,6 +955,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the mesh's up axis (default y, with a warning when z fits far better)")
     ex.set_defaults(func=_cmd_scenes_export_map)
 
+
+def _ros_parser(sub: argparse._SubParsersAction) -> None:
     ros = sub.add_parser("ros", help="ROS 2: the agent as a node, the simulator as a robot "
                          "(pip install -e '.[ros]')")  # fmt: skip
     rsub = ros.add_subparsers(dest="ros_command", required=True)
@@ -1024,6 +1020,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--seed", type=int, default=0)
     rp.set_defaults(func=_cmd_ros_replay)
 
+
+def _episodes_parser(sub: argparse._SubParsersAction) -> None:
     episodes = sub.add_parser("episodes", help="sample PointNav episode datasets")
     esub = episodes.add_subparsers(dest="episodes_command", required=True)
     e = esub.add_parser("generate", help="sample episodes on every scene in a folder")
@@ -1052,6 +1050,8 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--data-dir", default=None, help="where default splits are cached")
     h.set_defaults(func=_cmd_episodes_hard)
 
+
+def _evaluate_parser(sub: argparse._SubParsersAction) -> None:
     v = sub.add_parser("evaluate", help="run an agent on a split or dataset; Success, SPL, ...")
     v.add_argument("--agent", required=True, help="agent, e.g. oracle (a wrong name lists all)")
     v.add_argument("--split", default=None, help="default split: val or custom (default val)")
@@ -1125,6 +1125,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_cmd_evaluate)
 
+
+def _train_parser(sub: argparse._SubParsersAction) -> None:
     t = sub.add_parser("train", help="train π^n or the switch π^h (PPO; DD-PPO under torchrun)")
     tsub = t.add_subparsers(dest="train_command", required=True)
     for name, what, config in (
@@ -1148,6 +1150,8 @@ def build_parser() -> argparse.ArgumentParser:
         tn.add_argument("--quiet", action="store_true", help="no progress bar")
         tn.set_defaults(func=_cmd_train_neural)
 
+
+def _view_parser(sub: argparse._SubParsersAction) -> None:
     w = sub.add_parser("view", help="pictures of evaluated episodes: path, Egomaps, failures")
     w.add_argument("path", help="RUN_DIR/episode_0012, or RUN_DIR with --episode / --failures")
     w.add_argument("--episode", type=int, default=None, help="the episode's index in the run")
@@ -1165,6 +1169,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--data-dir", default=None, help="where default splits are cached")
     w.set_defaults(func=_cmd_view)
 
+
+def _weights_parser(sub: argparse._SubParsersAction) -> None:
     wp = sub.add_parser("weights", help="ship trained weights with their manifest")
     wsub = wp.add_subparsers(dest="weights_command", required=True)
     we = wsub.add_parser("export", help="copy a run's weights and write NAME.json beside them")
@@ -1179,6 +1185,8 @@ def build_parser() -> argparse.ArgumentParser:
     ws.add_argument("--json", action="store_true", help="print the description as JSON")
     ws.set_defaults(func=_cmd_weights_show)
 
+
+def _curves_parser(sub: argparse._SubParsersAction) -> None:
     cu = sub.add_parser("curves", help="training curves of runs (metrics.jsonl) as one PNG")
     cu.add_argument("runs", nargs="+", help="training run folders (`hybridnav train --out`)")
     cu.add_argument("--out", default="curves.png", help="the picture (.png)")
@@ -1186,6 +1194,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="running mean of success and SPL over N updates (default 5)")  # fmt: skip
     cu.set_defaults(func=_cmd_curves)
 
+
+def _analyze_parser(sub: argparse._SubParsersAction) -> None:
     an = sub.add_parser("analyze", help="what the switch learned: its choices by what is in "
                         "view; with --collisions / --spl, how any agent bumps / loses SPL")
     an.add_argument("run", help="evaluation folder of a hybrid / random-switch / oracle-switch / "
@@ -1216,6 +1226,8 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--data-dir", default=None, help="where default splits are cached")
     an.set_defaults(func=_cmd_analyze)
 
+
+def _report_parser(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("report", help="the paper's tables from evaluation run folders")
     r.add_argument("runs", nargs="+", help="run folders of `hybridnav evaluate` (or their parent)")
     r.add_argument("--out", default="runs/report", help="folder for report.md, .json, .csv")
@@ -1230,6 +1242,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "and its failures); 0: tables only")  # fmt: skip
     r.set_defaults(func=_cmd_report)
 
+
+def _demo_parser(sub: argparse._SubParsersAction) -> None:
     d = sub.add_parser("demo", help="the main job: agents on val with Redwood+, table, report")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--episodes", type=_episodes_or_all, default=20,
@@ -1258,6 +1272,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the val split's world: 2 (default) or 1, each with the pair trained "
                         "in it")  # fmt: skip
     d.set_defaults(func=_cmd_demo)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: one function per command adds its parser (and its subcommands)."""
+    p = argparse.ArgumentParser(
+        prog="hybridnav",
+        description="PointGoal navigation that learns whom to trust (classical vs neural).",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    for add in (_scenes_parser, _ros_parser, _episodes_parser, _evaluate_parser, _train_parser,
+                _view_parser, _weights_parser, _curves_parser, _analyze_parser, _report_parser,
+                _demo_parser):  # fmt: skip
+        add(sub)
     return p
 
 
