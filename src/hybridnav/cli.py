@@ -14,6 +14,7 @@ import os
 import re
 import sys
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -585,21 +586,59 @@ def _actuation_label(actuation: str, multiplier: float) -> str:
     return actuation + ("" if multiplier == 1.0 else f"×{format_multiplier(multiplier)}")
 
 
-# The evaluated agent's options that flags set: the flag, what a value must be (None: a
-# switch), and the value that is the plain run (left out of the options, so unlabelled).
-# Which agents take an option is not written here: it is their factories' keyword
-# (hybridnav.eval.runner.AGENTS), so a new agent or option cannot fall out of step.
-_AGENT_FLAGS: dict[str, tuple[str, Any, str | None, Any]] = {
-    "deterministic": ("--deterministic", None, None, False),
-    "temperature": ("--temperature", lambda v: math.isfinite(v) and v > 0,
-                    "> 0 (1: the trained policy)", 1.0),
-    "oracle_margin": ("--oracle-margin", lambda v: math.isfinite(v) and v >= 0,
-                      "a distance >= 0 (metres)", None),
-    "fallback_after": ("--fallback-after", lambda v: v >= 0, "a step count >= 0", None),
-    "fallback_beyond": ("--fallback-beyond", lambda v: math.isfinite(v) and v >= 0,
-                        "a distance >= 0 (metres)", 0.0),
-    "oracle_sticky": ("--oracle-sticky", None, None, False),
-}  # fmt: skip
+@dataclass(frozen=True)
+class _AgentFlag:
+    """An evaluated agent's option that a flag sets: the factory keyword `key` (which agents
+    take it is read from their factories, hybridnav.eval.runner.AGENTS, so that it cannot
+    fall out of step), the flag's type (None: a switch), its help, what a value must be
+    (`ok`, said as `must`) and the value that is the plain run (left out of the options,
+    so unlabelled)."""
+
+    key: str
+    type: Any
+    metavar: str | None
+    help: str
+    ok: Any = None
+    must: str | None = None
+    plain: Any = None
+
+    @property
+    def flag(self) -> str:
+        return "--" + self.key.replace("_", "-")
+
+
+_AGENT_FLAGS = (
+    _AgentFlag("deterministic", None, None,
+               "neural agent: argmax actions instead of sampling; hybrid: the switch's most "
+               "likely decision (π^n still samples)", plain=False),
+    _AgentFlag("temperature", float, "T",
+               "neural agent: sample from softmax(logits / T) (not in the paper; default 1, "
+               "the trained policy; below 1 nearer its argmax)",
+               lambda v: math.isfinite(v) and v > 0, "> 0 (1: the trained policy)", 1.0),
+    _AgentFlag("oracle_margin", float, "M",
+               "oracle-switch agent: take π^n's proposal only where it is better by more than "
+               "M metres on the true geodesic field (default 0)",
+               lambda v: math.isfinite(v) and v >= 0, "a distance >= 0 (metres)"),
+    _AgentFlag("fallback_after", int, "K",
+               "fallback-switch agent: the classical planner for the first K steps, π^n after "
+               "them (default 250, half the step limit)", lambda v: v >= 0, "a step count >= 0"),
+    _AgentFlag("fallback_beyond", float, "D",
+               "fallback-switch agent: after the K steps, π^n only while the goal is farther "
+               "than D metres (the goal sensor's distance; default 0: always)",
+               lambda v: math.isfinite(v) and v >= 0, "a distance >= 0 (metres)", 0.0),
+    _AgentFlag("oracle_sticky", None, None,
+               "oracle-switch agent: the margin protects whichever planner drives "
+               "(hysteresis; the classical one first)", plain=False),
+)  # fmt: skip
+
+
+def _add_agent_flags(parser: argparse.ArgumentParser) -> None:
+    for f in _AGENT_FLAGS:
+        if f.type is None:
+            parser.add_argument(f.flag, action="store_true", help=f.help)
+        else:
+            parser.add_argument(f.flag, type=f.type, default=None, metavar=f.metavar,
+                                help=f.help)  # fmt: skip
 
 
 def _takers(key: str) -> list[str]:
@@ -624,17 +663,18 @@ def _agent_options(args: argparse.Namespace) -> dict:
     that take it and against its range, before any run folder exists."""
     from hybridnav.eval import agents
 
-    given = {k: getattr(args, k, None) for k in _AGENT_FLAGS}
+    flags = {f.key: f for f in _AGENT_FLAGS}
+    given = {k: getattr(args, k, None) for k in flags}
     given = {k: v for k, v in given.items() if v is not None and v is not False}
     if "temperature" in given and "deterministic" in given:
         raise ValueError("--temperature samples; --deterministic takes the argmax: "
                          "give one of them")  # fmt: skip
     for key, value in given.items():
-        flag, ok, must, _ = _AGENT_FLAGS[key]
+        f = flags[key]
         if args.agent not in _takers(key):
-            raise _not_for(flag, key, args.agent)
-        if ok is not None and not ok(value):
-            raise ValueError(f"{flag} must be {must}, got {value}")
+            raise _not_for(f.flag, key, args.agent)
+        if f.ok is not None and not f.ok(value):
+            raise ValueError(f"{f.flag} must be {f.must}, got {value}")
     classical = _classical_options(getattr(args, "classical_option", None) or [], args.agent)
     for key in ("weights", "switch_weights"):
         if getattr(args, key, None) and args.agent not in _takers(key):
@@ -647,7 +687,7 @@ def _agent_options(args: argparse.Namespace) -> dict:
     options: dict = {"weights": args.weights or neural, "seed": args.seed}
     if args.agent in _takers("switch_weights"):
         options["switch_weights"] = args.switch_weights or switch
-    options.update({k: v for k, v in given.items() if v != _AGENT_FLAGS[k][3]})
+    options.update({k: v for k, v in given.items() if v != flags[k].plain})
     _check_weights(options, getattr(args, "allow_camera_mismatch", False))
     return options
 
@@ -1100,28 +1140,11 @@ def _evaluate_parser(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--allow-camera-mismatch", action="store_true",
                    help="hybrid: run a switch trained on another camera than its π^n (an "
                    "experiment; refused by default)")
-    v.add_argument("--deterministic", action="store_true",
-                   help="neural agent: argmax actions instead of sampling; hybrid: the "
-                        "switch's most likely decision (π^n still samples)")
-    v.add_argument("--temperature", type=float, default=None, metavar="T",
-                   help="neural agent: sample from softmax(logits / T) (not in the paper; "
-                        "default 1, the trained policy; below 1 nearer its argmax)")
-    v.add_argument("--oracle-margin", type=float, default=None, metavar="M",
-                   help="oracle-switch agent: take π^n's proposal only where it is better by "
-                        "more than M metres on the true geodesic field (default 0)")  # fmt: skip
     v.add_argument("--classical-option", action="append", default=None, metavar="KEY=VALUE",
                    help="classical agent: a ClassicalConfig setting (repeatable), e.g. "
                         "collision_marks=all (every blocked step marked, the earlier "
                         "default)")  # fmt: skip
-    v.add_argument("--oracle-sticky", action="store_true",
-                   help="oracle-switch agent: the margin protects whichever planner drives "
-                        "(hysteresis; the classical one first)")  # fmt: skip
-    v.add_argument("--fallback-after", type=int, default=None, metavar="K",
-                   help="fallback-switch agent: the classical planner for the first K steps, "
-                        "π^n after them (default 250, half the step limit)")  # fmt: skip
-    v.add_argument("--fallback-beyond", type=float, default=None, metavar="D",
-                   help="fallback-switch agent: after the K steps, π^n only while the goal is "
-                        "farther than D metres (the goal sensor's distance; default 0: always)")
+    _add_agent_flags(v)
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_cmd_evaluate)
 
