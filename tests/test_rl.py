@@ -441,3 +441,26 @@ def test_imitation_learns_the_oracle_with_the_memory_ring_and_stop_mask(trivial,
     assert model.config.stop_within == 0.2
     assert np.mean([e["success"] for e in ends]) >= 0.8
     assert all(e["success"] or e["steps"] >= env.config.max_steps for e in ends)
+
+
+def test_resume_rules_let_the_schedule_and_the_machine_change_and_nothing_else(tmp_path):
+    """`config_diff`: a checkpoint's config against the resumed run's, through TrainConfig
+    (fields added since are no difference); `truncate_metrics` drops what a kill left past
+    the checkpoint."""
+    from hybridnav.rl.checkpoint import config_diff, truncate_metrics
+
+    base = load_train_config(None, [], seed=0, total_steps=64, split=None)
+    saved = base.to_dict()
+    assert config_diff(saved, base) == []
+    moved = load_train_config(None, ["ppo.lr=1e-5", "ppo.linear_lr_decay=true"], seed=0,
+                              total_steps=128, workers=3, split=None)  # fmt: skip
+    assert config_diff(saved, moved) == []  # a longer, annealed run on another machine
+    other = load_train_config(None, ["ppo.clip=0.1", "policy.hidden_size=64"], seed=1,
+                              total_steps=64, split=None)  # fmt: skip
+    assert config_diff(saved, other) == ["policy", "seed", "ppo.clip"]
+    old = {k: v for k, v in saved.items() if k != "world"}  # before worlds: world 1
+    assert config_diff(old, base) == ([] if base.world == 1 else ["world"])
+    path = tmp_path / "metrics.jsonl"
+    path.write_text('{"update": 1}\n{"update": 2}\n{"update": 3}\n{"upd')
+    truncate_metrics(path, 2)
+    assert path.read_text() == '{"update": 1}\n{"update": 2}\n'

@@ -42,24 +42,28 @@ from hybridnav.planners.neural.weights import (
     atomic_torch_save,
     save_weights,
 )
+from hybridnav.rl.checkpoint import (
+    CHECKPOINT,
+    METRICS,
+    RESUMABLE,
+    RESUMABLE_PPO,
+    WEIGHTS,
+    config_diff,
+    replay_path,
+    truncate_metrics,
+)
 from hybridnav.rl.config import TrainConfig
 from hybridnav.rl.ddppo import DistContext, init_distributed
 from hybridnav.rl.ppo import ppo_update, replay_update
 from hybridnav.rl.replay import SequenceReplay
 from hybridnav.rl.rollouts import RolloutStorage
 from hybridnav.rl.teacher import TeacherInfo
-from hybridnav.sim.env import EnvConfig, PointNavEnv
+from hybridnav.sim.env import PointNavEnv
 from hybridnav.sim.episodes import ensure_split, read_dataset
 from hybridnav.sim.vector import VectorEnv
 
 __all__ = ["NeuralTrainer", "make_train_env"]
 
-CHECKPOINT = "checkpoint.pt"
-WEIGHTS = "weights.pt"
-METRICS = "metrics.jsonl"
-# PPO settings a resume may change: the learning-rate schedule (lr x (1 - update / updates)
-# with linear_lr_decay), e.g. to anneal a long run from the update it resumes on
-RESUMABLE_PPO = ("lr", "linear_lr_decay")
 _WINDOW = 10  # updates in the running means that are logged
 # The warm start's options that change what is learned: the weights' meta keeps them, so that
 # a manifest can say which ones a shipped file was trained with.
@@ -406,10 +410,7 @@ class NeuralTrainer:
                               goal_size=c.policy.goal_size)  # fmt: skip
 
     def _replay_path(self, update: int) -> Path:
-        """Each process's DAgger dataset at a checkpoint, named by its update: written before
-        the checkpoint and the older ones removed after it, so a kill at any point leaves the
-        one that the checkpoint on disk needs."""
-        return self.out / f"replay.rank{self.dist.rank}.update{update}.pt"
+        return replay_path(self.out, self.dist.rank, update)
 
     def _save_checkpoint(self) -> None:
         keep = None
@@ -443,26 +444,10 @@ class NeuralTrainer:
         if not path.exists():
             raise FileNotFoundError(f"--resume: no checkpoint at {path}; start without --resume")
         obj = torch.load(path, map_location=self.device, weights_only=True)
-        # Through TrainConfig and back: fields added since the checkpoint (with their
-        # defaults) are no difference.
-        raw = dict(obj.get("config") or {})
-        raw["env"] = EnvConfig.saved_defaults(raw.get("env") or {})  # e.g. redwood_fit: v1
-        raw.setdefault("world", 1)  # a checkpoint from before worlds trained on world 1
-        saved = TrainConfig.from_dict(raw).to_dict()
-        now = self.config.to_dict()
-        keep = ("total_steps", "out_dir", "workers", "parent_steps", "device", "torch_threads",
-                "update_threads", "data_dir", "resize_in_envs")  # fmt: skip
-        diff = sorted(k for k in now if k not in keep and k != "ppo" and saved.get(k) != now[k])
-        # PPO's learning-rate schedule may change from the update resumed on (annealing a
-        # long run); the commands in the weights' metadata record each change.
-        ppo_saved, ppo_now = dict(saved.get("ppo") or {}), dict(now.get("ppo") or {})
-        for name in RESUMABLE_PPO:
-            ppo_saved.pop(name, None)
-            ppo_now.pop(name, None)
-        diff += sorted(f"ppo.{k}" for k in ppo_now.keys() | ppo_saved.keys()
-                       if ppo_saved.get(k) != ppo_now.get(k))  # fmt: skip
+        # the commands in the weights' metadata record each change a resume makes
+        diff = config_diff(obj.get("config") or {}, self.config)
         if diff:
-            allowed = [*keep, *(f"ppo.{k}" for k in RESUMABLE_PPO)]
+            allowed = [*RESUMABLE, *(f"ppo.{k}" for k in RESUMABLE_PPO)]
             raise ValueError(
                 f"--resume: the config differs from the checkpoint's in {diff}; resume with the "
                 f"same config (only {', '.join(allowed)} may change)"
@@ -485,19 +470,7 @@ class NeuralTrainer:
             self.replay.load_state_dict(torch.load(path, weights_only=True), path)
 
     def _truncate_metrics(self) -> None:
-        """Drop metrics lines past the checkpoint (an update logged after it, then killed)."""
-        path = self.out / METRICS
-        if not path.exists():
-            return
-        keep = []
-        for line in path.read_text().splitlines():
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                break  # a line cut by the kill
-            if rec.get("update", 0) <= self.update:
-                keep.append(line)
-        path.write_text("".join(k + "\n" for k in keep))
+        truncate_metrics(self.out / METRICS, self.update)
 
     # -- the loop -------------------------------------------------------------------------------
     def train(self) -> dict[str, Any]:
