@@ -41,6 +41,12 @@ waiting, and one process fewer shares the cores (on 2 cores: the parent and one 
 Its observations go straight into the batch (copied once, not through the shared rows).
 Its results are the same; its errors are `WorkerError`s that say "in-process".
 
+Who uses which mode. The trainer and the evaluation runner step in lock-step (`step`,
+optionally with `parent_steps`): a recurrent policy acts on the whole batch at once. Double
+buffering and barrier-free stepping (below) are for callers that act on part of the batch
+while the rest is stepped: asynchronous samplers, per-env agents, and benchmarks/env.py,
+which measures them against lock-step.
+
 Double buffering. In lock-step every worker waits for the slowest one (a reset's goal
 field, a frame with more to draw) and all of them for the caller. ``step_async(actions,
 envs=g)`` steps only the envs `g`, and several such steps may be in flight at once when
