@@ -49,8 +49,10 @@ def wheel_env(tmp_path_factory) -> tuple[Path, Path]:
                  cwd=root).stdout.strip()  # fmt: skip
     outer = [p for p in sys.path if p.endswith(("site-packages", "dist-packages"))]
     (Path(inner) / "outer_site.pth").write_text("\n".join(outer) + "\n")
-    _run([sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps",
-          str(wheel)], cwd=root)  # fmt: skip
+    # into the venv's site-packages by this interpreter's pip (the venv has none; --target
+    # works with any pip), its console script checked in the wheel's entry points
+    _run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-compile",
+          "--target", inner, str(wheel)], cwd=root)  # fmt: skip
     return wheel, py
 
 
@@ -62,6 +64,8 @@ def test_the_wheel_carries_the_shipped_weights_and_configs_but_not_the_candidate
         assert f"weights/{w.name}" in shipped and f"weights/{w.stem}.json" in shipped
     assert {f"configs/{c.name}" for c in REPO.glob("configs/*.yaml")} <= shipped
     assert not [n for n in names if "candidates" in n or "__pycache__" in n]
+    (points,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
+    assert "hybridnav = hybridnav.cli:main" in zipfile.ZipFile(wheel).read(points).decode()
     assert wheel.stat().st_size < 30e6  # a few MB per shipped file, nothing else
 
 
@@ -86,10 +90,10 @@ def test_the_installed_wheel_runs_the_shipped_agent_from_an_empty_folder(wheel_e
         "print('ok', type(agent).__name__)\n"
     )
     assert _run([str(py), "-c", check], cwd=empty).stdout.split() == ["ok", "RobotAgent"]
-    hybridnav = str(py.parent / "hybridnav")
-    shown = _run([hybridnav, "weights", "show", "weights/hybrid_world2_paper.pt"], cwd=empty)
+    hybridnav = [str(py), "-m", "hybridnav"]
+    shown = _run([*hybridnav, "weights", "show", "weights/hybrid_world2_paper.pt"], cwd=empty)
     assert "the switch π^h" in shown.stdout and "manifest" in shown.stdout
-    _run([hybridnav, "demo", "--episodes", "1", "--workers", "1", "--out", "d"], cwd=empty)
+    _run([*hybridnav, "demo", "--episodes", "1", "--workers", "1", "--out", "d"], cwd=empty)
     report = (empty / "d" / "report.md").read_text()
     for agent in ("classical", "neural", "hybrid", "random-switch", "oracle-switch"):
         assert f"| redwood+ | {agent} | " in report  # every agent ran its episode
