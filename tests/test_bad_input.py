@@ -27,13 +27,19 @@ def _err(capsys) -> str:  # noqa: ANN001
     return lines[0]
 
 
-def test_a_switch_given_as_the_planner_is_refused_before_the_run(tmp_path, capsys):
+def test_a_switch_given_as_the_planner_is_refused_before_the_run(tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
     switch = str(REPO / "weights/hybrid_cpu.pt")
     assert main(["evaluate", "--agent", "neural", "--weights", switch, "--split", "val",
                  "--world", "1", "--episodes", "1", "--out", str(out)]) == 2  # fmt: skip
     assert "is a switch π^h (2 outputs), not π^n" in _err(capsys)
     assert not out.exists()  # no run folder, no episode started
+    # the same by its shipped name from another folder, where it loads from too
+    monkeypatch.chdir(tmp_path)
+    assert main(["evaluate", "--agent", "neural", "--weights", "weights/hybrid_cpu.pt",
+                 "--split", "val", "--world", "1", "--episodes", "1", "--out", str(out)]) == 2
+    assert "is a switch π^h (2 outputs), not π^n" in _err(capsys)
+    assert not out.exists()
     with pytest.raises(ValueError, match="is a switch"):
         RobotAgent.load(REPO / "weights/hybrid_cpu.pt", None)
     with pytest.raises(ValueError, match="is a planner π\\^n"):

@@ -529,7 +529,9 @@ def _default_camera(camera: str | None, weights: str | None) -> str | CameraSpec
     robot's own camera; else the LoCoBot camera."""
     if camera:
         return _camera_arg(camera)
-    if weights and Path(weights).is_file():
+    from hybridnav.shipped import shipped_path
+
+    if weights and shipped_path(weights).is_file():  # a shipped name from any folder too
         from hybridnav.planners.neural.weights import weights_info
 
         info = weights_info(weights)
@@ -698,13 +700,14 @@ def _check_weights(options: dict, allow_camera_mismatch: bool) -> None:
     π^n (it would see frames it never trained on) unless asked for."""
     from hybridnav.planners.neural import load_weights
     from hybridnav.robot import check_role, trained_camera_spec
+    from hybridnav.shipped import shipped_path
 
     w, s = options.get("weights"), options.get("switch_weights")
     info = None
-    if w and Path(w).is_file():
+    if w and shipped_path(w).is_file():  # shipped names resolve from any folder, as they load
         _, info = load_weights(w)
         check_role(w, info, 4, "π^n (--weights)")
-    if s and Path(s).is_file():
+    if s and shipped_path(s).is_file():
         _, sinfo = load_weights(s)
         check_role(s, sinfo, 2, "a switch π^h (--switch-weights)")
         if info is not None and not allow_camera_mismatch:
